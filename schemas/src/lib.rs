@@ -1,0 +1,14 @@
+//! The contracts the NRGS coordinator and workers speak: stages and their params (with the
+//! reference defaults of PROTOCOL.md), cameras, validated names, artifact keys, manifests and
+//! cache keys, and the Arrow schemas of every shard. No I/O lives here.
+
+pub mod arrow;
+pub mod artifact;
+pub mod camera;
+pub mod ids;
+pub mod stage;
+
+pub use artifact::{ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key};
+pub use camera::{CameraRecord, CamerasFile, Split};
+pub use ids::{DatasetName, SceneName};
+pub use stage::Stage;

@@ -1,0 +1,367 @@
+//! Stages and their parameters, with the reference defaults of PROTOCOL.md.
+//!
+//! Each params struct holds exactly what its stage reads, so that its cache key
+//! ([`crate::artifact::cache_key`]) changes when, and only when, the stage's output can change.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// A per-scene stage of the pipeline (DESIGN.md §Data flow).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Read a scene's PLY and cameras into gaussians shards and a cameras artifact.
+    Ingest,
+    /// Training-free multi-granularity lifting with variance (paper Eq. 4-5).
+    Lift,
+    /// The variance-weighted residual MLP (paper Eq. 6-8).
+    Regularize,
+    /// The LangSplat LERF localization and segmentation protocol.
+    Evaluate,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 4] = [Stage::Ingest, Stage::Lift, Stage::Regularize, Stage::Evaluate];
+
+    /// The name used in keys, the database and the API.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stage::Ingest => "ingest",
+            Stage::Lift => "lift",
+            Stage::Regularize => "regularize",
+            Stage::Evaluate => "evaluate",
+        }
+    }
+
+    /// Version of the stage's code. Bump it whenever a change can alter the stage's output:
+    /// it is part of every cache key, so old artifacts stop matching.
+    pub fn code_version(self) -> u32 {
+        match self {
+            Stage::Ingest => 1,
+            Stage::Lift => 1,
+            Stage::Regularize => 1,
+            Stage::Evaluate => 1,
+        }
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Stage {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, String> {
+        Stage::ALL
+            .into_iter()
+            .find(|stage| stage.as_str() == text)
+            .ok_or_else(|| format!("unknown stage {text:?}: expected ingest, lift, regularize or evaluate"))
+    }
+}
+
+/// Storage precision of 512-d feature columns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeaturePrecision {
+    /// IEEE half precision: 1 KiB per 512-d feature; ample for unit-norm CLIP features.
+    #[default]
+    F16,
+    /// Single precision, where a test needs the exact values.
+    F32,
+}
+
+/// Where the principal point of a COLMAP camera comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PrincipalPoint {
+    /// The reference pipeline's rule: cx = W/2, cy = H/2 (PROTOCOL.md §2).
+    #[default]
+    ImageCentre,
+    /// The cx, cy stored in the COLMAP file.
+    AsStored,
+}
+
+/// Parameters of the ingest stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestParams {
+    /// Principal point rule for COLMAP cameras (`cameras.json` is always used as given).
+    pub principal_point: PrincipalPoint,
+    /// Gaussians per shard (fixed row ranges).
+    pub rows_per_shard: u32,
+}
+
+impl Default for IngestParams {
+    fn default() -> Self {
+        Self {
+            principal_point: PrincipalPoint::ImageCentre,
+            rows_per_shard: 262_144,
+        }
+    }
+}
+
+/// The rasterizer's constants (PROTOCOL.md §3, gsplat v1.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RasterParams {
+    /// Gaussians with camera depth below this are culled.
+    pub near_plane: f32,
+    /// Gaussians with camera depth above this are culled.
+    pub far_plane: f32,
+    /// Low-pass filter added to the diagonal of the 2D covariance.
+    pub eps_2d: f32,
+    /// A Gaussian whose α at a pixel is below this is skipped there.
+    pub alpha_min: f32,
+    /// α is clamped at this value.
+    pub alpha_max: f32,
+    /// A pixel is done once its transmittance would fall to this or below.
+    pub transmittance_min: f32,
+    /// Tile edge in pixels.
+    pub tile_size: u32,
+}
+
+impl Default for RasterParams {
+    fn default() -> Self {
+        Self {
+            near_plane: 0.01,
+            far_plane: 1e10,
+            eps_2d: 0.3,
+            alpha_min: 1.0 / 255.0,
+            alpha_max: 0.999,
+            transmittance_min: 1e-4,
+            tile_size: 16,
+        }
+    }
+}
+
+/// Parameters of the lift stage (PROTOCOL.md §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiftParams {
+    pub raster: RasterParams,
+    /// Dimension of the LangSplat features.
+    pub feature_dim: u32,
+    /// Storage precision of the lifted features.
+    pub precision: FeaturePrecision,
+    /// Gaussians per shard.
+    pub rows_per_shard: u32,
+}
+
+impl Default for LiftParams {
+    fn default() -> Self {
+        Self {
+            raster: RasterParams::default(),
+            feature_dim: 512,
+            precision: FeaturePrecision::F16,
+            rows_per_shard: 262_144,
+        }
+    }
+}
+
+/// The MLP layout of the ablation (paper Table 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// One MLP conditioned on the granularity g (the method).
+    #[default]
+    Shared,
+    /// One MLP per level, no conditioning.
+    Independent,
+}
+
+impl Variant {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Variant::Shared => "shared",
+            Variant::Independent => "independent",
+        }
+    }
+}
+
+/// Parameters of the regularize stage (PROTOCOL.md §5). The architecture and optimizer
+/// values are initial choices; the regularize issue settles them by measurement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RegularizeParams {
+    /// Temperature γ of the variance weight p = exp(−γ ṽ) (Eq. 7); 0 weights all equally.
+    pub gamma: f64,
+    /// Weight λ_cos of the cosine term (Eq. 8).
+    pub lambda_cos: f64,
+    pub variant: Variant,
+    /// Whether p_i is used at all (off is the equal-weight ablation, like γ = 0).
+    pub variance_weighted: bool,
+    pub seed: u64,
+    pub hidden_width: u32,
+    pub num_blocks: u32,
+    /// Number of Fourier frequencies of the positional encoding.
+    pub pe_frequencies: u32,
+    pub epochs: u32,
+    pub batch_size: u32,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    pub precision: FeaturePrecision,
+}
+
+impl Default for RegularizeParams {
+    fn default() -> Self {
+        Self {
+            gamma: 3.0,
+            lambda_cos: 1.0,
+            variant: Variant::Shared,
+            variance_weighted: true,
+            seed: 0,
+            hidden_width: 256,
+            num_blocks: 3,
+            pe_frequencies: 6,
+            epochs: 20,
+            batch_size: 8192,
+            learning_rate: 1e-3,
+            weight_decay: 0.0,
+            precision: FeaturePrecision::F16,
+        }
+    }
+}
+
+impl RegularizeParams {
+    /// Checks the values a user can get wrong; the message says what was expected.
+    pub fn validate(&self) -> Result<(), String> {
+        if !self.gamma.is_finite() || self.gamma < 0.0 {
+            return Err(format!("gamma must be a finite number >= 0, got {}", self.gamma));
+        }
+        if !self.lambda_cos.is_finite() || self.lambda_cos < 0.0 {
+            return Err(format!("lambda_cos must be a finite number >= 0, got {}", self.lambda_cos));
+        }
+        if !self.learning_rate.is_finite() || self.learning_rate <= 0.0 {
+            return Err(format!("learning_rate must be > 0, got {}", self.learning_rate));
+        }
+        if self.batch_size == 0 || self.hidden_width == 0 || self.epochs == 0 {
+            return Err("batch_size, hidden_width and epochs must be > 0".to_string());
+        }
+        Ok(())
+    }
+}
+
+/// Which features the evaluate stage renders.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "source", content = "trial")]
+pub enum FeatureSource {
+    /// The lift's features directly: the OccamLGS-style baseline.
+    Lifted,
+    /// The regularized features of the named trial.
+    Regularized(String),
+}
+
+/// Parameters of the evaluate stage (PROTOCOL.md §6, LangSplat's constants).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvaluateParams {
+    pub raster: RasterParams,
+    /// L2-normalize each rendered pixel (LangSplat's decoded features are unit norm).
+    pub pixel_norm: bool,
+    /// Also render the Gaussians the lift pruned, with their predicted features.
+    pub include_pruned: bool,
+    /// Sigmoid temperature of the relevancy.
+    pub relevancy_temperature: f32,
+    /// Edge of the mean filter (LangSplat: 30).
+    pub box_filter_size: u32,
+    /// Weight of the filtered map in the blend r' = w·box + (1 − w)·r.
+    pub blend: f32,
+    /// Threshold on the normalized map.
+    pub threshold: f32,
+    /// Edge of the majority filter.
+    pub majority_filter_size: u32,
+}
+
+impl Default for EvaluateParams {
+    fn default() -> Self {
+        Self {
+            raster: RasterParams::default(),
+            pixel_norm: true,
+            include_pruned: false,
+            relevancy_temperature: 10.0,
+            box_filter_size: 30,
+            blend: 0.5,
+            threshold: 0.4,
+            majority_filter_size: 7,
+        }
+    }
+}
+
+/// The canonical negatives of the LERF relevancy.
+pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "texture"];
+
+/// The LangSplat level channels of `_s.npy`: granularity g ∈ {1, 2, 3} is channel g
+/// (1 = subpart, 2 = part, 3 = whole); channel 0 is unused.
+pub const LEVELS: [u8; 3] = [1, 2, 3];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage_names_round_trip() {
+        for stage in Stage::ALL {
+            assert_eq!(stage.as_str().parse::<Stage>().unwrap(), stage);
+            let json = serde_json::to_string(&stage).unwrap();
+            assert_eq!(json, format!("\"{}\"", stage.as_str()));
+        }
+        assert!("train".parse::<Stage>().is_err());
+    }
+
+    #[test]
+    fn params_round_trip_and_fill_defaults() {
+        let params = RegularizeParams {
+            gamma: 1.5,
+            variant: Variant::Independent,
+            ..Default::default()
+        };
+        let text = serde_json::to_string(&params).unwrap();
+        assert_eq!(serde_json::from_str::<RegularizeParams>(&text).unwrap(), params);
+        let partial: RegularizeParams = serde_json::from_str(r#"{"gamma": 0.5}"#).unwrap();
+        assert_eq!(partial.gamma, 0.5);
+        assert_eq!(partial.lambda_cos, RegularizeParams::default().lambda_cos);
+        assert!(serde_json::from_str::<RegularizeParams>(r#"{"gama": 0.5}"#).is_err());
+
+        for params in [serde_json::to_value(LiftParams::default()).unwrap()] {
+            assert_eq!(serde_json::from_value::<LiftParams>(params).unwrap(), LiftParams::default());
+        }
+        let evaluate = EvaluateParams::default();
+        let text = serde_json::to_string(&evaluate).unwrap();
+        assert_eq!(serde_json::from_str::<EvaluateParams>(&text).unwrap(), evaluate);
+        let ingest = IngestParams::default();
+        let text = serde_json::to_string(&ingest).unwrap();
+        assert_eq!(serde_json::from_str::<IngestParams>(&text).unwrap(), ingest);
+    }
+
+    #[test]
+    fn reference_constants() {
+        let raster = RasterParams::default();
+        assert_eq!(raster.near_plane, 0.01);
+        assert_eq!(raster.eps_2d, 0.3);
+        assert_eq!(raster.alpha_max, 0.999);
+        assert_eq!(raster.transmittance_min, 1e-4);
+        assert_eq!(raster.tile_size, 16);
+        let evaluate = EvaluateParams::default();
+        assert_eq!((evaluate.box_filter_size, evaluate.majority_filter_size), (30, 7));
+        assert_eq!((evaluate.blend, evaluate.threshold), (0.5, 0.4));
+    }
+
+    #[test]
+    fn validation_names_the_bad_value() {
+        let bad = RegularizeParams { gamma: -1.0, ..Default::default() };
+        assert!(bad.validate().unwrap_err().contains("gamma"));
+        let nan = RegularizeParams { lambda_cos: f64::NAN, ..Default::default() };
+        assert!(nan.validate().unwrap_err().contains("lambda_cos"));
+        assert!(RegularizeParams::default().validate().is_ok());
+    }
+
+    #[test]
+    fn feature_source_json() {
+        assert_eq!(serde_json::to_string(&FeatureSource::Lifted).unwrap(), r#"{"source":"lifted"}"#);
+        let trial = FeatureSource::Regularized("g3_l1".into());
+        let text = serde_json::to_string(&trial).unwrap();
+        assert_eq!(serde_json::from_str::<FeatureSource>(&text).unwrap(), trial);
+    }
+}

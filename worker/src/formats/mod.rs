@@ -1,0 +1,27 @@
+//! Readers of the real input formats. Every reader parses from bytes with the name of the
+//! file it came from (a path or a store key), so the same code serves local files and
+//! object storage, and every error names the file and what was expected.
+
+/// A file did not hold what its format promises.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{file}: {problem}")]
+pub struct FormatError {
+    /// The path or store key of the file.
+    pub file: String,
+    /// What was expected and what came, in lowercase.
+    pub problem: String,
+}
+
+impl FormatError {
+    pub fn new(file: impl Into<String>, problem: impl Into<String>) -> Self {
+        Self {
+            file: file.into(),
+            problem: problem.into(),
+        }
+    }
+}
+
+/// Reads a whole local file, mapping the I/O error to a [`FormatError`] naming it.
+pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
+    std::fs::read(path).map_err(|error| FormatError::new(path.display().to_string(), format!("cannot read: {error}")))
+}

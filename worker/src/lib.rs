@@ -1,0 +1,8 @@
+//! The NRGS worker: object-store shards, readers of the real input formats, the CPU Gaussian
+//! rasterizer, and the ingest, lift, regularize and evaluate stages.
+
+pub mod formats;
+pub mod gaussians;
+pub mod splat;
+pub mod stages;
+pub mod store;

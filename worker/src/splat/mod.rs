@@ -1,0 +1,1 @@
+//! The CPU Gaussian rasterizer (PROTOCOL.md §3, gsplat v1.4 rules).

@@ -1,0 +1,1 @@
+//! The per-scene stages: ingest, lift, regularize, evaluate.

@@ -1,0 +1,1 @@
+//! Object storage from a URL, Parquet shards and the artifact commit protocol.
