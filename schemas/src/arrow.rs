@@ -26,11 +26,14 @@ pub fn feature_type(dim: u32, precision: FeaturePrecision) -> DataType {
         FeaturePrecision::F16 => DataType::Float16,
         FeaturePrecision::F32 => DataType::Float32,
     };
-    fixed_list(item, i32::try_from(dim).expect("feature dimension fits i32"))
+    fixed_list(
+        item,
+        i32::try_from(dim).expect("feature dimension fits i32"),
+    )
 }
 
 fn with_kind(fields: Vec<Field>, kind: &str) -> Schema {
-    Schema::new(fields).with_metadata([(SHARD_KIND_METADATA_KEY.to_string(), kind.to_string())].into())
+    Schema::new(fields).with_metadata([(SHARD_KIND_METADATA_KEY, kind)])
 }
 
 /// Gaussians shard (ingest): id, the raw PLY values, and the activated attributes
@@ -125,7 +128,9 @@ mod tests {
     #[test]
     fn feature_columns_have_the_requested_type() {
         let schema = lifted_schema(512, FeaturePrecision::F16);
-        let DataType::FixedSizeList(item, size) = schema.field_with_name("feature").unwrap().data_type() else {
+        let DataType::FixedSizeList(item, size) =
+            schema.field_with_name("feature").unwrap().data_type()
+        else {
             panic!("feature is a fixed-size list");
         };
         assert_eq!((item.data_type(), *size), (&DataType::Float16, 512));
@@ -138,8 +143,14 @@ mod tests {
 
     #[test]
     fn schemas_name_their_kind() {
-        assert_eq!(gaussians_schema().metadata()[SHARD_KIND_METADATA_KEY], "gaussians");
-        assert_eq!(metrics_schema().metadata()[SHARD_KIND_METADATA_KEY], "metrics");
+        assert_eq!(
+            gaussians_schema().metadata()[SHARD_KIND_METADATA_KEY],
+            "gaussians"
+        );
+        assert_eq!(
+            metrics_schema().metadata()[SHARD_KIND_METADATA_KEY],
+            "metrics"
+        );
         assert_eq!(gaussians_schema().field(0).name(), "id");
     }
 }

@@ -80,7 +80,9 @@ impl TryFrom<String> for CacheKey {
         if text.len() == 64 && text.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')) {
             Ok(CacheKey(text))
         } else {
-            Err(format!("a cache key is 64 lowercase hex digits, got {text:?}"))
+            Err(format!(
+                "a cache key is 64 lowercase hex digits, got {text:?}"
+            ))
         }
     }
 }
@@ -142,7 +144,12 @@ pub fn canonical_json(value: &serde_json::Value) -> String {
 /// and scene; empty for stages whose inputs are all artifacts). `params` must be exactly the
 /// params the stage reads; `inputs` are the cache keys of its input artifacts, in the stage's
 /// fixed order.
-pub fn cache_key<P: Serialize>(stage: Stage, scope: &[&str], params: &P, inputs: &[&CacheKey]) -> CacheKey {
+pub fn cache_key<P: Serialize>(
+    stage: Stage,
+    scope: &[&str],
+    params: &P,
+    inputs: &[&CacheKey],
+) -> CacheKey {
     let document = serde_json::json!({
         "stage": stage.as_str(),
         "code_version": stage.code_version(),
@@ -265,7 +272,10 @@ mod tests {
     #[test]
     fn canonical_json_sorts_keys_at_every_depth() {
         let value = serde_json::json!({"b": 1, "a": {"d": [1, {"z": 0, "y": 2.5}], "c": "x"}});
-        assert_eq!(canonical_json(&value), r#"{"a":{"c":"x","d":[1,{"y":2.5,"z":0}]},"b":1}"#);
+        assert_eq!(
+            canonical_json(&value),
+            r#"{"a":{"c":"x","d":[1,{"y":2.5,"z":0}]},"b":1}"#
+        );
     }
 
     /// Pinned so that an accidental change of the hash (a renamed field, a new default, a
@@ -275,11 +285,17 @@ mod tests {
         let lift = cache_key(Stage::Lift, &[], &LiftParams::default(), &[]);
         assert_eq!(lift.as_str(), PINNED_LIFT);
         let inputs = [&lift];
-        let regularize = cache_key(Stage::Regularize, &[], &RegularizeParams::default(), &inputs);
+        let regularize = cache_key(
+            Stage::Regularize,
+            &[],
+            &RegularizeParams::default(),
+            &inputs,
+        );
         assert_eq!(regularize.as_str(), PINNED_REGULARIZE);
     }
-    const PINNED_LIFT: &str = "";
-    const PINNED_REGULARIZE: &str = "";
+    const PINNED_LIFT: &str = "56e721761b277d51bde7395100ecc307dbfea70d6bedde7a3a7a025715f7b567";
+    const PINNED_REGULARIZE: &str =
+        "4ec8ddb82e7d3de7217df7a17e5e32a0a28de55fc3e4f5d49bec806caa8c19b6";
 
     #[test]
     fn cache_key_depends_on_what_it_should() {
@@ -288,7 +304,10 @@ mod tests {
         let other_params = cache_key(
             Stage::Lift,
             &["d", "s"],
-            &LiftParams { feature_dim: 256, ..Default::default() },
+            &LiftParams {
+                feature_dim: 256,
+                ..Default::default()
+            },
             &[],
         );
         let with_input = cache_key(Stage::Lift, &["d", "s"], &LiftParams::default(), &[&base]);
@@ -314,7 +333,13 @@ mod tests {
             kind: ArtifactKind::Lifted,
             cache_key: CacheKey::try_from("0".repeat(64)).unwrap(),
         };
-        assert_eq!(location.manifest_key(), format!("artifacts/synth/scene_000/lifted/{}/manifest.json", "0".repeat(64)));
+        assert_eq!(
+            location.manifest_key(),
+            format!(
+                "artifacts/synth/scene_000/lifted/{}/manifest.json",
+                "0".repeat(64)
+            )
+        );
         let manifest = Manifest {
             schema_version: MANIFEST_SCHEMA_VERSION,
             location: location.clone(),

@@ -116,7 +116,9 @@ mod tests {
 
     #[test]
     fn json_round_trip_and_unknown_fields_refused() {
-        let file = CamerasFile { cameras: vec![camera()] };
+        let file = CamerasFile {
+            cameras: vec![camera()],
+        };
         let text = serde_json::to_string(&file).unwrap();
         let back: CamerasFile = serde_json::from_str(&text).unwrap();
         assert_eq!(back, file);

@@ -113,7 +113,9 @@ mod tests {
 
     #[test]
     fn refuses_path_like_and_odd_names() {
-        for name in ["", "..", ".", "../x", "a/b", "/abs", ".hidden", "a b", "a\0b", "é"] {
+        for name in [
+            "", "..", ".", "../x", "a/b", "/abs", ".hidden", "a b", "a\0b", "é",
+        ] {
             let error = SceneName::new(name).unwrap_err();
             assert_eq!(error.what, "scene name");
         }

@@ -21,7 +21,12 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 4] = [Stage::Ingest, Stage::Lift, Stage::Regularize, Stage::Evaluate];
+    pub const ALL: [Stage; 4] = [
+        Stage::Ingest,
+        Stage::Lift,
+        Stage::Regularize,
+        Stage::Evaluate,
+    ];
 
     /// The name used in keys, the database and the API.
     pub fn as_str(self) -> &'static str {
@@ -57,7 +62,9 @@ impl std::str::FromStr for Stage {
         Stage::ALL
             .into_iter()
             .find(|stage| stage.as_str() == text)
-            .ok_or_else(|| format!("unknown stage {text:?}: expected ingest, lift, regularize or evaluate"))
+            .ok_or_else(|| {
+                format!("unknown stage {text:?}: expected ingest, lift, regularize or evaluate")
+            })
     }
 }
 
@@ -228,13 +235,22 @@ impl RegularizeParams {
     /// Checks the values a user can get wrong; the message says what was expected.
     pub fn validate(&self) -> Result<(), String> {
         if !self.gamma.is_finite() || self.gamma < 0.0 {
-            return Err(format!("gamma must be a finite number >= 0, got {}", self.gamma));
+            return Err(format!(
+                "gamma must be a finite number >= 0, got {}",
+                self.gamma
+            ));
         }
         if !self.lambda_cos.is_finite() || self.lambda_cos < 0.0 {
-            return Err(format!("lambda_cos must be a finite number >= 0, got {}", self.lambda_cos));
+            return Err(format!(
+                "lambda_cos must be a finite number >= 0, got {}",
+                self.lambda_cos
+            ));
         }
         if !self.learning_rate.is_finite() || self.learning_rate <= 0.0 {
-            return Err(format!("learning_rate must be > 0, got {}", self.learning_rate));
+            return Err(format!(
+                "learning_rate must be > 0, got {}",
+                self.learning_rate
+            ));
         }
         if self.batch_size == 0 || self.hidden_width == 0 || self.epochs == 0 {
             return Err("batch_size, hidden_width and epochs must be > 0".to_string());
@@ -318,18 +334,27 @@ mod tests {
             ..Default::default()
         };
         let text = serde_json::to_string(&params).unwrap();
-        assert_eq!(serde_json::from_str::<RegularizeParams>(&text).unwrap(), params);
+        assert_eq!(
+            serde_json::from_str::<RegularizeParams>(&text).unwrap(),
+            params
+        );
         let partial: RegularizeParams = serde_json::from_str(r#"{"gamma": 0.5}"#).unwrap();
         assert_eq!(partial.gamma, 0.5);
         assert_eq!(partial.lambda_cos, RegularizeParams::default().lambda_cos);
         assert!(serde_json::from_str::<RegularizeParams>(r#"{"gama": 0.5}"#).is_err());
 
         for params in [serde_json::to_value(LiftParams::default()).unwrap()] {
-            assert_eq!(serde_json::from_value::<LiftParams>(params).unwrap(), LiftParams::default());
+            assert_eq!(
+                serde_json::from_value::<LiftParams>(params).unwrap(),
+                LiftParams::default()
+            );
         }
         let evaluate = EvaluateParams::default();
         let text = serde_json::to_string(&evaluate).unwrap();
-        assert_eq!(serde_json::from_str::<EvaluateParams>(&text).unwrap(), evaluate);
+        assert_eq!(
+            serde_json::from_str::<EvaluateParams>(&text).unwrap(),
+            evaluate
+        );
         let ingest = IngestParams::default();
         let text = serde_json::to_string(&ingest).unwrap();
         assert_eq!(serde_json::from_str::<IngestParams>(&text).unwrap(), ingest);
@@ -344,22 +369,34 @@ mod tests {
         assert_eq!(raster.transmittance_min, 1e-4);
         assert_eq!(raster.tile_size, 16);
         let evaluate = EvaluateParams::default();
-        assert_eq!((evaluate.box_filter_size, evaluate.majority_filter_size), (30, 7));
+        assert_eq!(
+            (evaluate.box_filter_size, evaluate.majority_filter_size),
+            (30, 7)
+        );
         assert_eq!((evaluate.blend, evaluate.threshold), (0.5, 0.4));
     }
 
     #[test]
     fn validation_names_the_bad_value() {
-        let bad = RegularizeParams { gamma: -1.0, ..Default::default() };
+        let bad = RegularizeParams {
+            gamma: -1.0,
+            ..Default::default()
+        };
         assert!(bad.validate().unwrap_err().contains("gamma"));
-        let nan = RegularizeParams { lambda_cos: f64::NAN, ..Default::default() };
+        let nan = RegularizeParams {
+            lambda_cos: f64::NAN,
+            ..Default::default()
+        };
         assert!(nan.validate().unwrap_err().contains("lambda_cos"));
         assert!(RegularizeParams::default().validate().is_ok());
     }
 
     #[test]
     fn feature_source_json() {
-        assert_eq!(serde_json::to_string(&FeatureSource::Lifted).unwrap(), r#"{"source":"lifted"}"#);
+        assert_eq!(
+            serde_json::to_string(&FeatureSource::Lifted).unwrap(),
+            r#"{"source":"lifted"}"#
+        );
         let trial = FeatureSource::Regularized("g3_l1".into());
         let text = serde_json::to_string(&trial).unwrap();
         assert_eq!(serde_json::from_str::<FeatureSource>(&text).unwrap(), trial);

@@ -60,9 +60,17 @@ impl GaussianCloud {
         Gaussians {
             positions: self.positions.clone(),
             scales: self.scale_raw.iter().map(|s| s.map(f32::exp)).collect(),
-            rotations: self.rotation_raw.iter().map(|&q| normalize_quaternion(q)).collect(),
+            rotations: self
+                .rotation_raw
+                .iter()
+                .map(|&q| normalize_quaternion(q))
+                .collect(),
             opacities: self.opacity_raw.iter().map(|&o| sigmoid(o)).collect(),
-            rgb: self.f_dc.iter().map(|c| c.map(|v| (0.5 + SH_C0 * v).max(0.0))).collect(),
+            rgb: self
+                .f_dc
+                .iter()
+                .map(|c| c.map(|v| (0.5 + SH_C0 * v).max(0.0)))
+                .collect(),
         }
     }
 

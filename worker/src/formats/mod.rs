@@ -23,5 +23,7 @@ impl FormatError {
 
 /// Reads a whole local file, mapping the I/O error to a [`FormatError`] naming it.
 pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
-    std::fs::read(path).map_err(|error| FormatError::new(path.display().to_string(), format!("cannot read: {error}")))
+    std::fs::read(path).map_err(|error| {
+        FormatError::new(path.display().to_string(), format!("cannot read: {error}"))
+    })
 }
