@@ -1,0 +1,132 @@
+//! Building and reading the Arrow columns of the shards: fixed-size lists of f32 or f16.
+
+use arrow_array::types::{Float16Type, Float32Type};
+use arrow_array::{Array, FixedSizeListArray, Float16Array, Float32Array, PrimitiveArray};
+use arrow_schema::{DataType, Field};
+use half::f16;
+use nrgs_schemas::stage::FeaturePrecision;
+use std::sync::Arc;
+
+/// A `FixedSizeList<Float32, size>` column from row-major values (`values.len()` must be a
+/// multiple of `size`).
+pub fn fixed_list_f32(values: &[f32], size: usize) -> FixedSizeListArray {
+    assert!(
+        size > 0 && values.len().is_multiple_of(size),
+        "values are whole rows of {size}"
+    );
+    let field = Arc::new(Field::new("item", DataType::Float32, false));
+    let items = Float32Array::from(values.to_vec());
+    FixedSizeListArray::new(field, size as i32, Arc::new(items), None)
+}
+
+/// A feature column of `dim` values per row in the requested precision (f16 rounds to nearest).
+pub fn feature_array(
+    values: &[f32],
+    dim: usize,
+    precision: FeaturePrecision,
+) -> FixedSizeListArray {
+    match precision {
+        FeaturePrecision::F32 => fixed_list_f32(values, dim),
+        FeaturePrecision::F16 => {
+            assert!(
+                dim > 0 && values.len().is_multiple_of(dim),
+                "values are whole rows of {dim}"
+            );
+            let field = Arc::new(Field::new("item", DataType::Float16, false));
+            let items: PrimitiveArray<Float16Type> =
+                values.iter().map(|&v| Some(f16::from_f32(v))).collect();
+            FixedSizeListArray::new(field, dim as i32, Arc::new(items), None)
+        }
+    }
+}
+
+/// Reads a `FixedSizeList<Float16 | Float32, size>` column into row-major f32 values.
+/// Errors say what type was found; `expected_size` (when given) is checked.
+pub fn read_fixed_list_f32(
+    column: &dyn Array,
+    expected_size: Option<usize>,
+) -> Result<Vec<f32>, String> {
+    let list = column
+        .as_any()
+        .downcast_ref::<FixedSizeListArray>()
+        .ok_or_else(|| {
+            format!(
+                "expected a fixed-size list column, got {}",
+                column.data_type()
+            )
+        })?;
+    let size = list.value_length() as usize;
+    if let Some(expected) = expected_size
+        && expected != size
+    {
+        return Err(format!("expected lists of {expected} values, got {size}"));
+    }
+    if list.null_count() > 0 {
+        return Err("expected no null rows".to_string());
+    }
+    // The child array may be longer than this (sliced) list: take exactly our rows.
+    let offset = list.offset() * size;
+    let needed = list.len() * size;
+    let values = list.values();
+    if let Some(items) = values
+        .as_any()
+        .downcast_ref::<PrimitiveArray<Float32Type>>()
+    {
+        Ok(items.values()[offset..offset + needed].to_vec())
+    } else if let Some(items) = values.as_any().downcast_ref::<Float16Array>() {
+        Ok(items.values()[offset..offset + needed]
+            .iter()
+            .map(|v| v.to_f32())
+            .collect())
+    } else {
+        Err(format!(
+            "expected float16 or float32 list items, got {}",
+            values.data_type()
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn f16_and_f32_round_trip() {
+        let values: Vec<f32> = (0..12).map(|i| i as f32 * 0.25 - 1.0).collect();
+        for precision in [FeaturePrecision::F16, FeaturePrecision::F32] {
+            let array = feature_array(&values, 4, precision);
+            assert_eq!(array.len(), 3);
+            assert_eq!(
+                read_fixed_list_f32(&array, Some(4)).unwrap(),
+                values,
+                "exact in f16 too"
+            );
+            assert!(
+                read_fixed_list_f32(&array, Some(5))
+                    .unwrap_err()
+                    .contains("expected lists of 5")
+            );
+        }
+    }
+
+    #[test]
+    fn sliced_columns_read_their_own_rows() {
+        let values: Vec<f32> = (0..12).map(|i| i as f32).collect();
+        let array = fixed_list_f32(&values, 3);
+        let slice = array.slice(1, 2);
+        assert_eq!(
+            read_fixed_list_f32(&slice, None).unwrap(),
+            values[3..9].to_vec()
+        );
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let plain = Float32Array::from(vec![1.0]);
+        assert!(
+            read_fixed_list_f32(&plain, None)
+                .unwrap_err()
+                .contains("fixed-size list")
+        );
+    }
+}

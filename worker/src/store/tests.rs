@@ -1,0 +1,353 @@
+//! One conformance suite for every backend: `memory://`, a local folder, and `s3://` when
+//! `NRGS_TEST_S3_URL` names a bucket (with the `AWS_*` variables of its server set).
+
+use super::artifact::{
+    ArtifactWriter, CommitDetails, CommitOutcome, collect_garbage, read_artifact_file,
+    read_manifest,
+};
+use super::columns::{feature_array, read_fixed_list_f32};
+use super::shards::for_each_batch;
+use super::*;
+use arrow_array::{ArrayRef, RecordBatch, UInt32Array};
+use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, CacheKey};
+use nrgs_schemas::stage::FeaturePrecision;
+use nrgs_schemas::{DatasetName, SceneName, Stage};
+
+/// Every backend this run can reach, each under a fresh prefix.
+fn backends() -> Vec<(String, Store, Option<tempfile::TempDir>)> {
+    let mut stores = vec![(
+        "memory".to_string(),
+        Store::open("memory://").unwrap(),
+        None,
+    )];
+    let folder = tempfile::tempdir().unwrap();
+    let url = format!("file://{}", folder.path().join("store").display());
+    stores.push(("file".to_string(), Store::open(&url).unwrap(), Some(folder)));
+    match std::env::var("NRGS_TEST_S3_URL") {
+        Ok(base) => {
+            let url = format!(
+                "{}/{}",
+                base.trim_end_matches('/'),
+                uuid::Uuid::new_v4().simple()
+            );
+            stores.push(("s3".to_string(), Store::open(&url).unwrap(), None));
+        }
+        Err(_) => eprintln!("store suite: NRGS_TEST_S3_URL not set, s3:// not tested here"),
+    }
+    stores
+}
+
+fn location(key_byte: char) -> ArtifactLocation {
+    ArtifactLocation {
+        dataset: DatasetName::new("synth").unwrap(),
+        scene: SceneName::new("scene_000").unwrap(),
+        kind: ArtifactKind::Lifted,
+        cache_key: CacheKey::try_from(key_byte.to_string().repeat(64)).unwrap(),
+    }
+}
+
+fn schema(dim: u32, precision: FeaturePrecision) -> arrow_schema::SchemaRef {
+    std::sync::Arc::new(arrow_schema::Schema::new(vec![
+        arrow_schema::Field::new("id", arrow_schema::DataType::UInt32, false),
+        arrow_schema::Field::new(
+            "feature",
+            nrgs_schemas::arrow::feature_type(dim, precision),
+            false,
+        ),
+    ]))
+}
+
+fn batch(ids: std::ops::Range<u32>, dim: usize, precision: FeaturePrecision) -> RecordBatch {
+    let values: Vec<f32> = ids
+        .clone()
+        .flat_map(|id| (0..dim).map(move |d| (id as f32) + d as f32 / 8.0))
+        .collect();
+    let columns: Vec<ArrayRef> = vec![
+        std::sync::Arc::new(UInt32Array::from_iter_values(ids)),
+        std::sync::Arc::new(feature_array(&values, dim, precision)),
+    ];
+    RecordBatch::try_new(schema(dim as u32, precision), columns).unwrap()
+}
+
+fn details() -> CommitDetails {
+    CommitDetails {
+        stage: Stage::Lift,
+        params: serde_json::json!({}),
+        inputs: vec![],
+        producing_job: Some("job-7".into()),
+        summary: serde_json::json!({"num_gaussians": 10}),
+    }
+}
+
+#[tokio::test]
+async fn objects_round_trip_and_missing_keys_are_named() {
+    for (name, store, _guard) in backends() {
+        store
+            .put("a/b.txt", Bytes::from_static(b"hello"))
+            .await
+            .unwrap();
+        assert_eq!(
+            store.get("a/b.txt").await.unwrap(),
+            Bytes::from_static(b"hello"),
+            "{name}"
+        );
+        assert!(
+            !store
+                .put_if_absent("a/b.txt", Bytes::from_static(b"x"))
+                .await
+                .unwrap(),
+            "{name}"
+        );
+        assert!(
+            store
+                .put_if_absent("a/c.txt", Bytes::from_static(b"x"))
+                .await
+                .unwrap(),
+            "{name}"
+        );
+        let keys: Vec<String> = store
+            .list("a")
+            .await
+            .unwrap()
+            .iter()
+            .map(|m| m.location.to_string())
+            .collect();
+        assert_eq!(keys, ["a/b.txt", "a/c.txt"], "{name}");
+        let error = store.get("a/missing.txt").await.unwrap_err();
+        assert!(
+            matches!(error, StoreError::NotFound { .. }),
+            "{name}: {error}"
+        );
+        assert!(
+            error.to_string().contains("a/missing.txt"),
+            "{name}: {error}"
+        );
+        assert_eq!(store.delete_prefix("a").await.unwrap(), 2, "{name}");
+        assert!(store.head("a/b.txt").await.unwrap().is_none(), "{name}");
+    }
+}
+
+#[tokio::test]
+async fn shards_cut_at_fixed_rows_and_read_back_exactly() {
+    for (name, store, _guard) in backends() {
+        for precision in [FeaturePrecision::F32, FeaturePrecision::F16] {
+            let mut writer = ShardSetWriterFixture::new(&store, precision);
+            // 10 rows in batches of 3, 4 and 3 with 4 rows per shard: shards 0..4, 4..8, 8..10.
+            writer.0.write(&batch(0..3, 8, precision)).await.unwrap();
+            writer.0.write(&batch(3..7, 8, precision)).await.unwrap();
+            writer.0.write(&batch(7..10, 8, precision)).await.unwrap();
+            let entries = writer.0.finish().await.unwrap();
+            let ranges: Vec<(u64, u64)> =
+                entries.iter().map(|e| (e.row_start, e.num_rows)).collect();
+            assert_eq!(ranges, [(0, 4), (4, 4), (8, 2)], "{name}");
+            let mut ids = Vec::new();
+            let mut features = Vec::new();
+            let expected_schema = schema(8, precision);
+            let rows = for_each_batch(&store, &entries, Some(&expected_schema), |_, batch| {
+                let column = batch
+                    .column(0)
+                    .as_any()
+                    .downcast_ref::<UInt32Array>()
+                    .unwrap();
+                ids.extend(column.values().iter().copied());
+                features.extend(read_fixed_list_f32(batch.column(1), Some(8)).unwrap());
+                Ok(())
+            })
+            .await
+            .unwrap();
+            assert_eq!(rows, 10, "{name}");
+            assert_eq!(ids, (0..10).collect::<Vec<u32>>(), "{name}");
+            // Multiples of 1/8 below 16 are exact in f16 as in f32.
+            let expected: Vec<f32> = (0..10u32)
+                .flat_map(|id| (0..8).map(move |d| id as f32 + d as f32 / 8.0))
+                .collect();
+            assert_eq!(features, expected, "{name} {precision:?}");
+        }
+    }
+}
+
+struct ShardSetWriterFixture(super::shards::ShardSetWriter);
+
+impl ShardSetWriterFixture {
+    fn new(store: &Store, precision: FeaturePrecision) -> Self {
+        let prefix = format!("shards/{}", uuid::Uuid::new_v4().simple());
+        Self(super::shards::ShardSetWriter::new(
+            store,
+            &prefix,
+            "level_1",
+            schema(8, precision),
+            4,
+        ))
+    }
+}
+
+#[tokio::test]
+async fn attempts_are_invisible_until_the_manifest_and_the_first_commit_wins() {
+    for (name, store, _guard) in backends() {
+        let location = location('a');
+        let mut first = ArtifactWriter::begin(&store, location.clone());
+        let mut shards = first.shard_set("level_1", schema(8, FeaturePrecision::F16), 4);
+        shards
+            .write(&batch(0..6, 8, FeaturePrecision::F16))
+            .await
+            .unwrap();
+        first.add_shards(shards.finish().await.unwrap());
+        first
+            .put_file("cameras.json", Bytes::from_static(b"{}"))
+            .await
+            .unwrap();
+        assert!(
+            read_manifest(&store, &location).await.unwrap().is_none(),
+            "{name}: not yet committed"
+        );
+
+        let second = ArtifactWriter::begin(&store, location.clone());
+        let second_attempt = second.attempt_id().to_string();
+        let mut second = second;
+        second
+            .put_file("cameras.json", Bytes::from_static(b"{\"late\":1}"))
+            .await
+            .unwrap();
+
+        let committed = first.commit(details()).await.unwrap();
+        assert!(matches!(committed, CommitOutcome::Committed(_)), "{name}");
+        let late = second.commit(details()).await.unwrap();
+        let CommitOutcome::AlreadyCommitted(existing) = late else {
+            panic!("{name}: the second commit must not win");
+        };
+        assert_eq!(
+            existing.attempt_id,
+            committed.manifest().attempt_id,
+            "{name}"
+        );
+        let leftovers = store
+            .list(&location.attempt_prefix(&second_attempt))
+            .await
+            .unwrap();
+        assert!(
+            leftovers.is_empty(),
+            "{name}: the losing attempt is deleted"
+        );
+
+        let manifest = read_manifest(&store, &location).await.unwrap().unwrap();
+        assert_eq!(manifest.num_rows_of("level_1"), 6, "{name}");
+        assert_eq!(manifest.producing_job.as_deref(), Some("job-7"));
+        let file = read_artifact_file(&store, &manifest, "cameras.json")
+            .await
+            .unwrap();
+        assert_eq!(file, Bytes::from_static(b"{}"), "{name}");
+    }
+}
+
+#[tokio::test]
+async fn garbage_collection_keeps_the_committed_and_running_attempts() {
+    for (name, store, _guard) in backends() {
+        let location = location('b');
+        let mut abandoned = ArtifactWriter::begin(&store, location.clone());
+        abandoned
+            .put_file("x", Bytes::from_static(b"1"))
+            .await
+            .unwrap();
+        let mut running = ArtifactWriter::begin(&store, location.clone());
+        running
+            .put_file("x", Bytes::from_static(b"2"))
+            .await
+            .unwrap();
+        let running_id = running.attempt_id().to_string();
+        let mut winner = ArtifactWriter::begin(&store, location.clone());
+        winner
+            .put_file("x", Bytes::from_static(b"3"))
+            .await
+            .unwrap();
+        winner.commit(details()).await.unwrap();
+        assert_eq!(
+            collect_garbage(&store, &location, &[&running_id])
+                .await
+                .unwrap(),
+            1,
+            "{name}"
+        );
+        assert_eq!(
+            collect_garbage(&store, &location, &[]).await.unwrap(),
+            1,
+            "{name}"
+        );
+        let manifest = read_manifest(&store, &location).await.unwrap().unwrap();
+        assert_eq!(
+            read_artifact_file(&store, &manifest, "x").await.unwrap(),
+            Bytes::from_static(b"3")
+        );
+    }
+}
+
+#[tokio::test]
+async fn corrupt_shards_and_manifests_are_refused_with_the_key() {
+    for (name, store, _guard) in backends() {
+        let location = location('c');
+        let mut writer = ArtifactWriter::begin(&store, location.clone());
+        let mut shards = writer.shard_set("level_1", schema(8, FeaturePrecision::F32), 100);
+        shards
+            .write(&batch(0..5, 8, FeaturePrecision::F32))
+            .await
+            .unwrap();
+        writer.add_shards(shards.finish().await.unwrap());
+        let manifest = writer.commit(details()).await.unwrap().manifest().clone();
+        let entry = &manifest.shards[0];
+
+        // Flip one byte of the shard: the checksum catches it.
+        let mut bytes = store.get(&entry.key).await.unwrap().to_vec();
+        let middle = bytes.len() / 2;
+        bytes[middle] ^= 0xff;
+        store.put(&entry.key, Bytes::from(bytes)).await.unwrap();
+        let error = super::shards::read_shard(&store, entry, None)
+            .await
+            .unwrap_err();
+        let text = error.to_string();
+        assert!(
+            text.contains("checksum mismatch") && text.contains(&entry.key),
+            "{name}: {text}"
+        );
+
+        // A manifest that is not JSON, and one that points outside its attempt.
+        store
+            .put(&location.manifest_key(), Bytes::from_static(b"{not json"))
+            .await
+            .unwrap();
+        let text = read_manifest(&store, &location)
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(
+            text.contains("not a valid manifest") && text.contains("manifest.json"),
+            "{name}: {text}"
+        );
+        let mut outside = manifest.clone();
+        outside.shards[0].key = "elsewhere/x.parquet".into();
+        store
+            .put(
+                &location.manifest_key(),
+                Bytes::from(serde_json::to_vec(&outside).unwrap()),
+            )
+            .await
+            .unwrap();
+        let text = read_manifest(&store, &location)
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(
+            text.contains("outside the committed attempt"),
+            "{name}: {text}"
+        );
+    }
+}
+
+#[test]
+fn bad_urls_are_explained() {
+    let error = Store::open("ftp://host/x").unwrap_err().to_string();
+    assert!(
+        error.contains("expected a file://, s3:// or memory://"),
+        "{error}"
+    );
+    let error = Store::open("s3:///nobucket").unwrap_err().to_string();
+    assert!(error.contains("store url"), "{error}");
+}
