@@ -2,6 +2,8 @@
 //! file it came from (a path or a store key), so the same code serves local files and
 //! object storage, and every error names the file and what was expected.
 
+pub mod text_embeddings;
+
 /// A file did not hold what its format promises.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{file}: {problem}")]
