@@ -1,1 +1,108 @@
-//! The per-scene stages: ingest, lift, regularize, evaluate.
+//! The per-scene stages: ingest, lift, regularize, evaluate. Each is a library function over
+//! a [`StageContext`] (store, progress callback, cancellation flag) so that the CLI, the
+//! worker loop and tests run the same code.
+
+// pub mod ingest; (enabled once the format readers land)
+
+use crate::formats::FormatError;
+use crate::store::{Store, StoreError};
+use nrgs_schemas::Stage;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// How far a stage has come; the worker's heartbeat carries the latest one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Progress {
+    pub stage: Stage,
+    pub done: u64,
+    pub total: u64,
+    pub message: String,
+}
+
+/// Receives progress reports; must be cheap (it is called from hot loops at coarse steps).
+pub type ProgressCallback = Arc<dyn Fn(&Progress) + Send + Sync>;
+
+/// What every stage runs with.
+#[derive(Clone)]
+pub struct StageContext {
+    pub store: Store,
+    pub progress: ProgressCallback,
+    /// Set by the worker when the coordinator cancels the job; stages check it between steps.
+    pub cancelled: Arc<AtomicBool>,
+    /// The coordinator's job id, recorded in the manifest.
+    pub producing_job: Option<String>,
+}
+
+impl StageContext {
+    /// A context that logs progress through `tracing` and is never cancelled.
+    pub fn new(store: Store) -> StageContext {
+        StageContext {
+            store,
+            progress: Arc::new(|progress: &Progress| {
+                tracing::info!(stage = %progress.stage, done = progress.done, total = progress.total, "{}", progress.message);
+            }),
+            cancelled: Arc::new(AtomicBool::new(false)),
+            producing_job: None,
+        }
+    }
+
+    pub fn report(&self, stage: Stage, done: u64, total: u64, message: impl Into<String>) {
+        (self.progress)(&Progress {
+            stage,
+            done,
+            total,
+            message: message.into(),
+        });
+    }
+
+    /// `Err(Cancelled)` once the job was cancelled.
+    pub fn check_cancelled(&self) -> Result<(), StageError> {
+        if self.cancelled.load(Ordering::Relaxed) {
+            Err(StageError::Cancelled)
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// Why a stage failed, and whether trying again can help.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// The input is wrong (bad file, missing view, wrong size, NaN): retrying cannot help.
+    #[error("bad input: {0}")]
+    BadInput(String),
+    /// The store failed; retrying may help.
+    #[error("storage: {0}")]
+    Storage(#[source] StoreError),
+    /// The job was cancelled.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+impl StageError {
+    pub fn is_retryable(&self) -> bool {
+        match self {
+            StageError::BadInput(_) | StageError::Cancelled => false,
+            StageError::Storage(error) => error.is_retryable(),
+        }
+    }
+
+    pub fn bad_input(message: impl Into<String>) -> StageError {
+        StageError::BadInput(message.into())
+    }
+}
+
+impl From<FormatError> for StageError {
+    fn from(error: FormatError) -> StageError {
+        StageError::BadInput(error.to_string())
+    }
+}
+
+impl From<StoreError> for StageError {
+    fn from(error: StoreError) -> StageError {
+        match error {
+            StoreError::NotFound { .. } | StoreError::Corrupt { .. } => StageError::BadInput(error.to_string()),
+            other => StageError::Storage(other),
+        }
+    }
+}
