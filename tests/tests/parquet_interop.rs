@@ -18,7 +18,10 @@ fn pyarrow_available() -> bool {
         .map(|status| status.success())
         .unwrap_or(false);
     if !ok {
-        assert!(std::env::var("CI").is_err(), "CI must have pyarrow installed (see .ci/run)");
+        assert!(
+            std::env::var("CI").is_err(),
+            "CI must have pyarrow installed (see .ci/run)"
+        );
         eprintln!("skipping: python3 with pyarrow not found (pip install pyarrow)");
     }
     ok
@@ -55,20 +58,46 @@ async fn pyarrow_reads_lifted_shards_with_f16_features() {
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/read_shard.py");
     let path = folder.path().join(&entries[1].key);
-    let output = Command::new("python3").arg(script).arg(&path).output().unwrap();
-    assert!(output.status.success(), "pyarrow failed: {}", String::from_utf8_lossy(&output.stderr));
+    let output = Command::new("python3")
+        .arg(script)
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "pyarrow failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     assert_eq!(report["num_rows"], 400);
     assert_eq!(report["fields"]["id"], "uint32");
     assert_eq!(report["fields"]["level"], "uint8");
-    assert_eq!(report["fields"]["feature"], "fixed_size_list<item: halffloat not null>[512]");
+    assert_eq!(
+        report["fields"]["feature"],
+        "fixed_size_list<item: halffloat not null>[512]"
+    );
     assert_eq!(report["fields"]["pruned"], "bool");
     assert_eq!(report["compression"], "ZSTD");
-    let ids: Vec<u64> = report["ids"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    let ids: Vec<u64> = report["ids"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
     assert_eq!(ids, (600..1000).collect::<Vec<u64>>());
     // Values k/64 for |k| ≤ 48 are exact in f16, so pyarrow must see exactly what we wrote.
-    let first: Vec<f32> = report["first_feature"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+    let first: Vec<f32> = report["first_feature"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
     assert_eq!(first, features[600 * dim..601 * dim].to_vec());
-    let last: Vec<f32> = report["last_feature"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+    let last: Vec<f32> = report["last_feature"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
     assert_eq!(last, features[999 * dim..1000 * dim].to_vec());
 }

@@ -101,7 +101,9 @@ impl From<FormatError> for StageError {
 impl From<StoreError> for StageError {
     fn from(error: StoreError) -> StageError {
         match error {
-            StoreError::NotFound { .. } | StoreError::Corrupt { .. } => StageError::BadInput(error.to_string()),
+            StoreError::NotFound { .. } | StoreError::Corrupt { .. } => {
+                StageError::BadInput(error.to_string())
+            }
             other => StageError::Storage(other),
         }
     }
