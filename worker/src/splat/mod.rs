@@ -11,6 +11,9 @@ mod camera;
 mod project;
 mod raster;
 
+#[cfg(test)]
+mod properties;
+
 pub use camera::Camera;
 pub use project::{ProjectedGaussian, Projection, covariance_3d, project, project_one};
 pub use raster::{RenderOutput, Significance, rasterize};
