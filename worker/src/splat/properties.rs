@@ -4,7 +4,8 @@
 use proptest::prelude::*;
 use rayon::ThreadPoolBuilder;
 
-use super::{Camera, RenderOutput, render};
+use super::raster::{Traversal, rasterize_with};
+use super::{Camera, RenderOutput, project, render};
 use crate::gaussians::{Gaussians, normalize_quaternion};
 use nrgs_schemas::stage::RasterParams;
 
@@ -82,7 +83,7 @@ proptest! {
         // The significance weights taken at one pixel are part of that sum.
         let significance = out.significance.unwrap();
         let mut per_pixel = vec![0.0f32; camera.num_pixels()];
-        let projection = super::project(&g, &camera, &params).unwrap();
+        let projection = project(&g, &camera, &params).unwrap();
         for i in 0..g.len() {
             let weight = significance.weights[i];
             prop_assert!((0.0..=1.0).contains(&weight));
@@ -139,5 +140,17 @@ proptest! {
             let tiled = render_rgb(&g, &camera, &RasterParams { tile_size, ..RasterParams::default() });
             prop_assert_eq!(&tiled, &reference);
         }
+    }
+
+    #[test]
+    fn gaussian_major_walk_equals_the_pixel_loop(g in scene(80, 1.0)) {
+        let (camera, params) = (turned_camera(), RasterParams::default());
+        let projection = project(&g, &camera, &params).unwrap();
+        let features = Some((g.rgb.as_flattened(), 3));
+        let run = |traversal| {
+            rasterize_with(&projection, &camera, &params, features, &[0.2; 3], true, traversal)
+                .unwrap()
+        };
+        prop_assert_eq!(run(Traversal::PixelMajor), run(Traversal::GaussianMajor));
     }
 }

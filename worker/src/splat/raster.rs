@@ -62,6 +62,39 @@ pub fn rasterize(
     background: &[f32],
     want_significance: bool,
 ) -> Result<RenderOutput, SplatError> {
+    let traversal = Traversal::GaussianMajor;
+    rasterize_with(
+        projection,
+        camera,
+        params,
+        features,
+        background,
+        want_significance,
+        traversal,
+    )
+}
+
+/// How a tile's pixels walk its list; both give the same bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Traversal {
+    /// Each pixel walks the whole list: step 7 as written, the reference for tests.
+    #[cfg_attr(not(test), allow(dead_code))]
+    PixelMajor,
+    /// Each Gaussian visits only the pixels of its α ≥ alpha_min box, in list order, with
+    /// per-pixel T and done flags in tile scratch: the same per-pixel sequence, less work.
+    GaussianMajor,
+}
+
+/// [`rasterize`] with a chosen traversal.
+pub(crate) fn rasterize_with(
+    projection: &Projection,
+    camera: &Camera,
+    params: &RasterParams,
+    features: Option<(&[f32], usize)>,
+    background: &[f32],
+    want_significance: bool,
+    traversal: Traversal,
+) -> Result<RenderOutput, SplatError> {
     let n = projection.len();
     check_lengths(projection)?;
     if params.tile_size == 0 {
@@ -98,6 +131,7 @@ pub fn rasterize(
         tile_size: params.tile_size as usize,
         params,
         want_significance,
+        traversal,
     };
 
     let band_pixels = kernel.tile_size * kernel.width;
@@ -173,6 +207,9 @@ struct TileGaussian {
     /// has a margin of 1e-3 over ln(o / alpha_min), far above f32 rounding, so the shortcut
     /// never changes a result.
     sigma_skip: f32,
+    /// Half-extent (x, y) in pixels of the region where σ ≤ sigma_skip, plus one pixel of
+    /// margin: outside it the pixel loop would skip this Gaussian. Infinite when unknown.
+    extent: [f32; 2],
     id: u32,
     /// Image pixel index of the significance pixel, `usize::MAX` if none is wanted.
     target: usize,
@@ -190,6 +227,7 @@ struct Kernel<'a> {
     tile_size: usize,
     params: &'a RasterParams,
     want_significance: bool,
+    traversal: Traversal,
 }
 
 impl Kernel<'_> {
@@ -198,9 +236,16 @@ impl Kernel<'_> {
     fn band(&self, ty: usize, alpha_band: &mut [f32], channel_band: &mut [f32]) -> Vec<(u32, f32)> {
         let mut scratch = Vec::new();
         let mut records = Vec::new();
+        let mut state = TileState::default();
         for tx in 0..self.bins.tiles_x {
             self.gather(ty * self.bins.tiles_x + tx, &mut scratch);
-            self.tile(tx, ty, &scratch, alpha_band, channel_band, &mut records);
+            let bands = (&mut *alpha_band, &mut *channel_band);
+            match self.traversal {
+                Traversal::PixelMajor => self.tile(tx, ty, &scratch, bands, &mut records),
+                Traversal::GaussianMajor => {
+                    self.tile_by_gaussian(tx, ty, &scratch, bands, &mut records, &mut state)
+                }
+            }
         }
         records
     }
@@ -223,11 +268,13 @@ impl Kernel<'_> {
                 usize::MAX
             };
             let opacity = p.opacities[g];
+            let sigma_skip = (opacity / alpha_min).ln() + 1e-3;
             TileGaussian {
                 mean: p.means2d[g],
                 conic: p.conics[g],
                 opacity,
-                sigma_skip: (opacity / alpha_min).ln() + 1e-3,
+                sigma_skip,
+                extent: extent(p.conics[g], sigma_skip),
                 id,
                 target,
             }
@@ -240,8 +287,7 @@ impl Kernel<'_> {
         tx: usize,
         ty: usize,
         scratch: &[TileGaussian],
-        alpha_band: &mut [f32],
-        channel_band: &mut [f32],
+        (alpha_band, channel_band): (&mut [f32], &mut [f32]),
         records: &mut Vec<(u32, f32)>,
     ) {
         let (ts, c) = (self.tile_size, self.num_channels);
@@ -299,193 +345,130 @@ impl Kernel<'_> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::gaussians::Gaussians;
-    use crate::splat::{project, render};
-
-    const IDENTITY: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-
-    /// 64×64, fx = fy = 128, principal point (c, c), world = camera frame.
-    fn camera(c: f32) -> Camera {
-        Camera::new(64, 64, [128.0, 128.0, c, c], IDENTITY, [0.0; 3]).unwrap()
+/// Half-extents of {Δ : 0.5 Δᵀ Σ2⁻¹ Δ ≤ s}: max |Δx| = sqrt(2 s Σxx), Σxx = C / (AC − B²),
+/// plus one pixel so that f32 rounding cannot drop a pixel the exact loop would composite.
+fn extent(conic: [f32; 3], sigma_skip: f32) -> [f32; 2] {
+    let [a, b, c] = conic;
+    let det = a * c - b * b;
+    let (sxx, syy) = (c / det, a / det);
+    let ok = det > 0.0 && sxx.is_finite() && syy.is_finite() && sigma_skip.is_finite();
+    if !ok {
+        return [f32::INFINITY; 2];
     }
+    let s = sigma_skip.max(0.0);
+    [(2.0 * s * sxx).sqrt() + 1.0, (2.0 * s * syy).sqrt() + 1.0]
+}
 
-    /// Isotropic Gaussians on the optical axis, (depth, opacity) each, with scale z/64 so that
-    /// Σ2 = (128/z)² (z/64)² I = 4 I at every depth (4.3 I after the low-pass).
-    fn on_axis(spec: &[(f32, f32)]) -> Gaussians {
-        Gaussians {
-            positions: spec.iter().map(|&(z, _)| [0.0, 0.0, z]).collect(),
-            scales: spec.iter().map(|&(z, _)| [z / 64.0; 3]).collect(),
-            rotations: vec![[1.0, 0.0, 0.0, 0.0]; spec.len()],
-            opacities: spec.iter().map(|&(_, o)| o).collect(),
-            rgb: vec![[0.0; 3]; spec.len()],
+/// Per-tile scratch of the Gaussian-major traversal, reused across a band's tiles.
+#[derive(Debug, Default)]
+struct TileState {
+    transmittance: Vec<f32>,
+    done: Vec<bool>,
+}
+
+impl Kernel<'_> {
+    /// Step 7 for one tile, Gaussian by Gaussian: each pixel still sees the Gaussians in list
+    /// order and stops at the same one, so the bits equal [`Traversal::PixelMajor`]'s.
+    fn tile_by_gaussian(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        (alpha_band, channel_band): (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+        state: &mut TileState,
+    ) {
+        let (ts, c, w) = (self.tile_size, self.num_channels, self.width);
+        let (x0, y0) = (tx * ts, ty * ts);
+        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let tile_width = x1 - x0;
+        let num_pixels = tile_width * (y1 - y0);
+        state.transmittance.clear();
+        state.transmittance.resize(num_pixels, 1.0);
+        state.done.clear();
+        state.done.resize(num_pixels, false);
+        let mut remaining = num_pixels;
+        let RasterParams {
+            alpha_min,
+            alpha_max,
+            transmittance_min,
+            ..
+        } = *self.params;
+        // Pixels j with |μ − (j + 0.5)| ≤ e, clipped to [lo, hi).
+        let span = |mean: f32, e: f32, lo: usize, hi: usize| {
+            let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
+            let last = (mean + e - 0.5)
+                .floor()
+                .max(lo as f32 - 1.0)
+                .min(hi as f32 - 1.0)
+                + 1.0;
+            (first, (last as usize).max(first))
+        };
+        for g in scratch {
+            if remaining == 0 {
+                break;
+            }
+            if g.sigma_skip < 0.0 {
+                continue; // o · e^−σ < alpha_min for every σ ≥ 0
+            }
+            let (j0, j1) = span(g.mean[0], g.extent[0], x0, x1);
+            let (i0, i1) = span(g.mean[1], g.extent[1], y0, y1);
+            for i in i0..i1 {
+                let py = i as f32 + 0.5;
+                for j in j0..j1 {
+                    let k = (i - y0) * tile_width + (j - x0);
+                    if state.done[k] {
+                        continue;
+                    }
+                    let px = j as f32 + 0.5;
+                    let dx = g.mean[0] - px;
+                    let dy = g.mean[1] - py;
+                    let sigma =
+                        0.5 * (g.conic[0] * dx * dx + g.conic[2] * dy * dy) + g.conic[1] * dx * dy;
+                    if sigma < 0.0 || sigma > g.sigma_skip {
+                        continue;
+                    }
+                    let alpha = alpha_max.min(g.opacity * (-sigma).exp());
+                    if alpha < alpha_min {
+                        continue;
+                    }
+                    let transmittance = state.transmittance[k];
+                    let next = transmittance * (1.0 - alpha);
+                    if next <= transmittance_min {
+                        state.done[k] = true; // exclusive: this Gaussian is not added
+                        remaining -= 1;
+                        continue;
+                    }
+                    let visibility = alpha * transmittance;
+                    let local = (i - y0) * w + j;
+                    if c > 0 {
+                        let start = g.id as usize * c;
+                        let feature = &self.features[start..start + c];
+                        let out = &mut channel_band[local * c..(local + 1) * c];
+                        for (o, f) in out.iter_mut().zip(feature) {
+                            *o += f * visibility;
+                        }
+                    }
+                    if g.target == i * w + j {
+                        records.push((g.id, visibility));
+                    }
+                    state.transmittance[k] = next;
+                }
+            }
+        }
+        for i in y0..y1 {
+            for j in x0..x1 {
+                let transmittance = state.transmittance[(i - y0) * tile_width + (j - x0)];
+                let local = (i - y0) * w + j;
+                alpha_band[local] = 1.0 - transmittance;
+                let out = &mut channel_band[local * c..(local + 1) * c];
+                for (o, b) in out.iter_mut().zip(self.background) {
+                    *o += transmittance * b;
+                }
+            }
         }
     }
-
-    /// Alpha and significance only (C = 0) of on-axis Gaussians, principal point 32.5.
-    fn on_axis_significance(spec: &[(f32, f32)]) -> RenderOutput {
-        let params = RasterParams::default();
-        render(&on_axis(spec), &camera(32.5), &params, None, &[], true).unwrap()
-    }
-
-    fn close(got: f32, want: f32) {
-        assert!((got - want).abs() < 1e-6, "got {got}, want {want}");
-    }
-
-    #[test]
-    fn single_isotropic_gaussian_by_hand() {
-        let params = RasterParams::default();
-        let g = on_axis(&[(2.0, 0.8)]);
-        let out = render(&g, &camera(32.5), &params, Some((&[1.0], 1)), &[0.25], true).unwrap();
-        // Centre pixel (32, 32): p = (32.5, 32.5) = μ2, σ = 0, α = min(0.999, 0.8) = 0.8;
-        // out = 1 · 0.8 · 1 + T · bg = 0.8 + 0.2 · 0.25 = 0.85.
-        close(out.alpha_at(32, 32), 0.8);
-        close(out.pixel(32, 32)[0], 0.85);
-        // Neighbour (32, 33): Δ = (−1, 0), σ = 0.5 · 1/4.3 = 0.116279, α = 0.8 e^−σ = 0.712181.
-        close(out.alpha_at(32, 33), 0.712_181_4);
-        // (32, 40): Δ = −8, σ = 0.5 · 64/4.3 = 7.44, 0.8 e^−σ = 0.00047 < 1/255: skipped.
-        assert_eq!(out.alpha_at(32, 40), 0.0);
-        assert_eq!(out.pixel(32, 40), [0.25]);
-        let significance = out.significance.unwrap();
-        assert_eq!(
-            (significance.weights[0], significance.taken[0]),
-            (0.8, true)
-        );
-    }
-
-    #[test]
-    fn second_gaussian_weight_uses_the_transmittance_of_the_first() {
-        // Input order back first: the depth sort must put the z = 2 one in front.
-        let g = on_axis(&[(3.0, 0.6), (2.0, 0.5)]);
-        let features = [10.0, 1.0];
-        let params = RasterParams::default();
-        let out = render(&g, &camera(32.5), &params, Some((&features, 1)), &[], true).unwrap();
-        // Front: α₁ = 0.5, w₁ = 0.5, T = 0.5; back: α₂ = 0.6, w₂ = 0.6 · (1 − α₁) = 0.3.
-        // out = 0.5 · 1 + 0.3 · 10 = 3.5; alpha = 1 − 0.5 · 0.4 = 0.8.
-        let significance = out.significance.as_ref().unwrap();
-        close(significance.weights[1], 0.5);
-        close(significance.weights[0], 0.3);
-        close(out.pixel(32, 32)[0], 3.5);
-        close(out.alpha_at(32, 32), 0.8);
-    }
-
-    #[test]
-    fn termination_excludes_the_terminating_gaussian() {
-        let spec: Vec<(f32, f32)> = (0..5).map(|k| (2.0 + k as f32, 0.95)).collect();
-        let features = [1.0, 2.0, 3.0, 4.0, 5.0];
-        let params = RasterParams::default();
-        let g = on_axis(&spec);
-        let out = render(&g, &camera(32.5), &params, Some((&features, 1)), &[], true).unwrap();
-        // T: 1 → 0.05 → 0.0025 → 0.000125; the fourth gives 6.25e-6 ≤ 1e-4: stop, not added.
-        // out = 0.95 · 1 + 0.0475 · 2 + 0.002375 · 3 = 1.052125; alpha = 1 − 0.000125.
-        close(out.pixel(32, 32)[0], 1.052_125);
-        close(out.alpha_at(32, 32), 0.999_875);
-        let significance = out.significance.unwrap();
-        assert_eq!(significance.taken, [true, true, true, false, false]);
-        assert_eq!(&significance.weights[3..], [0.0, 0.0]);
-        close(significance.weights[2], 0.002_375);
-    }
-
-    #[test]
-    fn alpha_is_clamped_and_faint_gaussians_skipped() {
-        // o = 1 → α = 0.999 (not 1, which would end the pixel at once); behind it o = 0.5
-        // gets w = 0.5 · 0.001 = 0.0005 (T' = 0.0005 > 1e-4, so it is added).
-        let out = on_axis_significance(&[(2.0, 1.0), (3.0, 0.5)]);
-        let significance = out.significance.unwrap();
-        close(significance.weights[0], 0.999);
-        close(significance.weights[1], 0.0005);
-        assert!(significance.taken[1]);
-        // o = 0.0039 < 1/255 = 0.0039216: skipped, and the one behind sees T = 1.
-        let out = on_axis_significance(&[(2.0, 0.0039), (3.0, 0.5)]);
-        let significance = out.significance.as_ref().unwrap();
-        assert_eq!(significance.taken, [false, true]);
-        assert_eq!(significance.weights, [0.0, 0.5]);
-        assert_eq!(out.alpha_at(32, 32), 0.5);
-        // o = 0.004 ≥ 1/255: composited, the one behind gets 0.5 · 0.996 = 0.498.
-        let out = on_axis_significance(&[(2.0, 0.004), (3.0, 0.5)]);
-        let significance = out.significance.unwrap();
-        assert_eq!(significance.weights[0], 0.004);
-        close(significance.weights[1], 0.498);
-    }
-
-    #[test]
-    fn weight_pixel_is_floor_mean_minus_half_and_feature_pixel_floor_mean() {
-        let params = RasterParams::default();
-        // cx = cy = 32: μ2 = (32, 32) lies between pixels. Weight at floor(31.5) = 31, centre
-        // (31.5, 31.5): Δ = (0.5, 0.5), σ = 0.5 · (0.25 + 0.25)/4.3 = 0.058140,
-        // w = 0.8 e^−σ = 0.754815. The feature is read at floor(32) = 32.
-        let g = on_axis(&[(2.0, 0.8)]);
-        let projection = project(&g, &camera(32.0), &params).unwrap();
-        let out = rasterize(&projection, &camera(32.0), &params, None, &[], true).unwrap();
-        close(out.significance.unwrap().weights[0], 0.754_814_6);
-        assert_eq!(
-            projection.significance_pixel(0, &camera(32.0)),
-            Some((31, 31))
-        );
-        assert_eq!(projection.feature_pixel(0, &camera(32.0)), Some((32, 32)));
-        // μ2 = (128 · 0.75/128 + 32, 128 · 0.25/128 + 32) = (32.75, 32.25): weight at
-        // (row, col) = (floor(31.75), floor(32.25)) = (31, 32), feature at (32, 32).
-        let mut g = on_axis(&[(2.0, 0.8)]);
-        g.positions[0] = [0.75 / 64.0, 0.25 / 64.0, 2.0];
-        let projection = project(&g, &camera(32.0), &params).unwrap();
-        assert_eq!(projection.means2d[0], [32.75, 32.25]);
-        let out = rasterize(&projection, &camera(32.0), &params, None, &[], true).unwrap();
-        let weight = out.significance.as_ref().unwrap().weights[0];
-        close(weight, out.alpha_at(31, 32));
-        assert!((weight - out.alpha_at(32, 32)).abs() > 1e-3);
-        assert_eq!(
-            projection.significance_pixel(0, &camera(32.0)),
-            Some((31, 32))
-        );
-        assert_eq!(projection.feature_pixel(0, &camera(32.0)), Some((32, 32)));
-    }
-
-    #[test]
-    fn gaussian_straddling_tiles_has_no_seams() {
-        // Centred on the corner of four 16-px tiles; its support (α ≥ 1/255 within ~9 px)
-        // lies inside them, so one 64-px tile must give the same bits.
-        let mut g = on_axis(&[(2.0, 0.9), (3.0, 0.7)]);
-        g.positions[1] = [0.1, -0.05, 3.0];
-        let features = [0.2, 0.4, 0.6, 1.0, 0.5, 0.25];
-        let small = RasterParams::default();
-        let large = RasterParams {
-            tile_size: 64,
-            ..RasterParams::default()
-        };
-        let render_with = |params: &RasterParams| {
-            render(
-                &g,
-                &camera(16.0),
-                params,
-                Some((&features, 3)),
-                &[0.1, 0.1, 0.1],
-                true,
-            )
-            .unwrap()
-        };
-        let (tiled, whole) = (render_with(&small), render_with(&large));
-        assert_eq!(tiled, whole);
-        assert!(tiled.alpha_at(15, 16) > 0.5 && tiled.alpha_at(16, 15) > 0.5);
-    }
-
-    #[test]
-    fn no_channels_gives_the_same_alpha_and_significance() {
-        let g = on_axis(&[(2.0, 0.6), (3.0, 0.7), (4.0, 0.3)]);
-        let params = RasterParams::default();
-        let ones = [1.0; 3];
-        let with = render(&g, &camera(30.2), &params, Some((&ones, 1)), &[], true).unwrap();
-        let without = render(&g, &camera(30.2), &params, None, &[], true).unwrap();
-        assert!(without.channels.is_empty() && without.num_channels == 0);
-        assert_eq!(
-            (with.alpha, with.significance),
-            (without.alpha, without.significance)
-        );
-        let (camera, ones) = (camera(30.2), &ones[..]);
-        let bad = render(&g, &camera, &params, Some((&ones[..2], 1)), &[], false);
-        assert!(matches!(bad, Err(SplatError::LengthMismatch { .. })));
-        let bad = render(&g, &camera, &params, Some((ones, 1)), &[0.0, 0.0], false);
-        assert!(matches!(bad, Err(SplatError::LengthMismatch { .. })));
-    }
 }
+
+#[cfg(test)]
+mod tests;
