@@ -62,7 +62,14 @@ pub fn rasterize(
     background: &[f32],
     want_significance: bool,
 ) -> Result<RenderOutput, SplatError> {
-    let traversal = Traversal::GaussianMajor;
+    // Both walks give the same bits. With many channels the pixel loop wins: its C
+    // accumulators stay in L1, where the Gaussian walk sweeps a tile's H·W·C outputs per
+    // Gaussian (measured: 1.35 s against 1.0 s per 648×420 view at C = 512).
+    let traversal = if features.is_some_and(|(_, c)| c > GAUSSIAN_MAJOR_MAX_CHANNELS) {
+        Traversal::PixelMajor
+    } else {
+        Traversal::GaussianMajor
+    };
     rasterize_with(
         projection,
         camera,
@@ -74,11 +81,13 @@ pub fn rasterize(
     )
 }
 
+/// Up to this many channels [`rasterize`] walks tiles Gaussian by Gaussian.
+const GAUSSIAN_MAJOR_MAX_CHANNELS: usize = 16;
+
 /// How a tile's pixels walk its list; both give the same bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Traversal {
-    /// Each pixel walks the whole list: step 7 as written, the reference for tests.
-    #[cfg_attr(not(test), allow(dead_code))]
+    /// Each pixel walks the whole list: step 7 as written; the faster walk for many channels.
     PixelMajor,
     /// Each Gaussian visits only the pixels of its α ≥ alpha_min box, in list order, with
     /// per-pixel T and done flags in tile scratch: the same per-pixel sequence, less work.
