@@ -1,0 +1,483 @@
+//! Tile binning and front-to-back compositing (PROTOCOL.md §3 steps 6–7), with the lift's
+//! significance weight (PROTOCOL.md §4) recorded by the same kernel.
+//!
+//! Determinism: the visible Gaussians are sorted once per view by depth (stable, so ties keep
+//! the input order) and binned in that order, which makes every tile's list front to back.
+//! Each pixel is composited by one thread in list order, so the result does not depend on
+//! the number of rayon threads, and for distinct depths not on the input order.
+
+use nrgs_schemas::stage::RasterParams;
+use rayon::prelude::*;
+
+use super::bins::{TileBins, bin_tiles};
+use super::{Camera, Projection, SplatError};
+
+/// What [`rasterize`] produces for one view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOutput {
+    pub width: u32,
+    pub height: u32,
+    /// Channels per pixel, C ≥ 0.
+    pub num_channels: usize,
+    /// H × W × C, row-major, channel fastest: Σ f α T + T · background (step 7).
+    pub channels: Vec<f32>,
+    /// H × W, 1 − T after the last composited Gaussian.
+    pub alpha: Vec<f32>,
+    /// Per Gaussian, when requested.
+    pub significance: Option<Significance>,
+}
+
+/// The lift's per-Gaussian weight in one view (PROTOCOL.md §4), indexed like the input.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Significance {
+    /// w = α T at the pixel whose centre c has 0 ≤ μ2 − c < 1 (the max if taken twice);
+    /// 0 when not taken.
+    pub weights: Vec<f32>,
+    /// Whether the Gaussian was composited at that pixel; false when culled, skipped there
+    /// (σ < 0 or α < alpha_min) or behind the pixel's termination point.
+    pub taken: Vec<bool>,
+}
+
+impl RenderOutput {
+    /// The C channels of pixel (row, col).
+    pub fn pixel(&self, row: u32, col: u32) -> &[f32] {
+        let start = (row as usize * self.width as usize + col as usize) * self.num_channels;
+        &self.channels[start..start + self.num_channels]
+    }
+
+    /// The alpha of pixel (row, col).
+    pub fn alpha_at(&self, row: u32, col: u32) -> f32 {
+        self.alpha[row as usize * self.width as usize + col as usize]
+    }
+}
+
+/// Composites a projected view (steps 6–7). `features` is a flat N × C slice (`None`: C = 0,
+/// only alpha and, if asked, the significance: the cheap pass the lift runs per view);
+/// `background` has C values, or none for black. Tiles are rasterized in parallel.
+pub fn rasterize(
+    projection: &Projection,
+    camera: &Camera,
+    params: &RasterParams,
+    features: Option<(&[f32], usize)>,
+    background: &[f32],
+    want_significance: bool,
+) -> Result<RenderOutput, SplatError> {
+    // Both walks give the same bits. With many channels the pixel loop wins: its C
+    // accumulators stay in L1, where the Gaussian walk sweeps a tile's H·W·C outputs per
+    // Gaussian (measured: 1.35 s against 1.0 s per 648×420 view at C = 512).
+    let traversal = if features.is_some_and(|(_, c)| c > GAUSSIAN_MAJOR_MAX_CHANNELS) {
+        Traversal::PixelMajor
+    } else {
+        Traversal::GaussianMajor
+    };
+    rasterize_with(
+        projection,
+        camera,
+        params,
+        features,
+        background,
+        want_significance,
+        traversal,
+    )
+}
+
+/// Up to this many channels [`rasterize`] walks tiles Gaussian by Gaussian.
+const GAUSSIAN_MAJOR_MAX_CHANNELS: usize = 16;
+
+/// How a tile's pixels walk its list; both give the same bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Traversal {
+    /// Each pixel walks the whole list: step 7 as written; the faster walk for many channels.
+    PixelMajor,
+    /// Each Gaussian visits only the pixels of its α ≥ alpha_min box, in list order, with
+    /// per-pixel T and done flags in tile scratch: the same per-pixel sequence, less work.
+    GaussianMajor,
+}
+
+/// [`rasterize`] with a chosen traversal.
+pub(crate) fn rasterize_with(
+    projection: &Projection,
+    camera: &Camera,
+    params: &RasterParams,
+    features: Option<(&[f32], usize)>,
+    background: &[f32],
+    want_significance: bool,
+    traversal: Traversal,
+) -> Result<RenderOutput, SplatError> {
+    let n = projection.len();
+    check_lengths(projection)?;
+    if params.tile_size == 0 {
+        return Err(SplatError::InvalidParams(
+            "tile_size must be > 0, got 0".to_string(),
+        ));
+    }
+    let (features, num_channels) = features.unwrap_or((&[], 0));
+    if features.len() != n * num_channels {
+        let (what, expected, got) = ("features (N × C)", n * num_channels, features.len());
+        return Err(SplatError::LengthMismatch {
+            what,
+            expected,
+            got,
+        });
+    }
+    if !background.is_empty() && background.len() != num_channels {
+        let (what, expected, got) = ("background", num_channels, background.len());
+        return Err(SplatError::LengthMismatch {
+            what,
+            expected,
+            got,
+        });
+    }
+    let bins = bin_tiles(projection, camera, params.tile_size);
+    let kernel = Kernel {
+        projection,
+        bins: &bins,
+        features,
+        num_channels,
+        background,
+        width: camera.width() as usize,
+        height: camera.height() as usize,
+        tile_size: params.tile_size as usize,
+        params,
+        want_significance,
+        traversal,
+    };
+
+    let band_pixels = kernel.tile_size * kernel.width;
+    let mut channels = vec![0.0f32; camera.num_pixels() * num_channels];
+    let mut alpha = vec![0.0f32; camera.num_pixels()];
+    let channel_bands: Vec<&mut [f32]> = if num_channels > 0 {
+        channels.chunks_mut(band_pixels * num_channels).collect()
+    } else {
+        (0..bins.tiles_y).map(|_| <&mut [f32]>::default()).collect()
+    };
+    let records: Vec<Vec<(u32, f32)>> = alpha
+        .par_chunks_mut(band_pixels)
+        .zip(channel_bands.into_par_iter())
+        .enumerate()
+        .map(|(ty, (alpha_band, channel_band))| kernel.band(ty, alpha_band, channel_band))
+        .collect();
+
+    let significance = want_significance.then(|| {
+        let mut significance = Significance {
+            weights: vec![0.0; n],
+            taken: vec![false; n],
+        };
+        for (g, weight) in records.into_iter().flatten() {
+            let g = g as usize;
+            if !significance.taken[g] || weight > significance.weights[g] {
+                significance.weights[g] = weight;
+            }
+            significance.taken[g] = true;
+        }
+        significance
+    });
+    Ok(RenderOutput {
+        width: camera.width(),
+        height: camera.height(),
+        num_channels,
+        channels,
+        alpha,
+        significance,
+    })
+}
+
+fn check_lengths(projection: &Projection) -> Result<(), SplatError> {
+    let n = projection.len();
+    if u32::try_from(n).is_err() {
+        return Err(SplatError::InvalidParams(format!(
+            "at most 2^32 - 1 Gaussians, got {n}"
+        )));
+    }
+    for (what, got) in [
+        ("projection means2d", projection.means2d.len()),
+        ("projection conics", projection.conics.len()),
+        ("projection depths", projection.depths.len()),
+        ("projection opacities", projection.opacities.len()),
+    ] {
+        if got != n {
+            return Err(SplatError::LengthMismatch {
+                what,
+                expected: n,
+                got,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// A Gaussian as a tile's pixels read it: gathered once per tile, contiguous.
+#[derive(Debug, Clone, Copy)]
+struct TileGaussian {
+    mean: [f32; 2],
+    conic: [f32; 3],
+    opacity: f32,
+    /// Above this σ, o · exp(−σ) < alpha_min for certain: the pixel skips the exp. The bound
+    /// has a margin of 1e-3 over ln(o / alpha_min), far above f32 rounding, so the shortcut
+    /// never changes a result.
+    sigma_skip: f32,
+    /// Half-extent (x, y) in pixels of the region where σ ≤ sigma_skip, plus one pixel of
+    /// margin: outside it the pixel loop would skip this Gaussian. Infinite when unknown.
+    extent: [f32; 2],
+    id: u32,
+    /// Image pixel index of the significance pixel, `usize::MAX` if none is wanted.
+    target: usize,
+}
+
+/// Everything the per-pixel loop reads, shared by all threads.
+struct Kernel<'a> {
+    projection: &'a Projection,
+    bins: &'a TileBins,
+    features: &'a [f32],
+    num_channels: usize,
+    background: &'a [f32],
+    width: usize,
+    height: usize,
+    tile_size: usize,
+    params: &'a RasterParams,
+    want_significance: bool,
+    traversal: Traversal,
+}
+
+impl Kernel<'_> {
+    /// One row of tiles: `alpha_band` and `channel_band` hold its image rows. Returns the
+    /// significance records (Gaussian, α T) of the band.
+    fn band(&self, ty: usize, alpha_band: &mut [f32], channel_band: &mut [f32]) -> Vec<(u32, f32)> {
+        let mut scratch = Vec::new();
+        let mut records = Vec::new();
+        let mut state = TileState::default();
+        for tx in 0..self.bins.tiles_x {
+            self.gather(ty * self.bins.tiles_x + tx, &mut scratch);
+            let bands = (&mut *alpha_band, &mut *channel_band);
+            match self.traversal {
+                Traversal::PixelMajor => self.tile(tx, ty, &scratch, bands, &mut records),
+                Traversal::GaussianMajor => {
+                    self.tile_by_gaussian(tx, ty, &scratch, bands, &mut records, &mut state)
+                }
+            }
+        }
+        records
+    }
+
+    fn gather(&self, tile: usize, scratch: &mut Vec<TileGaussian>) {
+        let p = self.projection;
+        let alpha_min = self.params.alpha_min;
+        let ids = &self.bins.ids[self.bins.offsets[tile]..self.bins.offsets[tile + 1]];
+        scratch.clear();
+        scratch.extend(ids.iter().map(|&id| {
+            let g = id as usize;
+            let [x, y] = p.means2d[g];
+            // PROTOCOL.md §4: the pixel floor(μ2 − 0.5), if it lies in the image.
+            let (col, row) = ((x - 0.5).floor(), (y - 0.5).floor());
+            let inside =
+                col >= 0.0 && row >= 0.0 && col < self.width as f32 && row < self.height as f32;
+            let target = if self.want_significance && inside {
+                row as usize * self.width + col as usize
+            } else {
+                usize::MAX
+            };
+            let opacity = p.opacities[g];
+            let sigma_skip = (opacity / alpha_min).ln() + 1e-3;
+            TileGaussian {
+                mean: p.means2d[g],
+                conic: p.conics[g],
+                opacity,
+                sigma_skip,
+                extent: extent(p.conics[g], sigma_skip),
+                id,
+                target,
+            }
+        }));
+    }
+
+    /// Step 7 for every pixel of one tile.
+    fn tile(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        (alpha_band, channel_band): (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+    ) {
+        let (ts, c) = (self.tile_size, self.num_channels);
+        let (x0, y0) = (tx * ts, ty * ts);
+        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let RasterParams {
+            alpha_min,
+            alpha_max,
+            transmittance_min,
+            ..
+        } = *self.params;
+        for i in y0..y1 {
+            let py = i as f32 + 0.5;
+            for j in x0..x1 {
+                let px = j as f32 + 0.5;
+                let pixel = i * self.width + j;
+                let local = (i - y0) * self.width + j;
+                let out = &mut channel_band[local * c..(local + 1) * c];
+                let mut transmittance = 1.0f32;
+                for g in scratch {
+                    let dx = g.mean[0] - px;
+                    let dy = g.mean[1] - py;
+                    let sigma =
+                        0.5 * (g.conic[0] * dx * dx + g.conic[2] * dy * dy) + g.conic[1] * dx * dy;
+                    if sigma < 0.0 || sigma > g.sigma_skip {
+                        continue;
+                    }
+                    let alpha = alpha_max.min(g.opacity * (-sigma).exp());
+                    if alpha < alpha_min {
+                        continue;
+                    }
+                    let next = transmittance * (1.0 - alpha);
+                    if next <= transmittance_min {
+                        break; // the pixel is done; this Gaussian is not added
+                    }
+                    let visibility = alpha * transmittance;
+                    if c > 0 {
+                        let start = g.id as usize * c;
+                        let feature = &self.features[start..start + c];
+                        for (o, f) in out.iter_mut().zip(feature) {
+                            *o += f * visibility;
+                        }
+                    }
+                    if g.target == pixel {
+                        records.push((g.id, visibility));
+                    }
+                    transmittance = next;
+                }
+                alpha_band[local] = 1.0 - transmittance;
+                for (o, b) in out.iter_mut().zip(self.background) {
+                    *o += transmittance * b;
+                }
+            }
+        }
+    }
+}
+
+/// Half-extents of {Δ : 0.5 Δᵀ Σ2⁻¹ Δ ≤ s}: max |Δx| = sqrt(2 s Σxx), Σxx = C / (AC − B²),
+/// plus one pixel so that f32 rounding cannot drop a pixel the exact loop would composite.
+fn extent(conic: [f32; 3], sigma_skip: f32) -> [f32; 2] {
+    let [a, b, c] = conic;
+    let det = a * c - b * b;
+    let (sxx, syy) = (c / det, a / det);
+    let ok = det > 0.0 && sxx.is_finite() && syy.is_finite() && sigma_skip.is_finite();
+    if !ok {
+        return [f32::INFINITY; 2];
+    }
+    let s = sigma_skip.max(0.0);
+    [(2.0 * s * sxx).sqrt() + 1.0, (2.0 * s * syy).sqrt() + 1.0]
+}
+
+/// Per-tile scratch of the Gaussian-major traversal, reused across a band's tiles.
+#[derive(Debug, Default)]
+struct TileState {
+    transmittance: Vec<f32>,
+    done: Vec<bool>,
+}
+
+impl Kernel<'_> {
+    /// Step 7 for one tile, Gaussian by Gaussian: each pixel still sees the Gaussians in list
+    /// order and stops at the same one, so the bits equal [`Traversal::PixelMajor`]'s.
+    fn tile_by_gaussian(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        (alpha_band, channel_band): (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+        state: &mut TileState,
+    ) {
+        let (ts, c, w) = (self.tile_size, self.num_channels, self.width);
+        let (x0, y0) = (tx * ts, ty * ts);
+        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let tile_width = x1 - x0;
+        let num_pixels = tile_width * (y1 - y0);
+        state.transmittance.clear();
+        state.transmittance.resize(num_pixels, 1.0);
+        state.done.clear();
+        state.done.resize(num_pixels, false);
+        let mut remaining = num_pixels;
+        let RasterParams {
+            alpha_min,
+            alpha_max,
+            transmittance_min,
+            ..
+        } = *self.params;
+        // Pixels j with |μ − (j + 0.5)| ≤ e, clipped to [lo, hi).
+        let span = |mean: f32, e: f32, lo: usize, hi: usize| {
+            let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
+            let last = (mean + e - 0.5)
+                .floor()
+                .max(lo as f32 - 1.0)
+                .min(hi as f32 - 1.0)
+                + 1.0;
+            (first, (last as usize).max(first))
+        };
+        for g in scratch {
+            if remaining == 0 {
+                break;
+            }
+            if g.sigma_skip < 0.0 {
+                continue; // o · e^−σ < alpha_min for every σ ≥ 0
+            }
+            let (j0, j1) = span(g.mean[0], g.extent[0], x0, x1);
+            let (i0, i1) = span(g.mean[1], g.extent[1], y0, y1);
+            for i in i0..i1 {
+                let py = i as f32 + 0.5;
+                for j in j0..j1 {
+                    let k = (i - y0) * tile_width + (j - x0);
+                    if state.done[k] {
+                        continue;
+                    }
+                    let px = j as f32 + 0.5;
+                    let dx = g.mean[0] - px;
+                    let dy = g.mean[1] - py;
+                    let sigma =
+                        0.5 * (g.conic[0] * dx * dx + g.conic[2] * dy * dy) + g.conic[1] * dx * dy;
+                    if sigma < 0.0 || sigma > g.sigma_skip {
+                        continue;
+                    }
+                    let alpha = alpha_max.min(g.opacity * (-sigma).exp());
+                    if alpha < alpha_min {
+                        continue;
+                    }
+                    let transmittance = state.transmittance[k];
+                    let next = transmittance * (1.0 - alpha);
+                    if next <= transmittance_min {
+                        state.done[k] = true; // exclusive: this Gaussian is not added
+                        remaining -= 1;
+                        continue;
+                    }
+                    let visibility = alpha * transmittance;
+                    let local = (i - y0) * w + j;
+                    if c > 0 {
+                        let start = g.id as usize * c;
+                        let feature = &self.features[start..start + c];
+                        let out = &mut channel_band[local * c..(local + 1) * c];
+                        for (o, f) in out.iter_mut().zip(feature) {
+                            *o += f * visibility;
+                        }
+                    }
+                    if g.target == i * w + j {
+                        records.push((g.id, visibility));
+                    }
+                    state.transmittance[k] = next;
+                }
+            }
+        }
+        for i in y0..y1 {
+            for j in x0..x1 {
+                let transmittance = state.transmittance[(i - y0) * tile_width + (j - x0)];
+                let local = (i - y0) * w + j;
+                alpha_band[local] = 1.0 - transmittance;
+                let out = &mut channel_band[local * c..(local + 1) * c];
+                for (o, b) in out.iter_mut().zip(self.background) {
+                    *o += transmittance * b;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
