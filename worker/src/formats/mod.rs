@@ -1,6 +1,20 @@
 //! Readers of the real input formats. Every reader parses from bytes with the name of the
 //! file it came from (a path or a store key), so the same code serves local files and
 //! object storage, and every error names the file and what was expected.
+//!
+//! Readers never panic on any input: counts read from a file are checked against the bytes
+//! that remain before anything is allocated from them.
+
+// pub mod cameras_json;
+// pub mod colmap;
+// pub mod langsplat;
+// pub mod lerf_labels;
+// pub mod npy;
+pub mod ply;
+// pub mod png_mask;
+
+#[cfg(test)]
+pub(crate) mod test_support;
 
 pub mod text_embeddings;
 
@@ -15,6 +29,7 @@ pub struct FormatError {
 }
 
 impl FormatError {
+    /// An error about `file` (a path or store key) saying what was expected and what came.
     pub fn new(file: impl Into<String>, problem: impl Into<String>) -> Self {
         Self {
             file: file.into(),

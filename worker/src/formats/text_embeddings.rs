@@ -54,32 +54,45 @@ pub fn read_text_embeddings(bytes: Bytes, file: &str) -> Result<TextEmbeddings, 
     for batch in reader {
         let batch = batch.map_err(|e| error(format!("cannot decode: {e}")))?;
         let column = |name: &str| {
-            batch
-                .column_by_name(name)
-                .cloned()
-                .ok_or_else(|| error(format!("expected a column {name:?} (columns: text, role, embedding)")))
+            batch.column_by_name(name).cloned().ok_or_else(|| {
+                error(format!(
+                    "expected a column {name:?} (columns: text, role, embedding)"
+                ))
+            })
         };
         let strings = |name: &str| -> Result<Vec<String>, FormatError> {
             let array = column(name)?;
             let strings = array
                 .as_any()
                 .downcast_ref::<StringArray>()
-                .ok_or_else(|| error(format!("column {name:?} must be utf8 strings, got {}", array.data_type())))?;
+                .ok_or_else(|| {
+                    error(format!(
+                        "column {name:?} must be utf8 strings, got {}",
+                        array.data_type()
+                    ))
+                })?;
             if strings.null_count() > 0 {
                 return Err(error(format!("column {name:?} has nulls")));
             }
-            Ok(strings.iter().map(|s| s.unwrap_or_default().to_string()).collect())
+            Ok(strings
+                .iter()
+                .map(|s| s.unwrap_or_default().to_string())
+                .collect())
         };
         let texts = strings("text")?;
         let roles = strings("role")?;
         let embeddings = column("embedding")?;
-        let values = read_fixed_list_f32(embeddings.as_ref(), None).map_err(|e| error(format!("column \"embedding\": {e}")))?;
+        let values = read_fixed_list_f32(embeddings.as_ref(), None)
+            .map_err(|e| error(format!("column \"embedding\": {e}")))?;
         let dim = values.len().checked_div(texts.len()).unwrap_or(0);
         if dim == 0 && !texts.is_empty() {
             return Err(error("embeddings must not be empty".into()));
         }
         if result.dim != 0 && dim != 0 && dim != result.dim {
-            return Err(error(format!("embedding size changes from {} to {dim}", result.dim)));
+            return Err(error(format!(
+                "embedding size changes from {} to {dim}",
+                result.dim
+            )));
         }
         if dim != 0 {
             result.dim = dim;
@@ -87,11 +100,15 @@ pub fn read_text_embeddings(bytes: Bytes, file: &str) -> Result<TextEmbeddings, 
         for (row, (text, role)) in texts.into_iter().zip(roles).enumerate() {
             let embedding = values[row * dim..(row + 1) * dim].to_vec();
             if embedding.iter().any(|v| !v.is_finite()) {
-                return Err(error(format!("embedding of {text:?} has a non-finite value")));
+                return Err(error(format!(
+                    "embedding of {text:?} has a non-finite value"
+                )));
             }
             let norm = embedding.iter().map(|v| v * v).sum::<f32>().sqrt();
             if (norm - 1.0).abs() > UNIT_NORM_TOLERANCE {
-                return Err(error(format!("embedding of {text:?} must have unit norm, has norm {norm}")));
+                return Err(error(format!(
+                    "embedding of {text:?} must have unit norm, has norm {norm}"
+                )));
             }
             match role.as_str() {
                 "query" => {
@@ -101,26 +118,43 @@ pub fn read_text_embeddings(bytes: Bytes, file: &str) -> Result<TextEmbeddings, 
                     result.queries.push((text, embedding));
                 }
                 "negative" => result.negatives.push((text, embedding)),
-                other => return Err(error(format!("role of {text:?} must be \"query\" or \"negative\", got {other:?}"))),
+                other => {
+                    return Err(error(format!(
+                        "role of {text:?} must be \"query\" or \"negative\", got {other:?}"
+                    )));
+                }
             }
         }
     }
     if result.negatives.is_empty() {
-        return Err(error("expected at least one row with role \"negative\" (object, things, stuff, texture)".into()));
+        return Err(error(
+            "expected at least one row with role \"negative\" (object, things, stuff, texture)"
+                .into(),
+        ));
     }
     Ok(result)
 }
 
 /// Writes a text-embeddings file (zstd Parquet) in the layout [`read_text_embeddings`] reads.
-pub fn write_text_embeddings(embeddings: &TextEmbeddings) -> Result<Vec<u8>, parquet::errors::ParquetError> {
+pub fn write_text_embeddings(
+    embeddings: &TextEmbeddings,
+) -> Result<Vec<u8>, parquet::errors::ParquetError> {
     let rows: Vec<(&str, &str, &[f32])> = embeddings
         .queries
         .iter()
         .map(|(text, e)| (text.as_str(), "query", e.as_slice()))
-        .chain(embeddings.negatives.iter().map(|(text, e)| (text.as_str(), "negative", e.as_slice())))
+        .chain(
+            embeddings
+                .negatives
+                .iter()
+                .map(|(text, e)| (text.as_str(), "negative", e.as_slice())),
+        )
         .collect();
     let schema = Arc::new(text_embeddings_schema(embeddings.dim as u32));
-    let values: Vec<f32> = rows.iter().flat_map(|(_, _, e)| e.iter().copied()).collect();
+    let values: Vec<f32> = rows
+        .iter()
+        .flat_map(|(_, _, e)| e.iter().copied())
+        .collect();
     let batch = RecordBatch::try_new(
         schema.clone(),
         vec![
@@ -130,7 +164,11 @@ pub fn write_text_embeddings(embeddings: &TextEmbeddings) -> Result<Vec<u8>, par
         ],
     )?;
     let mut out = Vec::new();
-    let mut writer = ArrowWriter::try_new(&mut out, schema, Some(crate::store::shards::writer_properties()))?;
+    let mut writer = ArrowWriter::try_new(
+        &mut out,
+        schema,
+        Some(crate::store::shards::writer_properties()),
+    )?;
     writer.write(&batch)?;
     writer.close()?;
     Ok(out)
@@ -147,7 +185,10 @@ mod tests {
     fn sample() -> TextEmbeddings {
         TextEmbeddings {
             dim: 4,
-            queries: vec![("red mug".into(), unit(4, 0)), ("handle".into(), unit(4, 1))],
+            queries: vec![
+                ("red mug".into(), unit(4, 0)),
+                ("handle".into(), unit(4, 1)),
+            ],
             negatives: vec![("object".into(), unit(4, 2)), ("things".into(), unit(4, 3))],
         }
     }
@@ -158,24 +199,42 @@ mod tests {
         let back = read_text_embeddings(Bytes::from(bytes), "text_embeddings.parquet").unwrap();
         assert_eq!(back, sample());
         assert_eq!(back.query("handle").unwrap(), unit(4, 1).as_slice());
-        assert!(back.query("spoon").unwrap_err().contains("no embedding for query \"spoon\""));
+        assert!(
+            back.query("spoon")
+                .unwrap_err()
+                .contains("no embedding for query \"spoon\"")
+        );
     }
 
     #[test]
     fn refuses_non_unit_norms_missing_negatives_and_garbage() {
         let mut bad = sample();
         bad.queries[0].1[0] = 2.0;
-        let text = read_text_embeddings(Bytes::from(write_text_embeddings(&bad).unwrap()), "t.parquet")
-            .unwrap_err()
-            .to_string();
-        assert!(text.starts_with("t.parquet:") && text.contains("unit norm"), "{text}");
+        let text = read_text_embeddings(
+            Bytes::from(write_text_embeddings(&bad).unwrap()),
+            "t.parquet",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            text.starts_with("t.parquet:") && text.contains("unit norm"),
+            "{text}"
+        );
         let mut none = sample();
         none.negatives.clear();
-        let text = read_text_embeddings(Bytes::from(write_text_embeddings(&none).unwrap()), "t.parquet")
+        let text = read_text_embeddings(
+            Bytes::from(write_text_embeddings(&none).unwrap()),
+            "t.parquet",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            text.contains("at least one row with role \"negative\""),
+            "{text}"
+        );
+        let text = read_text_embeddings(Bytes::from_static(b"PAR1 garbage"), "t.parquet")
             .unwrap_err()
             .to_string();
-        assert!(text.contains("at least one row with role \"negative\""), "{text}");
-        let text = read_text_embeddings(Bytes::from_static(b"PAR1 garbage"), "t.parquet").unwrap_err().to_string();
         assert!(text.contains("not a readable parquet file"), "{text}");
     }
 }
