@@ -9,7 +9,7 @@
 // pub mod colmap;
 // pub mod langsplat;
 // pub mod lerf_labels;
-// pub mod npy;
+pub mod npy;
 pub mod ply;
 // pub mod png_mask;
 
