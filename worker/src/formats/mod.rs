@@ -6,7 +6,7 @@
 //! that remain before anything is allocated from them.
 
 // pub mod cameras_json;
-// pub mod colmap;
+pub mod colmap;
 // pub mod langsplat;
 // pub mod lerf_labels;
 pub mod npy;
