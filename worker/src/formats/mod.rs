@@ -5,7 +5,7 @@
 //! Readers never panic on any input: counts read from a file are checked against the bytes
 //! that remain before anything is allocated from them.
 
-// pub mod cameras_json;
+pub mod cameras_json;
 pub mod colmap;
 // pub mod langsplat;
 // pub mod lerf_labels;
