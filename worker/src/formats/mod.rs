@@ -7,7 +7,7 @@
 
 pub mod cameras_json;
 pub mod colmap;
-// pub mod langsplat;
+pub mod langsplat;
 // pub mod lerf_labels;
 pub mod npy;
 pub mod ply;
