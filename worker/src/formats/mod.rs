@@ -8,7 +8,7 @@
 pub mod cameras_json;
 pub mod colmap;
 pub mod langsplat;
-// pub mod lerf_labels;
+pub mod lerf_labels;
 pub mod npy;
 pub mod ply;
 // pub mod png_mask;

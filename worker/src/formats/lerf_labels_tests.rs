@@ -1,0 +1,209 @@
+use super::*;
+use crate::formats::test_support::{data_dir, fuzz};
+
+/// Fills one polygon into a fresh mask and renders it as rows of '#' and '.'.
+fn filled(width: usize, height: usize, polygon: &[[i64; 2]]) -> Vec<String> {
+    let mut mask = vec![0; width * height];
+    fill_polygon(&mut mask, width, height, polygon);
+    mask.chunks(width)
+        .map(|row| {
+            row.iter()
+                .map(|&v| if v == 1 { '#' } else { '.' })
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn a_right_triangle_fills_interior_and_edges() {
+    assert_eq!(
+        filled(6, 6, &[[0, 0], [4, 0], [0, 4]]),
+        ["#####.", "####..", "###...", "##....", "#.....", "......"]
+    );
+}
+
+#[test]
+fn a_square_fills_its_closed_block() {
+    assert_eq!(
+        filled(5, 5, &[[1, 1], [3, 1], [3, 3], [1, 3]]),
+        [".....", ".###.", ".###.", ".###.", "....."]
+    );
+}
+
+#[test]
+fn a_concave_u_keeps_its_notch_open() {
+    let u = [
+        [0, 0],
+        [4, 0],
+        [4, 4],
+        [3, 4],
+        [3, 1],
+        [1, 1],
+        [1, 4],
+        [0, 4],
+    ];
+    assert_eq!(
+        filled(5, 6, &u),
+        ["#####", "#####", "##.##", "##.##", "##.##", "....."]
+    );
+}
+
+#[test]
+fn a_slanted_edge_adds_its_bresenham_pixels() {
+    // Edge (0,0)→(6,2) is drawn at (0,0) (1,0) (2,1) (3,1) (4,1) (5,2) (6,2); the interior of
+    // row 1 by the even-odd rule is x < 3. (4,1) lies outside the true triangle but on the
+    // drawn edge, as with OpenCV.
+    assert_eq!(
+        filled(7, 3, &[[0, 0], [6, 2], [0, 2]]),
+        ["##.....", "#####..", "#######"]
+    );
+}
+
+#[test]
+fn polygons_are_clipped_to_the_image() {
+    assert_eq!(
+        filled(4, 4, &[[-2, -2], [2, -2], [2, 2], [-2, 2]]),
+        ["###.", "###.", "###.", "...."]
+    );
+    assert_eq!(
+        filled(3, 2, &[[-100, -100], [100, -100], [100, 100], [-100, 100]]),
+        ["###", "###"]
+    );
+    assert_eq!(
+        filled(3, 2, &[[10, 10], [20, 10], [20, 20]]),
+        ["...", "..."]
+    );
+}
+
+const LABEL: &str = r#"{
+  "info": {"name": "frame_00006.jpg", "width": 6, "height": 5, "depth": 3, "note": ""},
+  "objects": [
+    {"category": "cup", "group": 1, "segmentation": [[0.9, 0.2], [2.7, 0.0], [2.0, 2.99]], "bbox": [0.5, 0.0, 2.5, 3.0], "iscrowd": 0},
+    {"category": "spoon", "segmentation": [[4, 3], [5, 3], [5, 4], [4, 4]], "bbox": [4.0, 3.0, 5.0, 4.0]},
+    {"category": "cup", "segmentation": [[5, 0], [5, 0], [5, 1]], "bbox": [5, 0, 5, 1], "area": 1.0}
+  ]
+}"#;
+
+#[test]
+fn a_label_file_groups_objects_by_category() {
+    let labels = read_lerf_labels(LABEL.as_bytes(), "frame_00006.json").unwrap();
+    assert_eq!(
+        (labels.stem(), labels.width, labels.height),
+        ("frame_00006", 6, 5)
+    );
+    assert_eq!(labels.categories(), ["cup", "spoon"]);
+    // Coordinates truncate: (0.9, 0.2) → (0, 0), (2.7, 0) → (2, 0), (2.0, 2.99) → (2, 2).
+    assert_eq!(labels.objects[0].polygon, vec![[0, 0], [2, 0], [2, 2]]);
+    let rows = |mask: Vec<u8>| -> Vec<String> {
+        mask.chunks(6)
+            .map(|r| r.iter().map(|&v| if v == 1 { '#' } else { '.' }).collect())
+            .collect()
+    };
+    assert_eq!(
+        rows(labels.category_mask("cup")),
+        ["###..#", ".##..#", "..#...", "......", "......"]
+    );
+    assert_eq!(
+        rows(labels.category_mask("spoon")),
+        ["......", "......", "......", "....##", "....##"]
+    );
+    assert!(labels.category_mask("fork").iter().all(|&v| v == 0));
+    let boxes = labels.category_bboxes("cup");
+    assert_eq!(
+        boxes[0],
+        PixelBox {
+            x_min: 1,
+            y_min: 0,
+            x_max: 2,
+            y_max: 3
+        }
+    );
+    assert!(boxes[0].contains(1, 3) && !boxes[0].contains(0, 0) && !boxes[0].contains(3, 0));
+}
+
+#[test]
+fn a_one_point_polygon_names_file_category_and_count() {
+    let text = LABEL.replace("[[4, 3], [5, 3], [5, 4], [4, 4]]", "[[4, 3]]");
+    let error = read_lerf_labels(text.as_bytes(), "frame_00006.json").unwrap_err();
+    assert_eq!(
+        error.to_string(),
+        "frame_00006.json: object 1 ('spoon'): expected a polygon of at least 3 points, got 1"
+    );
+}
+
+#[test]
+fn malformed_label_files_are_refused() {
+    let cases = [
+        (
+            LABEL.replace("[4, 3], [5, 3]", "[4, 3, 1], [5, 3]"),
+            "expected points [x, y]",
+        ),
+        (
+            LABEL.replace("\"width\": 6", "\"width\": 0"),
+            "expected a positive image size",
+        ),
+        (
+            LABEL.replace("[4.0, 3.0, 5.0, 4.0]", "[4.0, 3.0]"),
+            "expected a bbox of 4 finite numbers",
+        ),
+        (
+            LABEL.replace("[5, 3], [5, 4]", "[5e9, 3], [5, 4]"),
+            "expected coordinates within",
+        ),
+        (
+            LABEL.replace("\"category\": \"spoon\", ", ""),
+            "missing field `category`",
+        ),
+    ];
+    for (text, expected) in cases {
+        let error = read_lerf_labels(text.as_bytes(), "l.json").unwrap_err();
+        assert!(error.problem.contains(expected), "{expected}: {error}");
+    }
+}
+
+#[test]
+fn real_lerf_ovs_labels_parse_and_fill() {
+    let Some(dir) = data_dir() else { return };
+    let mut num_files = 0;
+    for scene in std::fs::read_dir(dir.join("lerf_ovs_labels")).unwrap() {
+        for entry in std::fs::read_dir(scene.unwrap().path()).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.display().to_string();
+            let labels = read_lerf_labels(&std::fs::read(&path).unwrap(), &name).unwrap();
+            assert_eq!(
+                format!("{}.json", labels.stem()),
+                path.file_name().unwrap().to_str().unwrap()
+            );
+            for category in labels.categories() {
+                let mask = labels.category_mask(category);
+                assert_eq!(mask.len(), labels.width as usize * labels.height as usize);
+                let pixels = mask.iter().filter(|&&v| v == 1).count();
+                assert!(pixels > 0, "{name}: {category} is empty");
+                // The stored boxes enclose their polygons, so nearly every mask pixel is in one.
+                let boxes = labels.category_bboxes(category);
+                let width = labels.width as usize;
+                let outside = (0..mask.len())
+                    .filter(|&i| {
+                        mask[i] == 1
+                            && !boxes
+                                .iter()
+                                .any(|b| b.contains((i % width) as i64, (i / width) as i64))
+                    })
+                    .count();
+                assert!(
+                    outside * 50 <= pixels,
+                    "{name}: {category}: {outside} of {pixels} pixels outside the boxes"
+                );
+            }
+            num_files += 1;
+        }
+    }
+    assert_eq!(num_files, 22);
+}
+
+#[test]
+fn fuzzed_label_files_never_panic() {
+    fuzz(LABEL.as_bytes(), 300, 9, |b| {
+        read_lerf_labels(b, "f.json").map(|l| l.category_mask("cup"))
+    });
+}
