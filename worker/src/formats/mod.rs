@@ -11,7 +11,7 @@ pub mod langsplat;
 pub mod lerf_labels;
 pub mod npy;
 pub mod ply;
-// pub mod png_mask;
+pub mod png_mask;
 
 #[cfg(test)]
 pub(crate) mod test_support;
