@@ -269,7 +269,9 @@ pub(super) fn read_ascii(
             .map_err(|_| format!("{}: expected a number, got non-utf-8 bytes", what()))
     };
     let num_vertices = vertex.count;
-    for element in header.elements.values().take_while(|e| e.name != "vertex") {
+    // An element without properties has no tokens, however large its count.
+    let before_vertex = header.elements.values().take_while(|e| e.name != "vertex");
+    for element in before_vertex.filter(|e| !e.properties.is_empty()) {
         let what = || {
             format!(
                 "expected {} '{}' elements before the vertices",

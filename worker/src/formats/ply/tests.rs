@@ -187,6 +187,18 @@ fn an_element_before_the_vertices_is_skipped() {
 }
 
 #[test]
+fn a_huge_element_without_properties_costs_nothing() {
+    let rows = gaussian_rows(1);
+    let plain = build_ply("ascii", &GAUSSIAN, &rows, "");
+    let text = String::from_utf8(plain).unwrap().replacen(
+        "element vertex",
+        "element nothing 18446744073709551615\nelement vertex",
+        1,
+    );
+    check_values(&read_gaussian_ply(text.as_bytes(), "t.ply").unwrap(), &rows);
+}
+
+#[test]
 fn sh_degree_is_inferred_and_round_trips() {
     let n = 3;
     let cloud = GaussianCloud {
