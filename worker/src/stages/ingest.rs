@@ -14,7 +14,9 @@ use arrow_array::builder::{Float32Builder, ListBuilder};
 use arrow_array::{Array, ArrayRef, Float32Array, RecordBatch, UInt32Array};
 use bytes::Bytes;
 use nrgs_schemas::arrow::gaussians_schema;
-use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key, dataset_file_key};
+use nrgs_schemas::artifact::{
+    ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key, dataset_file_key,
+};
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split, Stage};
 use std::collections::HashSet;
@@ -29,12 +31,25 @@ pub const CAMERAS_FILE: &str = "cameras.json";
 const WRITE_BATCH_ROWS: usize = 65_536;
 
 /// The cache key of a scene's ingest: its scope is the dataset and scene names.
-pub fn ingest_cache_key(dataset: &DatasetName, scene: &SceneName, params: &IngestParams) -> CacheKey {
-    cache_key(Stage::Ingest, &[dataset.as_str(), scene.as_str()], params, &[])
+pub fn ingest_cache_key(
+    dataset: &DatasetName,
+    scene: &SceneName,
+    params: &IngestParams,
+) -> CacheKey {
+    cache_key(
+        Stage::Ingest,
+        &[dataset.as_str(), scene.as_str()],
+        params,
+        &[],
+    )
 }
 
 /// Where a scene's gaussians artifact lives.
-pub fn gaussians_location(dataset: &DatasetName, scene: &SceneName, params: &IngestParams) -> ArtifactLocation {
+pub fn gaussians_location(
+    dataset: &DatasetName,
+    scene: &SceneName,
+    params: &IngestParams,
+) -> ArtifactLocation {
     ArtifactLocation {
         dataset: dataset.clone(),
         scene: scene.clone(),
@@ -76,7 +91,9 @@ pub async fn load_scene_cameras(
 ) -> Result<Vec<CameraRecord>, StageError> {
     let key = |relative: &str| dataset_file_key(dataset, scene, relative);
     if let Some(bytes) = get_optional(store, &key("cameras.json")).await? {
-        return Ok(crate::formats::cameras_json::read_cameras_json(&bytes, &key("cameras.json"))?);
+        return Ok(
+            crate::formats::cameras_json::read_cameras_json(&bytes, &key("cameras.json"))?.cameras,
+        );
     }
     let test_names = match get_optional(store, &key("test.txt")).await? {
         Some(bytes) => parse_test_list(&String::from_utf8_lossy(&bytes)),
@@ -88,18 +105,27 @@ pub async fn load_scene_cameras(
         let Some(cameras_bytes) = get_optional(store, &cameras_key).await? else {
             continue;
         };
-        let images_bytes = get_optional(store, &images_key)
-            .await?
-            .ok_or_else(|| StageError::bad_input(format!("{images_key}: missing; {cameras_key} needs it")))?;
-        let cameras = crate::formats::colmap::read_colmap_model(
-            &cameras_bytes,
-            &cameras_key,
-            &images_bytes,
-            &images_key,
+        let images_bytes = get_optional(store, &images_key).await?.ok_or_else(|| {
+            StageError::bad_input(format!("{images_key}: missing; {cameras_key} needs it"))
+        })?;
+        use crate::formats::colmap;
+        let (cameras, images) = if extension == "bin" {
+            (
+                colmap::read_cameras_bin(&cameras_bytes, &cameras_key)?,
+                colmap::read_images_bin(&images_bytes, &images_key)?,
+            )
+        } else {
+            (
+                colmap::read_cameras_txt(&cameras_bytes, &cameras_key)?,
+                colmap::read_images_txt(&images_bytes, &images_key)?,
+            )
+        };
+        return Ok(colmap::colmap_cameras(
+            &cameras,
+            &images,
             params.principal_point,
             &test_names,
-        )?;
-        return Ok(cameras);
+        )?);
     }
     Err(StageError::bad_input(format!(
         "{}: expected cameras.json or sparse/0/cameras.bin (or .txt) for the scene",
@@ -116,30 +142,51 @@ pub fn check_finite(cloud: &GaussianCloud, file: &str) -> Result<(), FormatError
             && cloud.scale_raw[index].iter().all(|v| v.is_finite())
             && cloud.rotation_raw[index].iter().all(|v| v.is_finite());
         if !finite {
-            return Err(FormatError::new(file, format!("gaussian {index} has a non-finite attribute (NaN or infinity)")));
+            return Err(FormatError::new(
+                file,
+                format!("gaussian {index} has a non-finite attribute (NaN or infinity)"),
+            ));
         }
     }
     let rest = cloud.num_rest_coefficients();
     if let Some(position) = cloud.f_rest.iter().position(|v| !v.is_finite()) {
-        return Err(FormatError::new(file, format!("gaussian {} has a non-finite f_rest coefficient", position / rest.max(1))));
+        return Err(FormatError::new(
+            file,
+            format!(
+                "gaussian {} has a non-finite f_rest coefficient",
+                position / rest.max(1)
+            ),
+        ));
     }
     Ok(())
 }
 
 /// The gaussians record batch of rows `start..end` of a cloud.
 pub fn gaussians_batch(cloud: &GaussianCloud, start: usize, end: usize) -> RecordBatch {
-    let flat3 = |rows: &[[f32; 3]]| fixed_list_f32(&rows.iter().flatten().copied().collect::<Vec<_>>(), 3);
-    let flat4 = |rows: &[[f32; 4]]| fixed_list_f32(&rows.iter().flatten().copied().collect::<Vec<_>>(), 4);
+    let flat3 =
+        |rows: &[[f32; 3]]| fixed_list_f32(&rows.iter().flatten().copied().collect::<Vec<_>>(), 3);
+    let flat4 =
+        |rows: &[[f32; 4]]| fixed_list_f32(&rows.iter().flatten().copied().collect::<Vec<_>>(), 4);
     let rest = cloud.num_rest_coefficients();
-    let mut f_rest = ListBuilder::new(Float32Builder::with_capacity((end - start) * rest))
-        .with_field(Arc::new(arrow_schema::Field::new("item", arrow_schema::DataType::Float32, false)));
+    let mut f_rest =
+        ListBuilder::new(Float32Builder::with_capacity((end - start) * rest)).with_field(Arc::new(
+            arrow_schema::Field::new("item", arrow_schema::DataType::Float32, false),
+        ));
     for index in start..end {
-        f_rest.values().append_slice(&cloud.f_rest[index * rest..(index + 1) * rest]);
+        f_rest
+            .values()
+            .append_slice(&cloud.f_rest[index * rest..(index + 1) * rest]);
         f_rest.append(true);
     }
     let range = start..end;
-    let opacity: Vec<f32> = cloud.opacity_raw[range.clone()].iter().map(|&o| crate::gaussians::sigmoid(o)).collect();
-    let scale: Vec<[f32; 3]> = cloud.scale_raw[range.clone()].iter().map(|s| s.map(f32::exp)).collect();
+    let opacity: Vec<f32> = cloud.opacity_raw[range.clone()]
+        .iter()
+        .map(|&o| crate::gaussians::sigmoid(o))
+        .collect();
+    let scale: Vec<[f32; 3]> = cloud.scale_raw[range.clone()]
+        .iter()
+        .map(|s| s.map(f32::exp))
+        .collect();
     let rotation: Vec<[f32; 4]> = cloud.rotation_raw[range.clone()]
         .iter()
         .map(|&q| crate::gaussians::normalize_quaternion(q))
@@ -153,7 +200,9 @@ pub fn gaussians_batch(cloud: &GaussianCloud, start: usize, end: usize) -> Recor
         Arc::new(flat3(&cloud.positions[range.clone()])),
         Arc::new(flat3(&cloud.f_dc[range.clone()])),
         Arc::new(f_rest.finish()),
-        Arc::new(Float32Array::from(cloud.opacity_raw[range.clone()].to_vec())),
+        Arc::new(Float32Array::from(
+            cloud.opacity_raw[range.clone()].to_vec(),
+        )),
         Arc::new(flat3(&cloud.scale_raw[range.clone()])),
         Arc::new(flat4(&cloud.rotation_raw[range])),
         Arc::new(Float32Array::from(opacity)),
@@ -161,7 +210,8 @@ pub fn gaussians_batch(cloud: &GaussianCloud, start: usize, end: usize) -> Recor
         Arc::new(flat4(&rotation)),
         Arc::new(flat3(&rgb)),
     ];
-    RecordBatch::try_new(Arc::new(gaussians_schema()), columns).expect("columns match the gaussians schema")
+    RecordBatch::try_new(Arc::new(gaussians_schema()), columns)
+        .expect("columns match the gaussians schema")
 }
 
 /// Runs ingest for one scene and returns the committed manifest (or the one already there).
@@ -177,36 +227,59 @@ pub async fn run_ingest(
         return Ok(manifest);
     }
     let ply_key = dataset_file_key(dataset, scene, "point_cloud.ply");
-    let ply_bytes = get_optional(&ctx.store, &ply_key)
-        .await?
-        .ok_or_else(|| StageError::bad_input(format!("{ply_key}: not found; the scene needs its 3DGS point_cloud.ply")))?;
+    let ply_bytes = get_optional(&ctx.store, &ply_key).await?.ok_or_else(|| {
+        StageError::bad_input(format!(
+            "{ply_key}: not found; the scene needs its 3DGS point_cloud.ply"
+        ))
+    })?;
     ctx.report(Stage::Ingest, 0, 3, "reading point_cloud.ply");
     let cloud = crate::formats::ply::read_gaussian_ply(&ply_bytes, &ply_key)?;
     drop(ply_bytes);
     check_finite(&cloud, &ply_key)?;
     if cloud.is_empty() {
-        return Err(StageError::bad_input(format!("{ply_key}: the PLY holds no Gaussians")));
+        return Err(StageError::bad_input(format!(
+            "{ply_key}: the PLY holds no Gaussians"
+        )));
     }
     if u32::try_from(cloud.len()).is_err() {
-        return Err(StageError::bad_input(format!("{ply_key}: {} Gaussians exceed the u32 id range", cloud.len())));
+        return Err(StageError::bad_input(format!(
+            "{ply_key}: {} Gaussians exceed the u32 id range",
+            cloud.len()
+        )));
     }
     let cameras = load_scene_cameras(&ctx.store, dataset, scene, params).await?;
     if cameras.is_empty() {
-        return Err(StageError::bad_input(format!("scene {dataset}/{scene} has no cameras")));
+        return Err(StageError::bad_input(format!(
+            "scene {dataset}/{scene} has no cameras"
+        )));
     }
     ctx.check_cancelled()?;
 
     let mut writer = ArtifactWriter::begin(&ctx.store, location);
     let outcome = async {
-        ctx.report(Stage::Ingest, 1, 3, format!("writing {} gaussians", cloud.len()));
-        let mut shards = writer.shard_set(GAUSSIANS_SET, Arc::new(gaussians_schema()), u64::from(params.rows_per_shard));
+        ctx.report(
+            Stage::Ingest,
+            1,
+            3,
+            format!("writing {} gaussians", cloud.len()),
+        );
+        let mut shards = writer.shard_set(
+            GAUSSIANS_SET,
+            Arc::new(gaussians_schema()),
+            u64::from(params.rows_per_shard),
+        );
         for start in (0..cloud.len()).step_by(WRITE_BATCH_ROWS) {
             let end = (start + WRITE_BATCH_ROWS).min(cloud.len());
             shards.write(&gaussians_batch(&cloud, start, end)).await?;
         }
         writer.add_shards(shards.finish().await?);
-        let cameras_json = serde_json::to_vec_pretty(&CamerasFile { cameras: cameras.clone() }).expect("cameras serialize");
-        writer.put_file(CAMERAS_FILE, Bytes::from(cameras_json)).await?;
+        let cameras_json = serde_json::to_vec_pretty(&CamerasFile {
+            cameras: cameras.clone(),
+        })
+        .expect("cameras serialize");
+        writer
+            .put_file(CAMERAS_FILE, Bytes::from(cameras_json))
+            .await?;
         Ok::<_, StageError>(())
     }
     .await;
@@ -239,7 +312,10 @@ pub async fn run_ingest(
 }
 
 /// Reads the gaussians artifact back: the cloud (raw values) and the cameras.
-pub async fn load_gaussians(store: &Store, manifest: &Manifest) -> Result<(GaussianCloud, Vec<CameraRecord>), StageError> {
+pub async fn load_gaussians(
+    store: &Store,
+    manifest: &Manifest,
+) -> Result<(GaussianCloud, Vec<CameraRecord>), StageError> {
     let num_rows = manifest.num_rows_of(GAUSSIANS_SET) as usize;
     let mut cloud = GaussianCloud {
         positions: Vec::with_capacity(num_rows),
@@ -248,39 +324,61 @@ pub async fn load_gaussians(store: &Store, manifest: &Manifest) -> Result<(Gauss
         ..Default::default()
     };
     let schema = gaussians_schema();
-    for_each_batch(store, manifest.shards_of(GAUSSIANS_SET), Some(&schema), |_, batch| {
-        let column = |name: &str, size: usize| {
-            read_fixed_list_f32(batch.column_by_name(name).expect("schema checked"), Some(size))
+    for_each_batch(
+        store,
+        manifest.shards_of(GAUSSIANS_SET),
+        Some(&schema),
+        |_, batch| {
+            let column = |name: &str, size: usize| {
+                read_fixed_list_f32(
+                    batch.column_by_name(name).expect("schema checked"),
+                    Some(size),
+                )
                 .map_err(|problem| crate::store::StoreError::Corrupt {
                     key: format!("{} column {name}", manifest.location.prefix()),
                     problem,
                 })
-        };
-        let as3 = |v: Vec<f32>| v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect::<Vec<_>>();
-        cloud.positions.extend(as3(column("position", 3)?));
-        cloud.f_dc.extend(as3(column("f_dc", 3)?));
-        cloud.scale_raw.extend(as3(column("scale_raw", 3)?));
-        cloud
-            .rotation_raw
-            .extend(column("rotation_raw", 4)?.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]));
-        let opacity = batch.column_by_name("opacity_raw").expect("schema checked");
-        let opacity = opacity.as_any().downcast_ref::<Float32Array>().expect("schema checked");
-        cloud.opacity_raw.extend(opacity.values().iter().copied());
-        let f_rest = batch.column_by_name("f_rest").expect("schema checked");
-        let f_rest = f_rest
-            .as_any()
-            .downcast_ref::<arrow_array::ListArray>()
-            .expect("schema checked");
-        let values = f_rest.values().as_any().downcast_ref::<Float32Array>().expect("schema checked");
-        let offsets = f_rest.value_offsets();
-        cloud
-            .f_rest
-            .extend_from_slice(&values.values()[offsets[0] as usize..offsets[f_rest.len()] as usize]);
-        Ok(())
-    })
+            };
+            let as3 = |v: Vec<f32>| {
+                v.chunks_exact(3)
+                    .map(|c| [c[0], c[1], c[2]])
+                    .collect::<Vec<_>>()
+            };
+            cloud.positions.extend(as3(column("position", 3)?));
+            cloud.f_dc.extend(as3(column("f_dc", 3)?));
+            cloud.scale_raw.extend(as3(column("scale_raw", 3)?));
+            cloud.rotation_raw.extend(
+                column("rotation_raw", 4)?
+                    .chunks_exact(4)
+                    .map(|c| [c[0], c[1], c[2], c[3]]),
+            );
+            let opacity = batch.column_by_name("opacity_raw").expect("schema checked");
+            let opacity = opacity
+                .as_any()
+                .downcast_ref::<Float32Array>()
+                .expect("schema checked");
+            cloud.opacity_raw.extend(opacity.values().iter().copied());
+            let f_rest = batch.column_by_name("f_rest").expect("schema checked");
+            let f_rest = f_rest
+                .as_any()
+                .downcast_ref::<arrow_array::ListArray>()
+                .expect("schema checked");
+            let values = f_rest
+                .values()
+                .as_any()
+                .downcast_ref::<Float32Array>()
+                .expect("schema checked");
+            let offsets = f_rest.value_offsets();
+            cloud.f_rest.extend_from_slice(
+                &values.values()[offsets[0] as usize..offsets[f_rest.len()] as usize],
+            );
+            Ok(())
+        },
+    )
     .await?;
     let cameras_bytes = read_artifact_file(store, manifest, CAMERAS_FILE).await?;
-    let cameras: CamerasFile = serde_json::from_slice(&cameras_bytes)
-        .map_err(|error| StageError::bad_input(format!("{}: {error}", manifest.location.prefix())))?;
+    let cameras: CamerasFile = serde_json::from_slice(&cameras_bytes).map_err(|error| {
+        StageError::bad_input(format!("{}: {error}", manifest.location.prefix()))
+    })?;
     Ok((cloud, cameras.cameras))
 }

@@ -2,7 +2,7 @@
 //! a [`StageContext`] (store, progress callback, cancellation flag) so that the CLI, the
 //! worker loop and tests run the same code.
 
-// pub mod ingest; (enabled once the format readers land)
+pub mod ingest;
 
 use crate::formats::FormatError;
 use crate::store::{Store, StoreError};
