@@ -343,12 +343,11 @@ mod tests {
         assert_eq!(partial.lambda_cos, RegularizeParams::default().lambda_cos);
         assert!(serde_json::from_str::<RegularizeParams>(r#"{"gama": 0.5}"#).is_err());
 
-        for params in [serde_json::to_value(LiftParams::default()).unwrap()] {
-            assert_eq!(
-                serde_json::from_value::<LiftParams>(params).unwrap(),
-                LiftParams::default()
-            );
-        }
+        let lift = serde_json::to_value(LiftParams::default()).unwrap();
+        assert_eq!(
+            serde_json::from_value::<LiftParams>(lift).unwrap(),
+            LiftParams::default()
+        );
         let evaluate = EvaluateParams::default();
         let text = serde_json::to_string(&evaluate).unwrap();
         assert_eq!(

@@ -1,1 +1,53 @@
-fn main() {}
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use nrgs_worker::cli;
+use std::path::PathBuf;
+
+/// The NRGS worker: runs stages, inspects files, renders scenes.
+#[derive(Parser)]
+#[command(name = "nrgs-worker", version, about)]
+struct Cli {
+    /// Threads of the compute pool (rasterizer, lift, MLP); default: one per core.
+    #[arg(long, global = true, env = "NRGS_THREADS")]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Tell what a file holds: PLY, npy/npz, LERF label JSON, cameras.json, manifest, Parquet.
+    Inspect {
+        path: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render one view of a scene to PNG and npy files.
+    Render(cli::render::RenderArgs),
+    /// Run one stage of one scene locally.
+    #[command(subcommand)]
+    Stage(cli::stage::StageCommand),
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    if let Some(threads) = cli.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build_global()?;
+    }
+    match cli.command {
+        Command::Inspect { path, json } => cli::inspect::run(&path, json),
+        Command::Render(args) => cli::render::run(&args),
+        Command::Stage(command) => {
+            tokio::runtime::Runtime::new()?.block_on(cli::stage::run(command))
+        }
+    }
+}

@@ -3,6 +3,8 @@
 //! worker loop and tests run the same code.
 
 pub mod ingest;
+#[cfg(test)]
+mod ingest_tests;
 
 use crate::formats::FormatError;
 use crate::store::{Store, StoreError};

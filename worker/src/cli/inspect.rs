@@ -1,0 +1,233 @@
+//! `nrgs-worker inspect PATH [--json]`: tells a user what a file holds.
+
+use crate::formats::{self, FormatError};
+use anyhow::{Context, Result, bail};
+use serde_json::{Value, json};
+use std::path::Path;
+
+/// Describes a file as JSON; the text output is a rendering of the same value.
+pub fn describe(path: &Path) -> Result<Value> {
+    let file = path.display().to_string();
+    let bytes = formats::read_file(path)?;
+    let extension = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or_default()
+        .to_ascii_lowercase();
+    Ok(match extension.as_str() {
+        "ply" => describe_ply(&bytes, &file)?,
+        "npy" => {
+            let array = formats::npy::read_npy(&bytes, &file)?;
+            json!({"kind": "npy", "file": file, "shape": array.shape, "dtype": array.dtype_name()})
+        }
+        "npz" => {
+            let arrays = formats::npy::read_npz(&bytes, &file)?;
+            let arrays: Vec<Value> = arrays
+                .iter()
+                .map(|(name, array)| {
+                    let mut entry =
+                        json!({"name": name, "shape": array.shape, "dtype": array.dtype_name()});
+                    if let Some(value) = array.scalar_i64() {
+                        entry["value"] = json!(value);
+                    }
+                    entry
+                })
+                .collect();
+            json!({"kind": "npz", "file": file, "arrays": arrays})
+        }
+        "json" => describe_json(&bytes, &file)?,
+        "parquet" => describe_parquet(bytes, &file)?,
+        other => bail!(
+            "{file}: cannot inspect files of type {other:?}; expected .ply, .npy, .npz, .json or .parquet"
+        ),
+    })
+}
+
+fn describe_ply(bytes: &[u8], file: &str) -> Result<Value> {
+    let info = formats::ply::read_ply_info(bytes, file)?;
+    let properties: Vec<Value> = info
+        .vertex_properties
+        .iter()
+        .map(|p| json!(format!("{} {}", p.type_name, p.name)))
+        .collect();
+    let mut value = json!({
+        "kind": "ply",
+        "file": file,
+        "format": format!("{:?}", info.format),
+        "num_gaussians": info.num_vertices,
+        "elements": info.elements,
+        "sh_degree": info.sh_degree,
+        "properties": properties,
+    });
+    if info.is_playcanvas_compressed {
+        value["note"] = json!("PlayCanvas compressed PLY: not readable as 3DGS Gaussians");
+        return Ok(value);
+    }
+    let cloud = formats::ply::read_gaussian_ply(bytes, file)?;
+    if let Some((low, high)) = cloud.bounding_box() {
+        value["bounding_box"] = json!({"min": low, "max": high});
+    }
+    let opacities = cloud.activate().opacities;
+    let mean_opacity =
+        opacities.iter().map(|&o| f64::from(o)).sum::<f64>() / opacities.len().max(1) as f64;
+    value["mean_opacity"] = json!(mean_opacity);
+    Ok(value)
+}
+
+fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
+    let raw: Value = serde_json::from_slice(bytes)
+        .map_err(|e| FormatError::new(file, format!("not valid JSON: {e}")))?;
+    if raw.get("info").is_some() && raw.get("objects").is_some() {
+        let labels = formats::lerf_labels::read_lerf_labels(bytes, file)?;
+        let categories: Vec<Value> = labels
+            .categories()
+            .into_iter()
+            .map(|category| {
+                let mask = labels.category_mask(category);
+                let boxes: Vec<Value> = labels
+                    .category_bboxes(category)
+                    .iter()
+                    .map(|b| json!([b.x_min, b.y_min, b.x_max, b.y_max]))
+                    .collect();
+                json!({
+                    "category": category,
+                    "num_objects": labels.objects.iter().filter(|o| o.category == category).count(),
+                    "bboxes": boxes,
+                    "mask_pixels": mask.iter().filter(|&&m| m != 0).count(),
+                })
+            })
+            .collect();
+        return Ok(json!({
+            "kind": "lerf_labels",
+            "file": file,
+            "image": labels.image_name,
+            "width": labels.width,
+            "height": labels.height,
+            "categories": categories,
+        }));
+    }
+    if raw.get("cameras").is_some() {
+        let cameras = formats::cameras_json::read_cameras_json(bytes, file)?.cameras;
+        let train = cameras
+            .iter()
+            .filter(|c| c.split == nrgs_schemas::Split::Train)
+            .count();
+        let sizes: std::collections::BTreeSet<(u32, u32)> =
+            cameras.iter().map(|c| (c.width, c.height)).collect();
+        return Ok(json!({
+            "kind": "cameras",
+            "file": file,
+            "num_cameras": cameras.len(),
+            "num_train": train,
+            "num_test": cameras.len() - train,
+            "sizes": sizes.into_iter().map(|(w, h)| format!("{w}x{h}")).collect::<Vec<_>>(),
+        }));
+    }
+    if raw.get("schema_version").is_some() && raw.get("location").is_some() {
+        let manifest: nrgs_schemas::Manifest = serde_json::from_value(raw)
+            .map_err(|e| FormatError::new(file, format!("not a valid manifest: {e}")))?;
+        let mut sets: std::collections::BTreeMap<&str, (usize, u64, u64)> = Default::default();
+        for shard in &manifest.shards {
+            let entry = sets.entry(shard.set.as_str()).or_default();
+            entry.0 += 1;
+            entry.1 += shard.num_rows;
+            entry.2 += shard.size_bytes;
+        }
+        let sets: Vec<Value> = sets
+            .into_iter()
+            .map(|(set, (shards, rows, bytes))| json!({"set": set, "shards": shards, "rows": rows, "bytes": bytes}))
+            .collect();
+        return Ok(json!({
+            "kind": "manifest",
+            "file": file,
+            "artifact": manifest.location.prefix(),
+            "stage": manifest.stage,
+            "committed_at": manifest.committed_at,
+            "producing_job": manifest.producing_job,
+            "inputs": manifest.inputs,
+            "shard_sets": sets,
+            "files": manifest.files.iter().map(|f| json!({"name": f.name, "bytes": f.size_bytes})).collect::<Vec<_>>(),
+            "summary": manifest.summary,
+        }));
+    }
+    bail!(
+        "{file}: a JSON file this tool does not know; expected LERF-OVS labels (info, objects), cameras.json (cameras) or an artifact manifest"
+    )
+}
+
+fn describe_parquet(bytes: Vec<u8>, file: &str) -> Result<Value> {
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
+        .map_err(|e| FormatError::new(file, format!("not a readable parquet file: {e}")))?;
+    let metadata = builder.metadata().clone();
+    let schema = builder.schema().clone();
+    let fields: Vec<Value> = schema
+        .fields()
+        .iter()
+        .map(|f| json!({"name": f.name(), "type": f.data_type().to_string()}))
+        .collect();
+    let compression = metadata
+        .row_groups()
+        .first()
+        .and_then(|rg| rg.columns().first())
+        .map(|c| c.compression().to_string());
+    let kind = schema
+        .metadata()
+        .get(nrgs_schemas::arrow::SHARD_KIND_METADATA_KEY)
+        .cloned();
+    Ok(json!({
+        "kind": "parquet",
+        "file": file,
+        "shard_kind": kind,
+        "num_rows": metadata.file_metadata().num_rows(),
+        "num_row_groups": metadata.num_row_groups(),
+        "compression": compression,
+        "fields": fields,
+    }))
+}
+
+/// Prints a description as indented `key: value` lines.
+pub fn print_text(value: &Value) {
+    fn print(value: &Value, indent: usize) {
+        let pad = " ".repeat(indent);
+        match value {
+            Value::Object(map) => {
+                for (key, item) in map {
+                    match item {
+                        Value::Object(_) => {
+                            println!("{pad}{key}:");
+                            print(item, indent + 2);
+                        }
+                        Value::Array(items) if items.iter().any(|i| i.is_object()) => {
+                            println!("{pad}{key}:");
+                            for entry in items {
+                                println!("{pad}  -");
+                                print(entry, indent + 4);
+                            }
+                        }
+                        other => println!("{pad}{key}: {}", compact(other)),
+                    }
+                }
+            }
+            other => println!("{pad}{}", compact(other)),
+        }
+    }
+    fn compact(value: &Value) -> String {
+        match value {
+            Value::String(text) => text.clone(),
+            other => other.to_string(),
+        }
+    }
+    print(value, 0);
+}
+
+/// The `inspect` command.
+pub fn run(path: &Path, as_json: bool) -> Result<()> {
+    let value = describe(path).with_context(|| format!("inspect {}", path.display()))?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        print_text(&value);
+    }
+    Ok(())
+}

@@ -1,0 +1,5 @@
+//! The `nrgs-worker` command line: one file per command.
+
+pub mod inspect;
+pub mod render;
+pub mod stage;

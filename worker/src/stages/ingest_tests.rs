@@ -1,0 +1,262 @@
+//! Tests of the ingest stage on a `memory://` store.
+
+use super::ingest::*;
+use super::{StageContext, StageError};
+use crate::formats::colmap::{
+    CameraModel, ColmapCamera, ColmapImage, write_cameras_bin, write_images_bin,
+};
+use crate::formats::{cameras_json::write_cameras_json, ply::write_gaussian_ply};
+use crate::gaussians::GaussianCloud;
+use crate::store::Store;
+use bytes::Bytes;
+use nrgs_schemas::artifact::dataset_file_key;
+use nrgs_schemas::stage::IngestParams;
+use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
+
+fn names() -> (DatasetName, SceneName) {
+    (
+        DatasetName::new("toy").unwrap(),
+        SceneName::new("scene_a").unwrap(),
+    )
+}
+
+/// Five Gaussians of SH degree 1 with distinct values everywhere.
+pub(crate) fn toy_cloud() -> GaussianCloud {
+    let n = 5;
+    GaussianCloud {
+        positions: (0..n)
+            .map(|i| [i as f32, -(i as f32), 0.5 * i as f32])
+            .collect(),
+        f_dc: (0..n).map(|i| [0.1 * i as f32, 0.2, -0.3]).collect(),
+        sh_degree: 1,
+        f_rest: (0..n * 9).map(|i| i as f32 / 100.0).collect(),
+        opacity_raw: (0..n).map(|i| i as f32 - 2.0).collect(),
+        scale_raw: (0..n).map(|i| [-4.0 - i as f32, -5.0, -6.0]).collect(),
+        rotation_raw: (0..n).map(|i| [1.0 + i as f32, 0.5, 0.0, 0.0]).collect(),
+    }
+}
+
+pub(crate) fn camera(name: &str, split: Split, z: f64) -> CameraRecord {
+    CameraRecord {
+        name: name.into(),
+        width: 64,
+        height: 48,
+        fx: 60.0,
+        fy: 60.0,
+        cx: 32.0,
+        cy: 24.0,
+        world_to_camera: [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, z],
+            [0.0, 0.0, 0.0, 1.0],
+        ],
+        split,
+    }
+}
+
+async fn put(store: &Store, relative: &str, bytes: Vec<u8>) {
+    let (dataset, scene) = names();
+    store
+        .put(
+            &dataset_file_key(&dataset, &scene, relative),
+            Bytes::from(bytes),
+        )
+        .await
+        .unwrap();
+}
+
+#[tokio::test]
+async fn ingest_round_trips_the_cloud_and_cameras() {
+    let store = Store::open("memory://").unwrap();
+    let cloud = toy_cloud();
+    put(&store, "point_cloud.ply", write_gaussian_ply(&cloud)).await;
+    let cameras = vec![
+        camera("frame_00001", Split::Train, 4.0),
+        camera("frame_00002", Split::Test, 5.0),
+    ];
+    put(
+        &store,
+        "cameras.json",
+        write_cameras_json(&CamerasFile {
+            cameras: cameras.clone(),
+        }),
+    )
+    .await;
+    let (dataset, scene) = names();
+    // Two Gaussians per shard: three shards of 2, 2, 1.
+    let params = IngestParams {
+        rows_per_shard: 2,
+        ..Default::default()
+    };
+    let ctx = StageContext::new(store.clone());
+    let manifest = run_ingest(&ctx, &dataset, &scene, &params).await.unwrap();
+    assert_eq!(manifest.shards.len(), 3);
+    assert_eq!(manifest.summary["num_gaussians"], 5);
+    assert_eq!(manifest.summary["num_test_views"], 1);
+    let (back, back_cameras) = load_gaussians(&store, &manifest).await.unwrap();
+    assert_eq!(back, cloud);
+    assert_eq!(back_cameras, cameras);
+    // A second run is a cache hit on the same manifest.
+    let again = run_ingest(&ctx, &dataset, &scene, &params).await.unwrap();
+    assert_eq!(again.attempt_id, manifest.attempt_id);
+}
+
+#[tokio::test]
+async fn colmap_cameras_take_their_split_from_test_txt() {
+    let store = Store::open("memory://").unwrap();
+    put(&store, "point_cloud.ply", write_gaussian_ply(&toy_cloud())).await;
+    let camera = ColmapCamera {
+        id: 1,
+        model: CameraModel::Pinhole,
+        width: 64,
+        height: 48,
+        params: vec![60.0, 61.0, 30.0, 20.0],
+    };
+    let image = |id: u32, name: &str| ColmapImage {
+        id,
+        qvec: [1.0, 0.0, 0.0, 0.0],
+        tvec: [0.0, 0.0, 4.0],
+        camera_id: 1,
+        name: name.into(),
+        points2d: vec![],
+    };
+    put(&store, "sparse/0/cameras.bin", write_cameras_bin(&[camera])).await;
+    put(
+        &store,
+        "sparse/0/images.bin",
+        write_images_bin(&[image(2, "frame_00002.jpg"), image(1, "frame_00001.jpg")]),
+    )
+    .await;
+    put(
+        &store,
+        "test.txt",
+        b"# test views\nframe_00002.jpg\n".to_vec(),
+    )
+    .await;
+    let (dataset, scene) = names();
+    let ctx = StageContext::new(store.clone());
+    let manifest = run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
+        .await
+        .unwrap();
+    let (_, cameras) = load_gaussians(&store, &manifest).await.unwrap();
+    let summary: Vec<(&str, Split, f64)> = cameras
+        .iter()
+        .map(|c| (c.name.as_str(), c.split, c.cx))
+        .collect();
+    // Sorted by name; the principal point moves to the image centre (the reference's rule).
+    assert_eq!(
+        summary,
+        [
+            ("frame_00001", Split::Train, 32.0),
+            ("frame_00002", Split::Test, 32.0)
+        ]
+    );
+}
+
+#[tokio::test]
+async fn bad_scenes_fail_with_the_file_named_and_nothing_committed() {
+    let (dataset, scene) = names();
+    let store = Store::open("memory://").unwrap();
+    let ctx = StageContext::new(store.clone());
+    let error = run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
+        .await
+        .unwrap_err();
+    assert!(matches!(error, StageError::BadInput(_)) && !error.is_retryable());
+    assert!(
+        error
+            .to_string()
+            .contains("datasets/toy/scene_a/point_cloud.ply"),
+        "{error}"
+    );
+
+    let mut cloud = toy_cloud();
+    cloud.positions[3][1] = f32::NAN;
+    put(&store, "point_cloud.ply", write_gaussian_ply(&cloud)).await;
+    put(
+        &store,
+        "cameras.json",
+        write_cameras_json(&CamerasFile {
+            cameras: vec![camera("f", Split::Train, 4.0)],
+        }),
+    )
+    .await;
+    let error = run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("point_cloud.ply") && error.contains("gaussian 3 has a non-finite"),
+        "{error}"
+    );
+
+    put(&store, "point_cloud.ply", write_gaussian_ply(&toy_cloud())).await;
+    store
+        .delete(&dataset_file_key(&dataset, &scene, "cameras.json"))
+        .await
+        .unwrap();
+    let error = run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("expected cameras.json or sparse/0/cameras.bin"),
+        "{error}"
+    );
+    assert!(
+        store.list("artifacts").await.unwrap().is_empty(),
+        "nothing was written"
+    );
+}
+
+#[tokio::test]
+async fn the_real_donut_scene_ingests() {
+    let Some(bytes) = crate::formats::test_support::data_file("donut_3dgs.ply") else {
+        return;
+    };
+    let store = Store::open("memory://").unwrap();
+    put(&store, "point_cloud.ply", bytes).await;
+    put(
+        &store,
+        "cameras.json",
+        write_cameras_json(&CamerasFile {
+            cameras: vec![camera("f", Split::Train, 0.5)],
+        }),
+    )
+    .await;
+    let (dataset, scene) = names();
+    let manifest = run_ingest(
+        &StageContext::new(store.clone()),
+        &dataset,
+        &scene,
+        &IngestParams::default(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(manifest.summary["num_gaussians"], 45_624);
+    assert_eq!(manifest.summary["sh_degree"], 0);
+    let (cloud, _) = load_gaussians(&store, &manifest).await.unwrap();
+    let activated = cloud.activate();
+    assert!(
+        activated
+            .opacities
+            .iter()
+            .all(|o| o.is_finite() && (0.0..=1.0).contains(o))
+    );
+    assert!(
+        activated
+            .scales
+            .iter()
+            .flatten()
+            .all(|s| s.is_finite() && *s > 0.0)
+    );
+}
+
+#[test]
+fn test_lists_accept_names_with_or_without_extensions() {
+    let names =
+        parse_test_list("frame_00001.jpg\n  images/frame_00002.png \n# comment\nframe_00003\n\n");
+    let mut names: Vec<_> = names.into_iter().collect();
+    names.sort();
+    assert_eq!(names, ["frame_00001", "frame_00002", "frame_00003"]);
+}
