@@ -1,9 +1,9 @@
 //! `nrgs-worker stage <ingest|lift> --store URL --dataset D --scene S`: runs one stage of one
 //! scene locally, without a coordinator, and prints the manifest's key and summary.
 
-use crate::stages::{StageContext, ingest};
+use crate::stages::{StageContext, ingest, lift};
 use anyhow::{Context, Result};
-use nrgs_schemas::stage::IngestParams;
+use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams};
 use nrgs_schemas::{DatasetName, SceneName};
 
 /// Where a stage reads and writes.
@@ -26,6 +26,15 @@ pub enum StageCommand {
         #[command(flatten)]
         scene: SceneArgs,
     },
+    /// Lift the LangSplat features of the training views onto the Gaussians (runs ingest
+    /// first when its artifact is not there yet).
+    Lift {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Store the lifted features as float32 instead of float16.
+        #[arg(long)]
+        f32: bool,
+    },
 }
 
 /// Runs a stage command.
@@ -38,9 +47,34 @@ pub async fn run(command: StageCommand) -> Result<()> {
                 ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
                     .await
                     .with_context(|| format!("ingest {}/{}", scene.dataset, scene.scene))?;
-            println!("{}", manifest.location.manifest_key());
-            println!("{}", serde_json::to_string_pretty(&manifest.summary)?);
+            print_manifest(&manifest)?;
+        }
+        StageCommand::Lift { scene, f32 } => {
+            let store = crate::store::Store::open(&scene.store)?;
+            let ctx = StageContext::new(store);
+            let gaussians =
+                ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
+                    .await
+                    .with_context(|| format!("ingest {}/{}", scene.dataset, scene.scene))?;
+            let params = LiftParams {
+                precision: if f32 {
+                    FeaturePrecision::F32
+                } else {
+                    FeaturePrecision::F16
+                },
+                ..Default::default()
+            };
+            let manifest = lift::run_lift(&ctx, &gaussians, &params)
+                .await
+                .with_context(|| format!("lift {}/{}", scene.dataset, scene.scene))?;
+            print_manifest(&manifest)?;
         }
     }
+    Ok(())
+}
+
+fn print_manifest(manifest: &nrgs_schemas::Manifest) -> Result<()> {
+    println!("{}", manifest.location.manifest_key());
+    println!("{}", serde_json::to_string_pretty(&manifest.summary)?);
     Ok(())
 }

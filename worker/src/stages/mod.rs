@@ -5,6 +5,7 @@
 pub mod ingest;
 #[cfg(test)]
 mod ingest_tests;
+pub mod lift;
 
 use crate::formats::FormatError;
 use crate::store::{Store, StoreError};
