@@ -367,3 +367,55 @@ mod tests {
         assert_eq!(manifest.num_rows_of("level_2"), 0);
     }
 }
+
+/// The cache keys of the pipeline's stages, in one place so that the coordinator (which
+/// schedules by them) and the workers (which write under them) always agree.
+pub mod keys {
+    use super::{CacheKey, cache_key};
+    use crate::ids::{DatasetName, SceneName};
+    use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage};
+
+    /// Ingest reads the scene's files: its scope is the dataset and scene names.
+    pub fn ingest(dataset: &DatasetName, scene: &SceneName, params: &IngestParams) -> CacheKey {
+        cache_key(
+            Stage::Ingest,
+            &[dataset.as_str(), scene.as_str()],
+            params,
+            &[],
+        )
+    }
+
+    /// The lift reads the gaussians artifact (and the scene's LangSplat features, which the
+    /// gaussians key's scope names).
+    pub fn lift(gaussians: &CacheKey, params: &LiftParams) -> CacheKey {
+        cache_key(Stage::Lift, &[], params, &[gaussians])
+    }
+
+    /// Regularize reads the gaussians and the lifted artifacts.
+    pub fn regularize(
+        gaussians: &CacheKey,
+        lifted: &CacheKey,
+        params: &RegularizeParams,
+    ) -> CacheKey {
+        cache_key(Stage::Regularize, &[], params, &[gaussians, lifted])
+    }
+
+    /// Evaluate reads the gaussians, the lifted artifact (which Gaussians were pruned) and the
+    /// features it renders (the lifted artifact again for the baseline, or a regularized
+    /// one), plus the dataset's labels and text embeddings, named by its scope.
+    pub fn evaluate(
+        dataset: &DatasetName,
+        scene: &SceneName,
+        gaussians: &CacheKey,
+        lifted: &CacheKey,
+        features: &CacheKey,
+        params: &EvaluateParams,
+    ) -> CacheKey {
+        cache_key(
+            Stage::Evaluate,
+            &[dataset.as_str(), scene.as_str()],
+            params,
+            &[gaussians, lifted, features],
+        )
+    }
+}

@@ -41,7 +41,7 @@ pub fn level_set(level: u8) -> String {
 
 /// The cache key of a lift: its params and the gaussians artifact it reads.
 pub fn lift_cache_key(gaussians: &CacheKey, params: &LiftParams) -> CacheKey {
-    cache_key(Stage::Lift, &[], params, &[gaussians])
+    nrgs_schemas::artifact::keys::lift(gaussians, params)
 }
 
 /// Where the lift of a gaussians artifact lives.
