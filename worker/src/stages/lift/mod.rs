@@ -24,7 +24,7 @@ use arrow_array::{ArrayRef, BooleanArray, Float32Array, RecordBatch, UInt8Array,
 use bytes::Bytes;
 use nrgs_schemas::arrow::lifted_schema;
 use nrgs_schemas::artifact::{
-    ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key, dataset_file_key,
+    ArtifactKind, ArtifactLocation, CacheKey, Manifest, dataset_file_key,
 };
 use nrgs_schemas::stage::{LEVELS, LiftParams};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split, Stage};
