@@ -15,7 +15,7 @@ use arrow_array::{Array, ArrayRef, Float32Array, RecordBatch, UInt32Array};
 use bytes::Bytes;
 use nrgs_schemas::arrow::gaussians_schema;
 use nrgs_schemas::artifact::{
-    ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key, dataset_file_key,
+    ArtifactKind, ArtifactLocation, CacheKey, Manifest, dataset_file_key,
 };
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split, Stage};
@@ -36,12 +36,7 @@ pub fn ingest_cache_key(
     scene: &SceneName,
     params: &IngestParams,
 ) -> CacheKey {
-    cache_key(
-        Stage::Ingest,
-        &[dataset.as_str(), scene.as_str()],
-        params,
-        &[],
-    )
+    nrgs_schemas::artifact::keys::ingest(dataset, scene, params)
 }
 
 /// Where a scene's gaussians artifact lives.
