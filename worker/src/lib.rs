@@ -4,6 +4,7 @@
 pub mod cli;
 pub mod formats;
 pub mod gaussians;
+pub mod nrgs;
 pub mod splat;
 pub mod stages;
 pub mod store;

@@ -6,12 +6,26 @@ pub mod ingest;
 #[cfg(test)]
 mod ingest_tests;
 pub mod lift;
+pub mod regularize;
+#[cfg(test)]
+mod regularize_tests;
 
 use crate::formats::FormatError;
 use crate::store::{Store, StoreError};
 use nrgs_schemas::Stage;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Runs CPU-heavy work from async code: on a multi-threaded runtime the worker thread is
+/// handed over (`block_in_place`) so other tasks, such as heartbeats, keep running.
+pub fn run_cpu<T>(work: impl FnOnce() -> T) -> T {
+    match tokio::runtime::Handle::try_current() {
+        Ok(handle) if handle.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
+            tokio::task::block_in_place(work)
+        }
+        _ => work(),
+    }
+}
 
 /// How far a stage has come; the worker's heartbeat carries the latest one.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,6 +106,12 @@ impl StageError {
 
     pub fn bad_input(message: impl Into<String>) -> StageError {
         StageError::BadInput(message.into())
+    }
+}
+
+impl From<candle_core::Error> for StageError {
+    fn from(error: candle_core::Error) -> StageError {
+        crate::nrgs::candle_error(error)
     }
 }
 

@@ -1,0 +1,171 @@
+//! Training and prediction: minibatches drawn from a seeded shuffle of the training samples
+//! (for the shared variant across the three levels), AdamW with a cosine learning-rate
+//! decay, the loss of Eq. 8. The same inputs, seed and thread count give bitwise the same
+//! weights (candle's CPU matmul is deterministic for a fixed thread count).
+
+use super::encoding::Encoding;
+use super::loss::weighted_loss;
+use super::model::ResidualMlp;
+use candle_core::{Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use half::f16;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use std::time::Instant;
+
+/// Mixed into the seed of the minibatch shuffle so it differs from the weight initialization.
+const SHUFFLE_SEED_SALT: u64 = 0x5eed_5eed_5eed;
+
+/// The final learning rate as a fraction of the initial one (cosine decay).
+pub const FINAL_LEARNING_RATE_FRACTION: f64 = 0.05;
+
+/// Everything the MLP trains on, for one scene.
+pub struct TrainingSet {
+    pub encoding: Encoding,
+    /// N × `encoding.base_dim()`.
+    pub encoded: Vec<f32>,
+    pub num_gaussians: usize,
+    /// Feature dimension (512).
+    pub dim: usize,
+    /// Per level (index g − 1): the lifted features f, N × dim, as stored (f16 holds them
+    /// exactly when the lift wrote f16).
+    pub targets: [Vec<f16>; 3],
+    /// Per level: p_i of each Gaussian (Eq. 7; 1 for all when unweighted).
+    pub weights: [Vec<f32>; 3],
+}
+
+/// Optimizer and schedule settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainConfig {
+    pub hidden_width: usize,
+    pub num_blocks: usize,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    pub lambda_cos: f64,
+    pub seed: u64,
+}
+
+/// One epoch of the training log.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    /// Mean batch loss over the epoch.
+    pub loss: f64,
+    pub seconds: f64,
+    pub samples_per_second: f64,
+}
+
+/// A (Gaussian, level g ∈ {1, 2, 3}) training sample.
+pub type Sample = (u32, u8);
+
+impl TrainingSet {
+    fn batch(&self, samples: &[Sample]) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
+        let device = Device::Cpu;
+        let mut inputs = Vec::with_capacity(samples.len() * self.encoding.input_dim());
+        let mut targets = Vec::with_capacity(samples.len() * self.dim);
+        let mut weights = Vec::with_capacity(samples.len());
+        for &(gaussian, level) in samples {
+            let g = gaussian as usize;
+            let l = usize::from(level - 1);
+            self.encoding
+                .push_sample(&self.encoded, g, level, &mut inputs);
+            targets.extend(
+                self.targets[l][g * self.dim..(g + 1) * self.dim]
+                    .iter()
+                    .map(|v| v.to_f32()),
+            );
+            weights.push(self.weights[l][g]);
+        }
+        let n = samples.len();
+        Ok((
+            Tensor::from_vec(inputs, (n, self.encoding.input_dim()), &device)?,
+            Tensor::from_vec(targets, (n, self.dim), &device)?,
+            Tensor::from_vec(weights, n, &device)?,
+        ))
+    }
+}
+
+/// Trains one MLP on `samples`. `after_epoch` is called with each epoch's log; an error from
+/// it (cancellation) stops training.
+pub fn train_model<E>(
+    set: &TrainingSet,
+    samples: &[Sample],
+    config: &TrainConfig,
+    mut after_epoch: impl FnMut(&EpochLog) -> Result<(), E>,
+) -> Result<(ResidualMlp, Vec<EpochLog>), E>
+where
+    E: From<candle_core::Error>,
+{
+    let model = ResidualMlp::new(
+        set.encoding.input_dim(),
+        config.hidden_width,
+        config.num_blocks,
+        set.dim,
+        config.seed,
+    )?;
+    let mut optimizer = AdamW::new(
+        model.vars(),
+        ParamsAdamW {
+            lr: config.learning_rate,
+            weight_decay: config.weight_decay,
+            ..Default::default()
+        },
+    )?;
+    let batch_size = config.batch_size.max(1);
+    let steps_per_epoch = samples.len().div_ceil(batch_size);
+    let total_steps = (steps_per_epoch * config.epochs).max(1);
+    let mut order: Vec<Sample> = samples.to_vec();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed ^ SHUFFLE_SEED_SALT);
+    let mut log = Vec::with_capacity(config.epochs);
+    let mut step = 0usize;
+    for epoch in 0..config.epochs {
+        let started = Instant::now();
+        order.shuffle(&mut rng);
+        let mut loss_sum = 0f64;
+        for chunk in order.chunks(batch_size) {
+            let progress = step as f64 / total_steps as f64;
+            let decay = FINAL_LEARNING_RATE_FRACTION
+                + (1.0 - FINAL_LEARNING_RATE_FRACTION)
+                    * 0.5
+                    * (1.0 + (std::f64::consts::PI * progress).cos());
+            optimizer.set_learning_rate(config.learning_rate * decay);
+            let (x, y, p) = set.batch(chunk)?;
+            let loss = weighted_loss(&model.forward(&x)?, &y, &p, config.lambda_cos)?;
+            optimizer.backward_step(&loss)?;
+            loss_sum += f64::from(loss.to_scalar::<f32>()?);
+            step += 1;
+        }
+        let seconds = started.elapsed().as_secs_f64();
+        let entry = EpochLog {
+            epoch,
+            loss: loss_sum / steps_per_epoch.max(1) as f64,
+            seconds,
+            samples_per_second: samples.len() as f64 / seconds.max(1e-9),
+        };
+        after_epoch(&entry)?;
+        log.push(entry);
+    }
+    Ok((model, log))
+}
+
+/// f̂ of Gaussians `range` at `level`, `range.len()` × dim values.
+pub fn predict(
+    model: &ResidualMlp,
+    set: &TrainingSet,
+    level: u8,
+    range: std::ops::Range<usize>,
+) -> candle_core::Result<Vec<f32>> {
+    let mut inputs = Vec::with_capacity(range.len() * set.encoding.input_dim());
+    for gaussian in range.clone() {
+        set.encoding
+            .push_sample(&set.encoded, gaussian, level, &mut inputs);
+    }
+    let x = Tensor::from_vec(
+        inputs,
+        (range.len(), set.encoding.input_dim()),
+        &Device::Cpu,
+    )?;
+    model.forward(&x)?.flatten_all()?.to_vec1()
+}
