@@ -1,0 +1,99 @@
+//! The `nrgs-worker` binary on the real files of `../shared/data` (skipped with a message
+//! where that folder is absent).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn data(name: &str) -> Option<PathBuf> {
+    let path = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data")).join(name);
+    if path.exists() {
+        Some(path)
+    } else {
+        eprintln!("skipping: {} not found", path.display());
+        None
+    }
+}
+
+fn worker() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_nrgs-worker"))
+}
+
+#[test]
+fn render_writes_the_documented_files_for_the_garden_scene() {
+    let Some(npz) = data("gsplat_test_garden.npz") else {
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let status = worker()
+        .args(["render", "--npz"])
+        .arg(&npz)
+        .args(["--view", "1", "--significance", "--out"])
+        .arg(out.path())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let read = |name: &str| {
+        let bytes = std::fs::read(out.path().join(name)).unwrap();
+        nrgs_worker::formats::npy::read_npy(&bytes, name).unwrap()
+    };
+    let render = read("render.npy");
+    assert_eq!(render.shape, [420, 648, 3]);
+    let alpha = read("alpha.npy");
+    assert_eq!(alpha.shape, [420, 648]);
+    let alpha = alpha.to_f32_vec();
+    assert!(alpha.iter().all(|a| (0.0..=1.0).contains(a)));
+    let covered = alpha.iter().filter(|&&a| a > 0.5).count() as f64 / alpha.len() as f64;
+    assert!(
+        covered > 0.5,
+        "the garden fills most of the view: {covered}"
+    );
+    let significance = read("significance.npy");
+    assert_eq!(significance.shape, [111_785]);
+    let weights = significance.to_f32_vec();
+    let taken = weights.iter().filter(|&&w| w > 0.0).count();
+    assert!(
+        taken > 1000 && weights.iter().all(|w| (0.0..=1.0).contains(w)),
+        "{taken} weights taken"
+    );
+    let png = std::fs::read(out.path().join("rgb.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn inspect_describes_a_real_ply_as_json() {
+    let Some(ply) = data("donut_3dgs.ply") else {
+        return;
+    };
+    let output = worker()
+        .args(["inspect", "--json"])
+        .arg(&ply)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let value: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(value["num_gaussians"], 45_624);
+    assert_eq!(value["sh_degree"], 0);
+    assert!(value["bounding_box"]["min"].is_array());
+}
+
+#[test]
+fn inspect_names_the_file_of_a_truncated_ply() {
+    let Some(ply) = data("donut_3dgs.ply") else {
+        return;
+    };
+    let bytes = std::fs::read(ply).unwrap();
+    let folder = tempfile::tempdir().unwrap();
+    let cut = folder.path().join("cut.ply");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let output = worker().arg("inspect").arg(&cut).output().unwrap();
+    assert!(!output.status.success());
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        text.contains("cut.ply") && text.contains("expected 45624 vertices"),
+        "{text}"
+    );
+}
