@@ -7,6 +7,7 @@ pub mod artifact;
 pub mod camera;
 pub mod ids;
 pub mod stage;
+pub mod synth;
 
 pub use artifact::{ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key};
 pub use camera::{CameraRecord, CamerasFile, Split};

@@ -3,6 +3,7 @@
 //! worker loop and tests run the same code.
 
 pub mod ingest;
+pub mod synth;
 
 use crate::formats::FormatError;
 use crate::store::{Store, StoreError};

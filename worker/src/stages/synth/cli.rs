@@ -1,0 +1,153 @@
+//! The `synth` subcommand: `nrgs-worker synth --preset tiny|small|lerf --scenes N --seed S
+//! --store URL --dataset NAME [--<rate> X …] [--from-ply FILE --labels FILE]`.
+//!
+//! The binary wires [`SynthArgs`] and [`run_cli`] into its command enum.
+
+use super::labelled::{labelled_scene, read_label_file, run_labelled};
+use super::run_synth;
+use crate::formats::ply::read_gaussian_ply;
+use crate::formats::read_file;
+use crate::store::Store;
+use anyhow::Context;
+use nrgs_schemas::synth::{SynthParams, SynthPreset};
+use nrgs_schemas::{DatasetName, SceneName};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `nrgs-worker synth`. Unset rates keep the defaults of `NoiseParams`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SynthArgs {
+    /// Size preset: tiny, small or lerf.
+    #[arg(long, default_value = "tiny")]
+    pub preset: SynthPreset,
+    /// Number of scenes (synthetic mode).
+    #[arg(long, default_value_t = 1)]
+    pub scenes: u32,
+    /// Seed; the same seed and parameters give the same bytes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Store URL (file:///abs/path, a folder, s3://bucket/prefix, memory://).
+    #[arg(long, env = "NRGS_STORE", default_value = crate::store::DEFAULT_STORE_PATH)]
+    pub store: String,
+    /// Dataset name, e.g. synth-tiny.
+    #[arg(long)]
+    pub dataset: DatasetName,
+    /// Scene name in labelled mode.
+    #[arg(long, default_value = "scene_000")]
+    pub scene: SceneName,
+    /// Parameters as a JSON file (`SynthParams`); flags override it.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Overrides the preset's Gaussians per scene.
+    #[arg(long)]
+    pub gaussians: Option<u32>,
+    /// Overrides the preset's training views.
+    #[arg(long)]
+    pub train_views: Option<u32>,
+    /// Overrides the preset's test views.
+    #[arg(long)]
+    pub test_views: Option<u32>,
+    /// Rate of masks taking a wrong node's feature.
+    #[arg(long)]
+    pub wrong_node_rate: Option<f64>,
+    /// Rate of masks taking the parent's or a child's feature.
+    #[arg(long)]
+    pub granularity_rate: Option<f64>,
+    /// Rate of masks whose boundary is dilated or eroded.
+    #[arg(long)]
+    pub boundary_rate: Option<f64>,
+    /// Largest boundary shift in pixels.
+    #[arg(long)]
+    pub boundary_max_px: Option<u32>,
+    /// Rate of occluded fragments merged into their occluder.
+    #[arg(long)]
+    pub occlusion_merge_rate: Option<f64>,
+    /// Rate of missing masks.
+    #[arg(long)]
+    pub missing_rate: Option<f64>,
+    /// Sets every noise rate to 0 (before the rate flags apply).
+    #[arg(long)]
+    pub clean: bool,
+    /// Labelled mode: a 3DGS PLY.
+    #[arg(long, requires = "labels")]
+    pub from_ply: Option<PathBuf>,
+    /// Labelled mode: `{"names": [...], "labels": [...], "parents": optional}`.
+    #[arg(long, requires = "from_ply")]
+    pub labels: Option<PathBuf>,
+}
+
+impl SynthArgs {
+    /// The parameters the flags describe.
+    pub fn params(&self) -> anyhow::Result<SynthParams> {
+        let mut params = match &self.params {
+            Some(path) => {
+                let bytes = read_file(path)?;
+                serde_json::from_slice(&bytes)
+                    .with_context(|| format!("{}: expected synth params json", path.display()))?
+            }
+            None => SynthParams::default(),
+        };
+        params.preset = self.preset;
+        params.num_scenes = self.scenes;
+        params.seed = self.seed;
+        params.num_gaussians = self.gaussians.or(params.num_gaussians);
+        params.num_train_views = self.train_views.or(params.num_train_views);
+        params.num_test_views = self.test_views.or(params.num_test_views);
+        if self.clean {
+            params.noise = nrgs_schemas::synth::NoiseParams::none();
+        }
+        let noise = &mut params.noise;
+        let rates = [
+            (&mut noise.wrong_node_rate, self.wrong_node_rate),
+            (&mut noise.granularity_rate, self.granularity_rate),
+            (&mut noise.boundary_rate, self.boundary_rate),
+            (&mut noise.occlusion_merge_rate, self.occlusion_merge_rate),
+            (&mut noise.missing_rate, self.missing_rate),
+        ];
+        for (target, value) in rates {
+            if let Some(value) = value {
+                *target = value;
+            }
+        }
+        if let Some(px) = self.boundary_max_px {
+            noise.boundary_max_px = px;
+        }
+        params.validate().map_err(anyhow::Error::msg)?;
+        Ok(params)
+    }
+}
+
+/// Runs the subcommand: generates the dataset and prints its summary as JSON.
+pub async fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
+    let params = args.params()?;
+    let store = Store::open(&args.store)?;
+    let started = Instant::now();
+    let progress = |done: u64, total: u64, message: &str| {
+        let mut stderr = std::io::stderr().lock();
+        let _ = write!(stderr, "\r[{done:>5}/{total}] {message:<60}");
+        if done == total {
+            let _ = writeln!(stderr);
+        }
+    };
+    let summary = match (&args.from_ply, &args.labels) {
+        (Some(ply), Some(labels)) => {
+            let ply_name = ply.display().to_string();
+            let cloud = read_gaussian_ply(&read_file(ply)?, &ply_name)?;
+            let labels_name = labels.display().to_string();
+            let label_file = read_label_file(&read_file(labels)?, &labels_name)?;
+            let scene = labelled_scene(cloud, &label_file, &labels_name)?;
+            run_labelled(&store, &args.dataset, &args.scene, &scene, &params, progress).await?
+        }
+        _ => run_synth(&store, &args.dataset, &params, progress).await?,
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    eprintln!(
+        "synth: {} files, {:.1} MB in {elapsed:.2} s on {} threads",
+        summary.num_files,
+        summary.num_bytes as f64 / 1e6,
+        rayon::current_num_threads()
+    );
+    Ok(())
+}
