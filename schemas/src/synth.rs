@@ -160,8 +160,9 @@ pub struct NoiseParams {
     pub boundary_rate: f64,
     /// Largest boundary shift in pixels. Default 2.
     pub boundary_max_px: u32,
-    /// A fragment of a node (an 8-connected component of its pixels) that borders a nearer
-    /// node is merged into that occluder's mask. Rate among such fragments. Default 0.2.
+    /// A fragment of a node (an 8-connected piece of its pixels other than its largest in the
+    /// view, of at least 4 pixels) that borders a nearer node at least as large is merged into
+    /// that occluder's mask. Rate among such fragments. Default 0.2.
     pub occlusion_merge_rate: f64,
     /// A mask is missing (its pixels have no mask, −1). Default 0.07.
     pub missing_rate: f64,

@@ -11,6 +11,9 @@ use nrgs_schemas::synth::{NoiseCounts, NoiseParams};
 use rand::Rng;
 use std::collections::BTreeMap;
 
+/// Fragments smaller than this (rendering speckles) are never merged.
+pub const MIN_FRAGMENT_PIXELS: usize = 4;
+
 /// Which nodes a mask can be confused with at the neighbouring granularities.
 #[derive(Debug, Clone)]
 pub struct Hierarchy {
@@ -87,13 +90,24 @@ pub fn noisy_masks(
     let mut counts = NoiseCounts::default();
     let mut map = labels.to_vec();
 
-    // 1. Occlusion merges: a fragment bordering a nearer, larger node joins its mask.
+    // 1. Occlusion merges: a fragment of a node (a piece other than its largest in the view,
+    // of at least MIN_FRAGMENT_PIXELS) bordering a nearer node at least as large joins the
+    // mask of the nearer node it borders most.
     let (found, component_of) = components(labels, width, height);
     let mut area_of: BTreeMap<i32, usize> = BTreeMap::new();
-    for component in &found {
+    let mut largest: BTreeMap<i32, usize> = BTreeMap::new();
+    for (index, component) in found.iter().enumerate() {
         *area_of.entry(component.label).or_default() += component.pixels.len();
+        let best = largest.entry(component.label).or_insert(index);
+        if found[*best].pixels.len() < component.pixels.len() {
+            *best = index;
+        }
     }
-    for component in &found {
+    for (index, component) in found.iter().enumerate() {
+        // A fragment: not the node's largest piece in the view, and not a speckle.
+        if largest[&component.label] == index || component.pixels.len() < MIN_FRAGMENT_PIXELS {
+            continue;
+        }
         let mut occluders: BTreeMap<i32, usize> = BTreeMap::new();
         for &pixel in &component.pixels {
             let (x, y) = ((pixel % width) as i64, (pixel / width) as i64);

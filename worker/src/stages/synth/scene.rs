@@ -2,7 +2,7 @@
 //! Gaussians with ground-truth node ids per level, plus floaters.
 //!
 //! Gaussians are sampled uniformly in area on the template surfaces; each is a flat disc in
-//! the surface (log-normal tangent scales around 0.6 × the local spacing, normal scale 5-25%
+//! the surface (log-normal tangent scales around the local spacing, normal scale 5-25%
 //! of the smaller one), rotated to the surface frame with a random in-plane angle and a small
 //! jitter, mostly opaque (80% in [0.6, 0.99], 20% in [0.05, 0.5]), coloured per leaf with
 //! noise. Floaters are misplaced Gaussians at random positions above the table with random
@@ -333,7 +333,7 @@ fn sample_leaf(
             let scaled = local.map(|v| v * leaf.scale);
             let rotated = apply(&yaw, scaled);
             let n = apply(&yaw, local_normal);
-            let s1 = 0.6 * spacing * (0.35 * normal(rng)).exp();
+            let s1 = spacing * (0.35 * normal(rng)).exp();
             let s2 = s1 * (0.35 * normal(rng)).exp();
             let s3 = s1.min(s2) * rng.random_range(0.05..0.25);
             let offset = 0.3 * s3 * normal(rng);
@@ -351,7 +351,7 @@ fn sample_leaf(
             };
             let luminance = 0.04 * normal(rng);
             let grain = if leaf.grain {
-                0.1 * (45.0 * f64::from(position[0]) + 3.0 * (7.0 * f64::from(position[1])).sin())
+                0.06 * (45.0 * f64::from(position[0]) + 3.0 * (7.0 * f64::from(position[1])).sin())
                     .sin()
             } else {
                 0.0
@@ -378,14 +378,14 @@ fn floater(disc: f64, sh_degree: u32, rng: &mut impl Rng) -> GaussianSample {
         rng.random_range(-disc..disc) as f32,
         rng.random_range(0.01..0.5) as f32,
     ];
-    let base = 0.015 * (0.5 * normal(rng)).exp();
+    let base = 0.006 * (0.5 * normal(rng)).exp();
     let scale_raw = [0; 3].map(|_| (base * (0.3 * normal(rng)).exp()).ln() as f32);
     let q = unit_vector(rng, 4);
     GaussianSample {
         position,
         f_dc: f_dc([0; 3].map(|_| rng.random_range(0.1..0.9))),
         f_rest: f_rest(sh_degree, rng),
-        opacity_raw: logit(rng.random_range(0.05..0.5)),
+        opacity_raw: logit(rng.random_range(0.05..0.4)),
         scale_raw,
         rotation: [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32],
         labels: [-1; 3],
