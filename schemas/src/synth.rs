@@ -344,7 +344,10 @@ impl SynthParams {
             ));
         }
         if !(0.0..1.0).contains(&self.min_alpha) {
-            return Err(format!("min_alpha must be in [0, 1), got {}", self.min_alpha));
+            return Err(format!(
+                "min_alpha must be in [0, 1), got {}",
+                self.min_alpha
+            ));
         }
         let e = &self.embedding;
         if e.dim == 0 || e.dim > 4096 {

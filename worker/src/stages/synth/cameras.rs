@@ -41,23 +41,35 @@ pub fn look_at(eye: [f64; 3], target: [f64; 3], up: [f64; 3]) -> [[f64; 4]; 4] {
 }
 
 /// Camera centres with their split, before naming.
-fn positions(layout: &CameraLayout, sizes: &SynthSizes, rng: &mut impl Rng) -> Vec<(f64, [f64; 3], [f64; 3], Split)> {
-    let (train, test) = (sizes.num_train_views as usize, sizes.num_test_views as usize);
+fn positions(
+    layout: &CameraLayout,
+    sizes: &SynthSizes,
+    rng: &mut impl Rng,
+) -> Vec<(f64, [f64; 3], [f64; 3], Split)> {
+    let (train, test) = (
+        sizes.num_train_views as usize,
+        sizes.num_test_views as usize,
+    );
     let golden = (5f64.sqrt() - 1.0) / 2.0;
     let mut views = Vec::with_capacity(train + test);
     match *layout {
         CameraLayout::Orbit { target, distance } => {
-            let place = |azimuth: f64, elevation: f64, distance: f64, rng: &mut dyn FnMut() -> f64| {
-                let (se, ce) = elevation.sin_cos();
-                let (sa, ca) = azimuth.sin_cos();
-                let eye = [
-                    target[0] + distance * ce * ca,
-                    target[1] + distance * ce * sa,
-                    target[2] + distance * se,
-                ];
-                let aim = [target[0] + 0.03 * rng(), target[1] + 0.03 * rng(), target[2]];
-                (eye, aim)
-            };
+            let place =
+                |azimuth: f64, elevation: f64, distance: f64, rng: &mut dyn FnMut() -> f64| {
+                    let (se, ce) = elevation.sin_cos();
+                    let (sa, ca) = azimuth.sin_cos();
+                    let eye = [
+                        target[0] + distance * ce * ca,
+                        target[1] + distance * ce * sa,
+                        target[2] + distance * se,
+                    ];
+                    let aim = [
+                        target[0] + 0.03 * rng(),
+                        target[1] + 0.03 * rng(),
+                        target[2],
+                    ];
+                    (eye, aim)
+                };
             let offset = rng.random_range(0.0..TAU);
             for i in 0..train {
                 let step = TAU / train as f64;
@@ -68,7 +80,8 @@ fn positions(layout: &CameraLayout, sizes: &SynthSizes, rng: &mut impl Rng) -> V
                 views.push((azimuth.rem_euclid(TAU), eye, aim, Split::Train));
             }
             for j in 0..test {
-                let azimuth = offset + TAU * (j as f64 + 0.5) / test as f64 + 0.5 * TAU / train as f64;
+                let azimuth =
+                    offset + TAU * (j as f64 + 0.5) / test as f64 + 0.5 * TAU / train as f64;
                 let elevation = (27.0 + 30.0 * ((j as f64 * golden + 0.31) % 1.0)).to_radians();
                 let d = 0.5 * (distance[0] + distance[1]);
                 let (eye, aim) = place(azimuth, elevation, d, &mut || normal(rng));
@@ -81,7 +94,11 @@ fn positions(layout: &CameraLayout, sizes: &SynthSizes, rng: &mut impl Rng) -> V
             up,
         } => {
             let up = unit(up);
-            let helper = if up[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+            let helper = if up[0].abs() < 0.9 {
+                [1.0, 0.0, 0.0]
+            } else {
+                [0.0, 1.0, 0.0]
+            };
             let e1 = unit(cross(up, helper));
             let e2 = cross(up, e1);
             let turn = rng.random_range(0.0..TAU);
@@ -170,5 +187,9 @@ pub fn colmap_files(cameras: &[CameraRecord]) -> (Vec<u8>, Vec<u8>, String) {
         .filter(|c| c.split == Split::Test)
         .map(|c| format!("{}\n", c.name))
         .collect();
-    (write_cameras_bin(&[camera]), write_images_bin(&images), test)
+    (
+        write_cameras_bin(&[camera]),
+        write_images_bin(&images),
+        test,
+    )
 }

@@ -137,7 +137,15 @@ pub async fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
             let labels_name = labels.display().to_string();
             let label_file = read_label_file(&read_file(labels)?, &labels_name)?;
             let scene = labelled_scene(cloud, &label_file, &labels_name)?;
-            run_labelled(&store, &args.dataset, &args.scene, &scene, &params, progress).await?
+            run_labelled(
+                &store,
+                &args.dataset,
+                &args.scene,
+                &scene,
+                &params,
+                progress,
+            )
+            .await?
         }
         _ => run_synth(&store, &args.dataset, &params, progress).await?,
     };

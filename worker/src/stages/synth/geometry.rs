@@ -79,7 +79,10 @@ pub fn sample(shape: &Shape, rng: &mut impl Rng) -> ([f64; 3], [f64; 3]) {
                 let angle = rng.random_range(0.0..TAU);
                 let (s, c) = angle.sin_cos();
                 let z = rng.random_range(z0..z1);
-                ([centre[0] + radius * c, centre[1] + radius * s, z], [c, s, 0.0])
+                (
+                    [centre[0] + radius * c, centre[1] + radius * s, z],
+                    [c, s, 0.0],
+                )
             } else {
                 let is_top = top && (!bottom || pick >= side + cap);
                 let r = radius * rng.random::<f64>().sqrt();
@@ -105,7 +108,7 @@ pub fn sample(shape: &Shape, rng: &mut impl Rng) -> ([f64; 3], [f64; 3]) {
                 pick -= face_area(half, f);
             }
             let axis = (face / 2) as usize;
-            let sign = if face % 2 == 0 { -1.0 } else { 1.0 };
+            let sign = if face.is_multiple_of(2) { -1.0 } else { 1.0 };
             let mut point = [0.0; 3];
             let mut normal_vector = [0.0; 3];
             for k in 0..3 {
@@ -132,10 +135,9 @@ pub fn sample(shape: &Shape, rng: &mut impl Rng) -> ([f64; 3], [f64; 3]) {
                 if (half < 0 && d[2] > 0.0) || (half > 0 && d[2] < 0.0) {
                     continue;
                 }
-                let element = ((b * c * d[0]).powi(2)
-                    + (a * c * d[1]).powi(2)
-                    + (a * b * d[2]).powi(2))
-                .sqrt();
+                let element =
+                    ((b * c * d[0]).powi(2) + (a * c * d[1]).powi(2) + (a * b * d[2]).powi(2))
+                        .sqrt();
                 if rng.random::<f64>() * bound <= element {
                     let point = [
                         centre[0] + a * d[0],
@@ -261,7 +263,8 @@ mod tests {
         };
         for _ in 0..200 {
             let (p, n) = sample(&ellipsoid, &mut rng);
-            let e = ((p[0] - 0.1) / 0.3).powi(2) + (p[1] / 0.1).powi(2) + ((p[2] - 0.2) / 0.05).powi(2);
+            let e =
+                ((p[0] - 0.1) / 0.3).powi(2) + (p[1] / 0.1).powi(2) + ((p[2] - 0.2) / 0.05).powi(2);
             assert!((e - 1.0).abs() < 1e-9 && p[2] <= 0.2 + 1e-12);
             assert!((dot(n, n) - 1.0).abs() < 1e-9);
         }

@@ -44,7 +44,9 @@ pub fn read_label_file(bytes: &[u8], file: &str) -> Result<LabelFile, FormatErro
     let labels: LabelFile = serde_json::from_slice(bytes).map_err(|error| {
         FormatError::new(
             file,
-            format!(r#"expected {{"names": [...], "labels": [...], "parents": optional}}: {error}"#),
+            format!(
+                r#"expected {{"names": [...], "labels": [...], "parents": optional}}: {error}"#
+            ),
         )
     })?;
     let n = labels.names.len() as i64;
@@ -159,7 +161,11 @@ pub fn labelled_scene(
             };
             let path = chain(label);
             let root = path[path.len() - 1];
-            let below_root = if path.len() >= 2 { path[path.len() - 2] } else { root };
+            let below_root = if path.len() >= 2 {
+                path[path.len() - 2]
+            } else {
+                root
+            };
             [label as i32, below_root as i32, root as i32]
         })
         .collect();
@@ -172,7 +178,11 @@ pub fn labelled_scene(
         (low[axis], high[axis]) = (at(0.02), at(0.98));
     }
     let target = [0, 1, 2].map(|k| 0.5 * (low[k] + high[k]));
-    let radius = 0.5 * (0..3).map(|k| (high[k] - low[k]).powi(2)).sum::<f64>().sqrt();
+    let radius = 0.5
+        * (0..3)
+            .map(|k| (high[k] - low[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
     let mut queried_nodes = nodes;
     let mut used = vec![false; queried_nodes.len()];
     for labels in &per_gaussian {
@@ -238,7 +248,12 @@ pub async fn run_labelled(
     Ok(SynthSummary {
         dataset: dataset.to_string(),
         mode: "labelled".into(),
-        granularity: if with_parents { WITH_PARENTS } else { ONE_GRANULARITY }.into(),
+        granularity: if with_parents {
+            WITH_PARENTS
+        } else {
+            ONE_GRANULARITY
+        }
+        .into(),
         scenes: vec![summary],
         num_queries,
         num_files: output.num_files,

@@ -57,7 +57,8 @@ pub fn test_labels(
                     && (y as usize) < height
                     && binary[y as usize * width + x as usize] == 1
             };
-            let mut polygon = trace_contour(inside, ((start % width) as i64, (start / width) as i64));
+            let mut polygon =
+                trace_contour(inside, ((start % width) as i64, (start / width) as i64));
             while polygon.len() < 3 {
                 polygon.push(polygon[polygon.len() - 1]);
             }
@@ -67,10 +68,8 @@ pub fn test_labels(
                 let (x, y) = (pixel % width, pixel / width);
                 (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
             }
-            let segmentation: Vec<[f64; 2]> = polygon
-                .iter()
-                .map(|p| [p[0] as f64, p[1] as f64])
-                .collect();
+            let segmentation: Vec<[f64; 2]> =
+                polygon.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
             objects.push(json!({
                 "category": nodes[node].name,
                 "group": categories.len() + 1,

@@ -79,7 +79,9 @@ pub fn dilate(mask: &[bool], width: usize, height: usize, radius: usize) -> Vec<
     }
     let mut out = vec![false; mask.len()];
     for x in 0..width {
-        let mut count = (0..radius.min(height)).filter(|&y| rows[y * width + x]).count();
+        let mut count = (0..radius.min(height))
+            .filter(|&y| rows[y * width + x])
+            .count();
         for y in 0..height {
             if y + radius < height && rows[(y + radius) * width + x] {
                 count += 1;
@@ -97,10 +99,7 @@ pub fn dilate(mask: &[bool], width: usize, height: usize, radius: usize) -> Vec<
 /// pixel in raster order, as pixel coordinates (x, y) in clockwise order (Moore-neighbour
 /// tracing, stopped when the first move repeats). Consecutive points are 8-neighbours, so the
 /// polygon's Bresenham edges are exactly the boundary pixels; collinear runs are merged.
-pub fn trace_contour(
-    inside: impl Fn(i64, i64) -> bool,
-    start: (i64, i64),
-) -> Vec<[i64; 2]> {
+pub fn trace_contour(inside: impl Fn(i64, i64) -> bool, start: (i64, i64)) -> Vec<[i64; 2]> {
     let mut contour = vec![[start.0, start.1]];
     // The west neighbour of the first pixel in raster order is outside.
     let mut current = start;

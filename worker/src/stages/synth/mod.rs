@@ -53,8 +53,7 @@ use render::{GroundTruthRenderer, ViewTruth};
 use scene::Scene;
 
 /// The granularity note of synthetic datasets.
-pub const SYNTHETIC_GRANULARITY: &str =
-    "three levels from the scene hierarchy: 1 = subpart (the part itself where it has none), 2 = part, 3 = whole";
+pub const SYNTHETIC_GRANULARITY: &str = "three levels from the scene hierarchy: 1 = subpart (the part itself where it has none), 2 = part, 3 = whole";
 
 /// The scene name of scene `index`: `scene_000`, `scene_001`, …
 pub fn scene_name(index: u32) -> SceneName {
@@ -112,8 +111,7 @@ pub async fn run_synth(
     for index in 0..params.num_scenes {
         let name = scene_name(index);
         let scene = scene::synthetic_scene(params, &sizes, u64::from(index));
-        let cameras =
-            cameras::scene_cameras(&scene.layout, &sizes, params.seed, u64::from(index));
+        let cameras = cameras::scene_cameras(&scene.layout, &sizes, params.seed, u64::from(index));
         let done = steps_per_scene * u64::from(index);
         let report = |step: u64, message: &str| progress(done + step, total, message);
         let (summary, scene_queries) = write_scene(
@@ -183,7 +181,10 @@ pub fn training_view_features(
     let mut segments = vec![-1.0f32; 4 * pixels];
     let mut counts = NoiseCounts::default();
     for g in 0..3 {
-        let mut rng = stream(params.seed, &[scene_index, purpose::NOISE, view_index, g as u64]);
+        let mut rng = stream(
+            params.seed,
+            &[scene_index, purpose::NOISE, view_index, g as u64],
+        );
         let masks = noisy_masks(
             &truth.labels[g],
             &truth.depth,
@@ -195,7 +196,13 @@ pub fn training_view_features(
         );
         counts.add(&masks.counts);
         for (&shown, &feature) in masks.mask_nodes.iter().zip(&masks.feature_nodes) {
-            let key = [scene_index, purpose::FEATURE, view_index, g as u64, shown as u64];
+            let key = [
+                scene_index,
+                purpose::FEATURE,
+                view_index,
+                g as u64,
+                shown as u64,
+            ];
             let mut rng = stream(params.seed, &key);
             rows.extend(space.image_feature(&texts[feature], &mut rng));
         }
@@ -267,8 +274,12 @@ async fn write_scene(
             let (stem, f, s, view_counts) = file?;
             counts.add(&view_counts);
             let (f_name, s_name) = feature_file_names(&stem);
-            output.put(key(&format!("language_features/{f_name}")), f).await?;
-            output.put(key(&format!("language_features/{s_name}")), s).await?;
+            output
+                .put(key(&format!("language_features/{f_name}")), f)
+                .await?;
+            output
+                .put(key(&format!("language_features/{s_name}")), s)
+                .await?;
         }
         done += views.len() as u64;
         report(done, &format!("{scene_name}: training view features"));
@@ -300,8 +311,12 @@ async fn write_scene(
                 annotated.push(category.clone());
             }
         }
-        output.put(key(&format!("label/{stem}.json")), labels.json).await?;
-        output.put(key(&format!("previews/{stem}_rgb.png")), rgb).await?;
+        output
+            .put(key(&format!("label/{stem}.json")), labels.json)
+            .await?;
+        output
+            .put(key(&format!("previews/{stem}_rgb.png")), rgb)
+            .await?;
         output
             .put(key(&format!("previews/{stem}_labels.png")), painted)
             .await?;
@@ -311,7 +326,11 @@ async fn write_scene(
     let queries = annotated
         .iter()
         .map(|name| {
-            let node = scene.nodes.iter().position(|n| &n.name == name).unwrap_or(0);
+            let node = scene
+                .nodes
+                .iter()
+                .position(|n| &n.name == name)
+                .unwrap_or(0);
             (name.clone(), embedding::to_f32(&texts[node]))
         })
         .collect();

@@ -47,7 +47,8 @@ impl Hierarchy {
             }
         }
         for map in &mut finer {
-            map.values_mut().for_each(|children| children.sort_unstable());
+            map.values_mut()
+                .for_each(|children| children.sort_unstable());
         }
         Hierarchy {
             level_nodes: [1, 2, 3].map(|g| scene.level_nodes(g)),
@@ -146,7 +147,10 @@ pub fn noisy_masks(
     }
 
     // Masks: one per node present in the merged map.
-    let mut mask_nodes: Vec<usize> = map.iter().filter_map(|&l| usize::try_from(l).ok()).collect();
+    let mut mask_nodes: Vec<usize> = map
+        .iter()
+        .filter_map(|&l| usize::try_from(l).ok())
+        .collect();
     mask_nodes.sort_unstable();
     mask_nodes.dedup();
     let index_of: BTreeMap<usize, i32> = mask_nodes

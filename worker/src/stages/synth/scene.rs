@@ -22,12 +22,19 @@ use std::f64::consts::TAU;
 #[derive(Debug, Clone, PartialEq)]
 pub enum TextRecipe {
     /// normalize(α c_text + r(kind)), blended with r(colour) when coloured.
-    Root { kind: String, colour: Option<String> },
+    Root {
+        kind: String,
+        colour: Option<String>,
+    },
     /// A part of a whole of kind `kind`: around the kind's embedding.
     Part { kind: String, name: String },
     /// A child of node `parent`: around the parent's embedding, with the part spread when
     /// `level` is 2 and the subpart spread otherwise.
-    Child { parent: usize, name: String, level: u8 },
+    Child {
+        parent: usize,
+        name: String,
+        level: u8,
+    },
 }
 
 /// A node of the scene's hierarchy.
@@ -47,7 +54,10 @@ pub struct Node {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CameraLayout {
     /// An upper-hemisphere orbit around `target` at distances `distance` (min, max).
-    Orbit { target: [f64; 3], distance: [f64; 2] },
+    Orbit {
+        target: [f64; 3],
+        distance: [f64; 2],
+    },
     /// A full sphere of radius `distance` around `target`, `up` the world's up axis.
     Sphere {
         target: [f64; 3],
@@ -238,7 +248,9 @@ pub fn synthetic_scene(params: &SynthParams, sizes: &SynthSizes, scene_index: u6
         .collect();
     let assigned: usize = counts[1..].iter().sum();
     let largest = (1..counts.len()).max_by_key(|&i| counts[i]).unwrap_or(0);
-    counts[largest] = (counts[largest] + num_objects).saturating_sub(assigned).max(20);
+    counts[largest] = (counts[largest] + num_objects)
+        .saturating_sub(assigned)
+        .max(20);
 
     let sh_degree = sizes.sh_degree;
     let samples: Vec<Vec<GaussianSample>> = leaves
@@ -339,10 +351,7 @@ fn sample_leaf(
             let offset = 0.3 * s3 * normal(rng);
             let position = [0, 1, 2].map(|k| (rotated[k] + leaf.offset[k] + offset * n[k]) as f32);
             let frame = surface_frame(n, rng.random_range(0.0..TAU));
-            let jitter = axis_angle(
-                [normal(rng), normal(rng), normal(rng)],
-                0.08 * normal(rng),
-            );
+            let jitter = axis_angle([normal(rng), normal(rng), normal(rng)], 0.08 * normal(rng));
             let rotation = quaternion(&compose(&jitter, &frame)).map(|v| v as f32);
             let opacity = if rng.random::<f64>() < 0.8 {
                 rng.random_range(0.6..0.99)
