@@ -48,6 +48,12 @@ pub struct SynthArgs {
     /// Overrides the preset's test views.
     #[arg(long)]
     pub test_views: Option<u32>,
+    /// Overrides the preset's image width.
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Overrides the preset's image height.
+    #[arg(long)]
+    pub height: Option<u32>,
     /// Rate of masks taking a wrong node's feature.
     #[arg(long)]
     pub wrong_node_rate: Option<f64>,
@@ -94,6 +100,8 @@ impl SynthArgs {
         params.num_gaussians = self.gaussians.or(params.num_gaussians);
         params.num_train_views = self.train_views.or(params.num_train_views);
         params.num_test_views = self.test_views.or(params.num_test_views);
+        params.width = self.width.or(params.width);
+        params.height = self.height.or(params.height);
         if self.clean {
             params.noise = nrgs_schemas::synth::NoiseParams::none();
         }
@@ -158,4 +166,108 @@ pub async fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
         rayon::current_num_threads()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Command {
+        #[command(flatten)]
+        args: SynthArgs,
+    }
+
+    fn parse(line: &[&str]) -> Result<SynthArgs, clap::Error> {
+        Command::try_parse_from(std::iter::once("synth").chain(line.iter().copied()))
+            .map(|c| c.args)
+    }
+
+    #[test]
+    fn flags_become_params() {
+        let args = parse(&[
+            "--preset",
+            "small",
+            "--scenes",
+            "4",
+            "--seed",
+            "9",
+            "--dataset",
+            "synth-small",
+            "--missing-rate",
+            "0.2",
+            "--store",
+            "memory://",
+        ])
+        .unwrap();
+        let params = args.params().unwrap();
+        assert_eq!(
+            (params.preset, params.num_scenes, params.seed),
+            (SynthPreset::Small, 4, 9)
+        );
+        assert_eq!(params.noise.missing_rate, 0.2);
+        assert_eq!(
+            params.noise.wrong_node_rate, 0.12,
+            "unset rates keep their default"
+        );
+        let clean = parse(&["--dataset", "d", "--clean", "--granularity-rate", "0.3"]).unwrap();
+        let noise = clean.params().unwrap().noise;
+        assert_eq!((noise.wrong_node_rate, noise.granularity_rate), (0.0, 0.3));
+        assert!(parse(&["--dataset", "d", "--preset", "huge"]).is_err());
+        assert!(parse(&["--dataset", "../x"]).is_err());
+        assert!(
+            parse(&["--dataset", "d", "--from-ply", "a.ply"]).is_err(),
+            "needs --labels"
+        );
+        let bad = parse(&["--dataset", "d", "--missing-rate", "2"]).unwrap();
+        assert!(
+            bad.params()
+                .unwrap_err()
+                .to_string()
+                .contains("noise.missing_rate")
+        );
+    }
+
+    #[test]
+    fn the_command_writes_a_dataset() {
+        let folder = tempfile::tempdir().unwrap();
+        let store = folder.path().display().to_string();
+        let args = parse(&[
+            "--dataset",
+            "d",
+            "--store",
+            &store,
+            "--gaussians",
+            "2000",
+            "--train-views",
+            "2",
+            "--test-views",
+            "1",
+            "--width",
+            "48",
+            "--height",
+            "32",
+        ])
+        .unwrap();
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
+        runtime.block_on(run_cli(args)).unwrap();
+        let scene = folder.path().join("datasets/d/scene_000");
+        for file in [
+            "point_cloud.ply",
+            "sparse/0/cameras.bin",
+            "sparse/0/images.bin",
+            "test.txt",
+        ] {
+            assert!(scene.join(file).is_file(), "{file}");
+        }
+        assert!(
+            folder
+                .path()
+                .join("datasets/d/text_embeddings.parquet")
+                .is_file()
+        );
+    }
 }

@@ -96,6 +96,16 @@ fn same_seed_same_bytes_other_seed_other_bytes() {
             .collect()
     };
     assert_eq!(digest(&a), digest(&b));
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let (single, _) = one_thread.install(|| generate(&params));
+    assert_eq!(
+        digest(&files(&single)),
+        digest(&a),
+        "thread count changes the output"
+    );
     let (other, _) = generate(&small_params(12));
     let c = files(&other);
     for name in ["point_cloud.ply", "sparse/0/images.bin"] {
