@@ -9,6 +9,7 @@ pub mod lift;
 pub mod regularize;
 #[cfg(test)]
 mod regularize_tests;
+pub mod synth;
 
 use crate::formats::FormatError;
 use crate::store::{Store, StoreError};
