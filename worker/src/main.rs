@@ -25,6 +25,8 @@ enum Command {
     },
     /// Render one view of a scene to PNG and npy files.
     Render(cli::render::RenderArgs),
+    /// Generate a synthetic dataset in the real on-disk formats, with known ground truth.
+    Synth(nrgs_worker::stages::synth::cli::SynthArgs),
     /// Run one stage of one scene locally.
     #[command(subcommand)]
     Stage(cli::stage::StageCommand),
@@ -49,5 +51,7 @@ fn main() -> Result<()> {
         Command::Stage(command) => {
             tokio::runtime::Runtime::new()?.block_on(cli::stage::run(command))
         }
+        Command::Synth(args) => tokio::runtime::Runtime::new()?
+            .block_on(nrgs_worker::stages::synth::cli::run_cli(args)),
     }
 }
