@@ -9,6 +9,7 @@ use std::f64::consts::{PI, TAU};
 /// Column-major 3×3 rotation: `columns[k]` is the image of the k-th axis.
 pub type Frame = [[f64; 3]; 3];
 
+/// The cross product a × b.
 pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
@@ -17,10 +18,12 @@ pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// The dot product a · b.
 pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
+/// `a / ‖a‖` (unchanged when zero).
 pub fn unit(a: [f64; 3]) -> [f64; 3] {
     let n = dot(a, a).sqrt();
     if n > 0.0 { a.map(|v| v / n) } else { a }
