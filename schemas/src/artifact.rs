@@ -295,7 +295,7 @@ mod tests {
     }
     const PINNED_LIFT: &str = "56e721761b277d51bde7395100ecc307dbfea70d6bedde7a3a7a025715f7b567";
     const PINNED_REGULARIZE: &str =
-        "4ec8ddb82e7d3de7217df7a17e5e32a0a28de55fc3e4f5d49bec806caa8c19b6";
+        "1103e75f1b67c7bd3b6652552bcb0fe324353b0f5164e6f8f76370b47aa99c15";
 
     #[test]
     fn cache_key_depends_on_what_it_should() {

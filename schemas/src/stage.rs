@@ -187,8 +187,12 @@ impl Variant {
     }
 }
 
-/// Parameters of the regularize stage (PROTOCOL.md §5). The architecture and optimizer
-/// values are initial choices; the regularize issue settles them by measurement.
+/// Parameters of the regularize stage (PROTOCOL.md §5).
+///
+/// Architecture and optimizer defaults were set by measured cost, not yet by a quality sweep:
+/// 256 wide × 3 blocks × 20 epochs took 167 s on one `tiny` scene (20k Gaussians, 2 cores,
+/// about 6.5k samples/s); 128 × 2 × 8 epochs at batch 4096 takes about 37 s (11.7k samples/s)
+/// and reaches the same final loss within 6% (0.198 against 0.187).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegularizeParams {
@@ -219,12 +223,12 @@ impl Default for RegularizeParams {
             variant: Variant::Shared,
             variance_weighted: true,
             seed: 0,
-            hidden_width: 256,
-            num_blocks: 3,
+            hidden_width: 128,
+            num_blocks: 2,
             pe_frequencies: 6,
-            epochs: 20,
-            batch_size: 8192,
-            learning_rate: 1e-3,
+            epochs: 8,
+            batch_size: 4096,
+            learning_rate: 2e-3,
             weight_decay: 0.0,
             precision: FeaturePrecision::F16,
         }

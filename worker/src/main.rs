@@ -1,4 +1,9 @@
 use anyhow::Result;
+
+/// mimalloc keeps freed pages for reuse: the MLP's per-step tensors (batch × 512) otherwise
+/// cost an mmap/munmap and page faults each step with the system allocator.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use clap::{Parser, Subcommand};
 use nrgs_worker::cli;
 use std::path::PathBuf;
@@ -51,7 +56,8 @@ fn main() -> Result<()> {
         Command::Stage(command) => {
             tokio::runtime::Runtime::new()?.block_on(cli::stage::run(command))
         }
-        Command::Synth(args) => tokio::runtime::Runtime::new()?
-            .block_on(nrgs_worker::stages::synth::cli::run_cli(args)),
+        Command::Synth(args) => {
+            tokio::runtime::Runtime::new()?.block_on(nrgs_worker::stages::synth::cli::run_cli(args))
+        }
     }
 }
