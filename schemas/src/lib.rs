@@ -2,6 +2,7 @@
 //! reference defaults of PROTOCOL.md), cameras, validated names, artifact keys, manifests and
 //! cache keys, and the Arrow schemas of every shard. No I/O lives here.
 
+pub mod api;
 pub mod arrow;
 pub mod artifact;
 pub mod camera;

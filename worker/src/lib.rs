@@ -2,8 +2,10 @@
 //! rasterizer, and the ingest, lift, regularize and evaluate stages.
 
 pub mod cli;
+pub mod client;
 pub mod formats;
 pub mod gaussians;
+pub mod runner;
 pub mod splat;
 pub mod stages;
 pub mod store;

@@ -25,6 +25,9 @@ enum Command {
     },
     /// Render one view of a scene to PNG and npy files.
     Render(cli::render::RenderArgs),
+    /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
+    #[command(alias = "work")]
+    Run(cli::run::RunArgs),
     /// Run one stage of one scene locally.
     #[command(subcommand)]
     Stage(cli::stage::StageCommand),
@@ -38,6 +41,12 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    if let Command::Run(args) = cli.command {
+        let threads = cli.threads.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, |count| count.get())
+        });
+        return tokio::runtime::Runtime::new()?.block_on(cli::run::run(args, threads));
+    }
     if let Some(threads) = cli.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -49,5 +58,6 @@ fn main() -> Result<()> {
         Command::Stage(command) => {
             tokio::runtime::Runtime::new()?.block_on(cli::stage::run(command))
         }
+        Command::Run(_) => unreachable!("handled above"),
     }
 }

@@ -2,4 +2,5 @@
 
 pub mod inspect;
 pub mod render;
+pub mod run;
 pub mod stage;

@@ -1,0 +1,56 @@
+//! `/api/datasets`: register a dataset and its scenes, list them.
+
+use super::{ApiJson, AppError, AppState};
+use crate::db::{self, now_ms};
+use axum::Json;
+use axum::extract::{Path, State};
+use nrgs_schemas::DatasetName;
+use nrgs_schemas::api::{DatasetInfo, RegisterDataset};
+
+/// Registers a dataset (idempotent; scenes are added).
+#[utoipa::path(post, path = "/api/datasets", request_body = RegisterDataset,
+    responses((status = 200, body = DatasetInfo), (status = 400, body = nrgs_schemas::api::ErrorBody)))]
+pub async fn register(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<RegisterDataset>,
+) -> Result<Json<DatasetInfo>, AppError> {
+    if body.scenes.is_empty() {
+        return Err(AppError::BadRequest("a dataset needs at least one scene".into()));
+    }
+    let mut tx = state.pool.begin().await?;
+    db::datasets::insert_dataset(&mut tx, body.name.as_str(), now_ms()).await?;
+    for scene in &body.scenes {
+        db::datasets::insert_scene(&mut tx, body.name.as_str(), scene.as_str()).await?;
+    }
+    tx.commit().await?;
+    let scenes = db::datasets::scenes(&state.pool, body.name.as_str()).await?;
+    Ok(Json(DatasetInfo {
+        name: body.name.to_string(),
+        scenes,
+    }))
+}
+
+/// All datasets with their scenes.
+#[utoipa::path(get, path = "/api/datasets", responses((status = 200, body = Vec<DatasetInfo>)))]
+pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<DatasetInfo>>, AppError> {
+    let mut out = Vec::new();
+    for name in db::datasets::list(&state.pool).await? {
+        let scenes = db::datasets::scenes(&state.pool, &name).await?;
+        out.push(DatasetInfo { name, scenes });
+    }
+    Ok(Json(out))
+}
+
+/// The scenes of one dataset.
+#[utoipa::path(get, path = "/api/datasets/{name}/scenes", params(("name" = String, Path)),
+    responses((status = 200, body = Vec<String>), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
+pub async fn scenes(
+    State(state): State<AppState>,
+    Path(name): Path<String>,
+) -> Result<Json<Vec<String>>, AppError> {
+    let name = DatasetName::new(name).map_err(|e| AppError::BadRequest(e.to_string()))?;
+    if !db::datasets::exists(&state.pool, name.as_str()).await? {
+        return Err(AppError::NotFound(format!("unknown dataset {:?}", name.as_str())));
+    }
+    Ok(Json(db::datasets::scenes(&state.pool, name.as_str()).await?))
+}

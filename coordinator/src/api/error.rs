@@ -1,0 +1,114 @@
+//! The API's one error type: a status per kind, a JSON body, and no internal text (database
+//! errors are logged, the client sees "internal error").
+
+use crate::db::DbError;
+use crate::scheduler::ScheduleError;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{FromRequest, Request};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use nrgs_schemas::api::ErrorBody;
+use serde::de::DeserializeOwned;
+
+/// An API error.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    #[error("{0}")]
+    BadRequest(String),
+    #[error("{0}")]
+    Unauthorized(String),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Conflict(String),
+    #[error("the request body is larger than {0} bytes")]
+    TooLarge(usize),
+    /// The detail goes to the log, never to the client.
+    #[error("internal error")]
+    Internal(String),
+}
+
+impl AppError {
+    fn status_and_word(&self) -> (StatusCode, &'static str) {
+        match self {
+            AppError::BadRequest(_) => (StatusCode::BAD_REQUEST, "bad_request"),
+            AppError::Unauthorized(_) => (StatusCode::UNAUTHORIZED, "unauthorized"),
+            AppError::NotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
+            AppError::Conflict(_) => (StatusCode::CONFLICT, "conflict"),
+            AppError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
+            AppError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+        }
+    }
+}
+
+impl IntoResponse for AppError {
+    fn into_response(self) -> Response {
+        if let AppError::Internal(detail) = &self {
+            tracing::error!(%detail, "internal error");
+        }
+        let (status, word) = self.status_and_word();
+        let body = ErrorBody {
+            error: word.to_string(),
+            message: self.to_string(),
+        };
+        (status, axum::Json(body)).into_response()
+    }
+}
+
+impl From<DbError> for AppError {
+    fn from(error: DbError) -> Self {
+        match error {
+            DbError::Conflict(message) => AppError::Conflict(message),
+            DbError::NotFound(message) => AppError::NotFound(message),
+            other => AppError::Internal(other.to_string()),
+        }
+    }
+}
+
+impl From<sqlx::Error> for AppError {
+    fn from(error: sqlx::Error) -> Self {
+        AppError::Internal(error.to_string())
+    }
+}
+
+impl From<ScheduleError> for AppError {
+    fn from(error: ScheduleError) -> Self {
+        match error {
+            ScheduleError::Invalid(message) => AppError::BadRequest(message),
+            ScheduleError::UnknownDataset(_) => AppError::NotFound(error.to_string()),
+            ScheduleError::Db(error) => error.into(),
+        }
+    }
+}
+
+/// A JSON body whose rejections are [`AppError`]s: malformed JSON, unknown fields and invalid
+/// names become 400 with serde's message; a body over the limit becomes 413.
+pub struct ApiJson<T>(pub T);
+
+impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
+    type Rejection = AppError;
+
+    async fn from_request(request: Request, state: &S) -> Result<Self, AppError> {
+        match axum::Json::<T>::from_request(request, state).await {
+            Ok(axum::Json(value)) => Ok(ApiJson(value)),
+            Err(rejection) => Err(json_rejection(rejection)),
+        }
+    }
+}
+
+fn json_rejection(rejection: JsonRejection) -> AppError {
+    if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        return AppError::TooLarge(0);
+    }
+    match rejection {
+        JsonRejection::MissingJsonContentType(_) => {
+            AppError::BadRequest("expected a body with content-type application/json".into())
+        }
+        other => AppError::BadRequest(other.body_text().to_lowercase()),
+    }
+}
+
+/// The fallback: an unknown route.
+pub async fn not_found() -> AppError {
+    AppError::NotFound("no such route".into())
+}

@@ -1,0 +1,123 @@
+//! `/api/jobs`: list and filter, get, retry.
+
+use super::{AppError, AppState};
+use crate::db::{self, events, now_ms};
+use axum::Json;
+use axum::extract::{Path, Query, State};
+use nrgs_schemas::api::{ErrorBody, JobInfo};
+use serde::Deserialize;
+
+/// Filters of the job list.
+#[derive(Debug, Clone, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct JobQuery {
+    pub run: Option<String>,
+    pub state: Option<String>,
+    pub stage: Option<String>,
+    pub scene: Option<String>,
+    /// Default 1000, at most 100000.
+    pub limit: Option<i64>,
+}
+
+/// A stored job as the API shows it.
+pub fn job_info(row: db::jobs::JobRow) -> Result<JobInfo, AppError> {
+    Ok(JobInfo {
+        stage: row
+            .stage
+            .parse()
+            .map_err(|e: String| AppError::Internal(e))?,
+        id: row.id,
+        dataset: row.dataset,
+        scene: row.scene,
+        state: row.state,
+        cache_key: row.cache_key,
+        attempt: row.attempt as u32,
+        max_attempts: row.max_attempts as u32,
+        worker_id: row.worker_id,
+        lease_expires_at_ms: row.lease_expires_at_ms,
+        progress_done: row.progress_done as u64,
+        progress_total: row.progress_total as u64,
+        progress_message: row.progress_message,
+        error: row.error,
+        manifest_key: row.manifest_key,
+        num_completions: row.num_completions as u32,
+        created_at_ms: row.created_at_ms,
+        updated_at_ms: row.updated_at_ms,
+    })
+}
+
+/// Jobs, oldest first, filtered by run, state, stage and scene.
+#[utoipa::path(get, path = "/api/jobs", params(JobQuery),
+    responses((status = 200, body = Vec<JobInfo>), (status = 400, body = ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    Query(query): Query<JobQuery>,
+) -> Result<Json<Vec<JobInfo>>, AppError> {
+    let limit = query.limit.unwrap_or(1_000);
+    if !(1..=100_000).contains(&limit) {
+        return Err(AppError::BadRequest(format!(
+            "limit must be between 1 and 100000, got {limit}"
+        )));
+    }
+    let filter = db::jobs::JobFilter {
+        run_id: query.run,
+        state: query.state,
+        stage: query.stage,
+        scene: query.scene,
+        limit,
+    };
+    let rows = db::jobs::list(&state.pool, &filter).await?;
+    Ok(Json(
+        rows.into_iter().map(job_info).collect::<Result<_, _>>()?,
+    ))
+}
+
+/// One job: state, attempts, lease, progress and its last error.
+#[utoipa::path(get, path = "/api/jobs/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = JobInfo), (status = 404, body = ErrorBody)))]
+pub async fn get(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobInfo>, AppError> {
+    let row = db::jobs::get(&state.pool, &id)
+        .await?
+        .ok_or_else(|| AppError::NotFound(format!("unknown job {id:?}")))?;
+    Ok(Json(job_info(row)?))
+}
+
+/// Retries a failed or cancelled job with a fresh attempt count (and the jobs downstream
+/// that failed because of it).
+#[utoipa::path(post, path = "/api/jobs/{id}/retry", params(("id" = String, Path)),
+    responses((status = 200, body = JobInfo), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn retry(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobInfo>, AppError> {
+    let now = now_ms();
+    let mut tx = state.pool.begin().await?;
+    let Some(new_state) = db::jobs::retry(&mut tx, &id, now).await? else {
+        drop(tx);
+        return Err(match db::jobs::get(&state.pool, &id).await? {
+            None => AppError::NotFound(format!("unknown job {id:?}")),
+            Some(row) => AppError::Conflict(format!(
+                "job {id:?} is {}; only failed or cancelled jobs can be retried",
+                row.state
+            )),
+        });
+    };
+    db::jobs::unblock_downstream(&mut tx, &id, now).await?;
+    events::insert(
+        &mut tx,
+        &events::NewEvent {
+            kind: "retried",
+            job_id: Some(&id),
+            message: &new_state,
+            ..Default::default()
+        },
+        now,
+    )
+    .await?;
+    tx.commit().await?;
+    state.work_available.notify_waiters();
+    get(State(state), Path(id)).await
+}

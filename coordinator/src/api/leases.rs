@@ -1,0 +1,106 @@
+//! The worker protocol: `POST /api/leases` (long poll), and per job `heartbeat`, `complete`,
+//! `fail`, `release`, each under the lease token (a stale one gets 409).
+
+use super::{ApiJson, AppError, AppState};
+use crate::leases;
+use axum::Json;
+use axum::extract::{Path, State};
+use nrgs_schemas::api::{
+    Completion, ErrorBody, Failure, Heartbeat, HeartbeatResponse, LeaseRequest, LeaseResponse,
+    Release,
+};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+fn count_conflict<T>(state: &AppState, result: Result<T, AppError>) -> Result<T, AppError> {
+    if let Err(AppError::Conflict(_)) = &result {
+        state.counters.conflicts.fetch_add(1, Ordering::Relaxed);
+    }
+    result
+}
+
+/// Asks for a job, waiting up to `wait_ms` for one.
+#[utoipa::path(post, path = "/api/leases", request_body = LeaseRequest,
+    responses((status = 200, body = LeaseResponse), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn lease(
+    State(state): State<AppState>,
+    ApiJson(request): ApiJson<LeaseRequest>,
+) -> Result<Json<LeaseResponse>, AppError> {
+    let lease = leases::claim_waiting(
+        &state.pool,
+        &state.timings,
+        &state.work_available,
+        &request.worker_id,
+        Duration::from_millis(request.wait_ms),
+    )
+    .await?;
+    if lease.is_some() {
+        state.counters.leases_granted.fetch_add(1, Ordering::Relaxed);
+    }
+    Ok(Json(LeaseResponse { lease }))
+}
+
+/// Extends the lease and reports progress; the answer says whether to go on or cancel.
+#[utoipa::path(post, path = "/api/jobs/{id}/heartbeat", params(("id" = String, Path)), request_body = Heartbeat,
+    responses((status = 200, body = HeartbeatResponse), (status = 409, body = ErrorBody)))]
+pub async fn heartbeat(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiJson(beat): ApiJson<Heartbeat>,
+) -> Result<Json<HeartbeatResponse>, AppError> {
+    state.counters.heartbeats.fetch_add(1, Ordering::Relaxed);
+    let result = leases::heartbeat(&state.pool, &state.timings, &id, &beat)
+        .await
+        .map_err(AppError::from);
+    count_conflict(&state, result).map(Json)
+}
+
+/// Completes the job with its committed manifest and metric rows.
+#[utoipa::path(post, path = "/api/jobs/{id}/complete", params(("id" = String, Path)), request_body = Completion,
+    responses((status = 204), (status = 409, body = ErrorBody)))]
+pub async fn complete(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiJson(completion): ApiJson<Completion>,
+) -> Result<axum::http::StatusCode, AppError> {
+    let result = leases::complete(&state.pool, &id, &completion)
+        .await
+        .map_err(AppError::from);
+    count_conflict(&state, result)?;
+    state.counters.completions.fetch_add(1, Ordering::Relaxed);
+    state.work_available.notify_waiters();
+    Ok(axum::http::StatusCode::NO_CONTENT)
+}
+
+/// Reports a failed attempt; retryable ones are requeued while attempts are left.
+#[utoipa::path(post, path = "/api/jobs/{id}/fail", params(("id" = String, Path)), request_body = Failure,
+    responses((status = 204), (status = 409, body = ErrorBody)))]
+pub async fn fail(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiJson(failure): ApiJson<Failure>,
+) -> Result<axum::http::StatusCode, AppError> {
+    let result = leases::fail(&state.pool, &state.timings, &id, &failure)
+        .await
+        .map_err(AppError::from);
+    count_conflict(&state, result)?;
+    state.counters.failures.fetch_add(1, Ordering::Relaxed);
+    state.work_available.notify_waiters();
+    Ok(axum::http::StatusCode::NO_CONTENT)
+}
+
+/// Gives the job back unfinished; no attempt is counted.
+#[utoipa::path(post, path = "/api/jobs/{id}/release", params(("id" = String, Path)), request_body = Release,
+    responses((status = 204), (status = 409, body = ErrorBody)))]
+pub async fn release(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiJson(release): ApiJson<Release>,
+) -> Result<axum::http::StatusCode, AppError> {
+    let result = leases::release(&state.pool, &id, &release)
+        .await
+        .map_err(AppError::from);
+    count_conflict(&state, result)?;
+    state.work_available.notify_waiters();
+    Ok(axum::http::StatusCode::NO_CONTENT)
+}

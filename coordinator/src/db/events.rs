@@ -1,0 +1,40 @@
+//! The event log: one row per notable transition, for people and for tests.
+
+use super::Tx;
+use sqlx::SqlitePool;
+
+/// An event to record.
+#[derive(Debug, Clone, Default)]
+pub struct NewEvent<'a> {
+    pub kind: &'a str,
+    pub job_id: Option<&'a str>,
+    pub run_id: Option<&'a str>,
+    pub worker_id: Option<&'a str>,
+    pub message: &'a str,
+}
+
+/// Appends an event.
+pub async fn insert(tx: &mut Tx<'_>, event: &NewEvent<'_>, now_ms: i64) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO events (at_ms, kind, job_id, run_id, worker_id, message) \
+         VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(now_ms)
+    .bind(event.kind)
+    .bind(event.job_id)
+    .bind(event.run_id)
+    .bind(event.worker_id)
+    .bind(event.message)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// How many events of a kind a job has (e.g. how many times it was leased).
+pub async fn count_for_job(pool: &SqlitePool, job_id: &str, kind: &str) -> Result<i64, sqlx::Error> {
+    sqlx::query_scalar("SELECT count(*) FROM events WHERE job_id = ? AND kind = ?")
+        .bind(job_id)
+        .bind(kind)
+        .fetch_one(pool)
+        .await
+}

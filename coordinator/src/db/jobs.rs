@@ -1,0 +1,445 @@
+//! Job rows and their transitions. States: `blocked → queued → leased → succeeded | failed |
+//! cancelled`; each transition below is one guarded statement.
+
+use super::Tx;
+use sqlx::SqlitePool;
+
+/// The columns every job query returns (a macro so that queries stay `&'static str`).
+macro_rules! job_columns {
+    () => {
+        "id, cache_key, stage, depth, dataset, scene, spec_json, state, priority, attempt, \
+         max_attempts, not_before_ms, worker_id, lease_token, lease_expires_at_ms, progress_done, \
+         progress_total, progress_message, error, manifest_key, num_completions, created_at_ms, \
+         updated_at_ms"
+    };
+}
+
+/// A job as stored.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct JobRow {
+    pub id: String,
+    pub cache_key: String,
+    pub stage: String,
+    pub depth: i64,
+    pub dataset: String,
+    pub scene: String,
+    pub spec_json: String,
+    pub state: String,
+    pub priority: i64,
+    pub attempt: i64,
+    pub max_attempts: i64,
+    pub not_before_ms: i64,
+    pub worker_id: Option<String>,
+    pub lease_token: Option<String>,
+    pub lease_expires_at_ms: Option<i64>,
+    pub progress_done: i64,
+    pub progress_total: i64,
+    pub progress_message: String,
+    pub error: Option<String>,
+    pub manifest_key: Option<String>,
+    pub num_completions: i64,
+    pub created_at_ms: i64,
+    pub updated_at_ms: i64,
+}
+
+/// A job to insert.
+#[derive(Debug, Clone)]
+pub struct NewJob<'a> {
+    pub id: &'a str,
+    pub cache_key: &'a str,
+    pub stage: &'a str,
+    pub depth: i64,
+    pub dataset: &'a str,
+    pub scene: &'a str,
+    pub spec_json: &'a str,
+    pub state: &'a str,
+    pub priority: i64,
+    pub max_attempts: i64,
+    pub manifest_key: Option<&'a str>,
+    pub now_ms: i64,
+}
+
+/// Inserts a job unless one with its cache key exists; returns whether a row was inserted.
+pub async fn insert_if_absent(tx: &mut Tx<'_>, job: &NewJob<'_>) -> Result<bool, sqlx::Error> {
+    Ok(sqlx::query(
+        "INSERT INTO jobs (id, cache_key, stage, depth, dataset, scene, spec_json, state, \
+         priority, max_attempts, manifest_key, created_at_ms, updated_at_ms) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?12) \
+         ON CONFLICT (cache_key) DO NOTHING",
+    )
+    .bind(job.id)
+    .bind(job.cache_key)
+    .bind(job.stage)
+    .bind(job.depth)
+    .bind(job.dataset)
+    .bind(job.scene)
+    .bind(job.spec_json)
+    .bind(job.state)
+    .bind(job.priority)
+    .bind(job.max_attempts)
+    .bind(job.manifest_key)
+    .bind(job.now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected()
+        > 0)
+}
+
+/// Raises a shared job's priority to at least that of a run that needs it.
+pub async fn raise_priority(tx: &mut Tx<'_>, id: &str, priority: i64) -> Result<(), sqlx::Error> {
+    sqlx::query("UPDATE jobs SET priority = ?2 WHERE id = ?1 AND priority < ?2")
+        .bind(id)
+        .bind(priority)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// The id and state of the job with a cache key.
+pub async fn find_by_cache_key(
+    tx: &mut Tx<'_>,
+    cache_key: &str,
+) -> Result<Option<(String, String)>, sqlx::Error> {
+    sqlx::query_as("SELECT id, state FROM jobs WHERE cache_key = ?")
+        .bind(cache_key)
+        .fetch_optional(&mut **tx)
+        .await
+}
+
+/// The state of a job, inside a transaction.
+pub async fn state_in_tx(tx: &mut Tx<'_>, id: &str) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(&mut **tx)
+        .await
+}
+
+/// Records that `job_id` needs `depends_on`.
+pub async fn insert_dependency(
+    tx: &mut Tx<'_>,
+    job_id: &str,
+    depends_on: &str,
+) -> Result<(), sqlx::Error> {
+    sqlx::query("INSERT OR IGNORE INTO job_dependencies (job_id, depends_on) VALUES (?, ?)")
+        .bind(job_id)
+        .bind(depends_on)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// A cancelled job that a new run needs again goes back to `blocked` or `queued`.
+pub async fn revive_cancelled(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(
+        "UPDATE jobs SET state = CASE WHEN EXISTS (SELECT 1 FROM job_dependencies d \
+         JOIN jobs u ON u.id = d.depends_on WHERE d.job_id = jobs.id AND u.state != 'succeeded') \
+         THEN 'blocked' ELSE 'queued' END, attempt = 0, error = NULL, updated_at_ms = ?2 \
+         WHERE id = ?1 AND state = 'cancelled'",
+    )
+    .bind(id)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
+}
+
+/// Claims the best runnable job of the given stages (priority, then downstream-first, then
+/// age): one statement, so two claimers never get the same job.
+pub async fn claim(
+    tx: &mut Tx<'_>,
+    worker_id: &str,
+    stages_json: &str,
+    lease_token: &str,
+    now_ms: i64,
+    expires_at_ms: i64,
+) -> Result<Option<JobRow>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "UPDATE jobs SET state = 'leased', worker_id = ?1, lease_token = ?2, \
+         lease_expires_at_ms = ?3, updated_at_ms = ?4, progress_done = 0, progress_total = 0, \
+         progress_message = '' \
+         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND not_before_ms <= ?4 \
+           AND stage IN (SELECT value FROM json_each(?5)) \
+           ORDER BY priority DESC, depth DESC, created_at_ms, rowid LIMIT 1) \
+         AND state = 'queued' RETURNING ",
+        job_columns!(),
+        ""
+    ))
+    .bind(worker_id)
+    .bind(lease_token)
+    .bind(expires_at_ms)
+    .bind(now_ms)
+    .bind(stages_json)
+    .fetch_optional(&mut **tx)
+    .await
+}
+
+/// Extends a live lease and records progress; `None` when the job is not leased under
+/// this token.
+pub async fn heartbeat(
+    pool: &SqlitePool,
+    id: &str,
+    lease_token: &str,
+    expires_at_ms: i64,
+    progress: (i64, i64, &str),
+    now_ms: i64,
+) -> Result<Option<i64>, sqlx::Error> {
+    sqlx::query_scalar(
+        "UPDATE jobs SET lease_expires_at_ms = ?3, progress_done = ?4, progress_total = ?5, \
+         progress_message = ?6, updated_at_ms = ?7 \
+         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2 RETURNING lease_expires_at_ms",
+    )
+    .bind(id)
+    .bind(lease_token)
+    .bind(expires_at_ms)
+    .bind(progress.0)
+    .bind(progress.1)
+    .bind(progress.2)
+    .bind(now_ms)
+    .fetch_optional(pool)
+    .await
+}
+
+/// The state and lease token of a job (to tell a cancelled job from a stale token).
+pub async fn state_and_token(
+    pool: &SqlitePool,
+    id: &str,
+) -> Result<Option<(String, Option<String>)>, sqlx::Error> {
+    sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// `leased → succeeded` under the lease token; returns the job.
+pub async fn mark_succeeded(
+    tx: &mut Tx<'_>,
+    id: &str,
+    lease_token: &str,
+    manifest_key: &str,
+    now_ms: i64,
+) -> Result<Option<JobRow>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "UPDATE jobs SET state = 'succeeded', manifest_key = ?3, error = NULL, \
+         num_completions = num_completions + 1, lease_expires_at_ms = NULL, \
+         progress_done = max(progress_done, progress_total), updated_at_ms = ?4 \
+         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2 RETURNING ",
+        job_columns!(),
+        ""
+    ))
+    .bind(id)
+    .bind(lease_token)
+    .bind(manifest_key)
+    .bind(now_ms)
+    .fetch_optional(&mut **tx)
+    .await
+}
+
+/// `leased → queued` (retryable, attempts left; after a backoff) or `leased → failed`, under
+/// the lease token; returns the new state.
+pub async fn mark_attempt_failed(
+    tx: &mut Tx<'_>,
+    id: &str,
+    lease_token: &str,
+    error: &str,
+    retryable: bool,
+    backoff: (i64, i64),
+    now_ms: i64,
+) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar(
+        "UPDATE jobs SET state = CASE WHEN ?4 AND attempt + 1 < max_attempts THEN 'queued' \
+         ELSE 'failed' END, attempt = attempt + 1, error = ?3, lease_expires_at_ms = NULL, \
+         not_before_ms = ?7 + min(?5 << min(attempt, 30), ?6), updated_at_ms = ?7 \
+         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2 RETURNING state",
+    )
+    .bind(id)
+    .bind(lease_token)
+    .bind(error)
+    .bind(retryable)
+    .bind(backoff.0)
+    .bind(backoff.1)
+    .bind(now_ms)
+    .fetch_optional(&mut **tx)
+    .await
+}
+
+/// `leased → queued` without counting an attempt (a worker gave the job back).
+pub async fn release(
+    tx: &mut Tx<'_>,
+    id: &str,
+    lease_token: &str,
+    now_ms: i64,
+) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(
+        "UPDATE jobs SET state = 'queued', lease_expires_at_ms = NULL, updated_at_ms = ?3 \
+         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2",
+    )
+    .bind(id)
+    .bind(lease_token)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
+}
+
+/// Expired leases go back to `queued` with attempt + 1 (after a backoff), or to `failed`
+/// once `max_attempts` is reached; returns `(id, new state)` of each.
+pub async fn reap_expired(
+    tx: &mut Tx<'_>,
+    backoff: (i64, i64),
+    now_ms: i64,
+) -> Result<Vec<(String, String)>, sqlx::Error> {
+    sqlx::query_as(
+        "UPDATE jobs SET state = CASE WHEN attempt + 1 < max_attempts THEN 'queued' \
+         ELSE 'failed' END, attempt = attempt + 1, \
+         error = 'lease expired: worker ' || coalesce(worker_id, '?') || ' stopped heartbeating', \
+         lease_expires_at_ms = NULL, not_before_ms = ?3 + min(?1 << min(attempt, 30), ?2), \
+         updated_at_ms = ?3 \
+         WHERE state = 'leased' AND lease_expires_at_ms < ?3 RETURNING id, state",
+    )
+    .bind(backoff.0)
+    .bind(backoff.1)
+    .bind(now_ms)
+    .fetch_all(&mut **tx)
+    .await
+}
+
+/// `blocked → queued` for the dependents of `id` whose every dependency succeeded.
+pub async fn promote_dependents(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(
+        "UPDATE jobs SET state = 'queued', updated_at_ms = ?2 WHERE state = 'blocked' \
+         AND id IN (SELECT job_id FROM job_dependencies WHERE depends_on = ?1) \
+         AND NOT EXISTS (SELECT 1 FROM job_dependencies d JOIN jobs u ON u.id = d.depends_on \
+           WHERE d.job_id = jobs.id AND u.state != 'succeeded')",
+    )
+    .bind(id)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
+}
+
+/// `blocked → failed` for everything downstream of a job that failed for good.
+pub async fn fail_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(
+        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
+           UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
+         UPDATE jobs SET state = 'failed', failed_upstream = 1, \
+           error = 'upstream job ' || ?1 || ' failed', updated_at_ms = ?2 \
+         WHERE state = 'blocked' AND id IN (SELECT id FROM down)",
+    )
+    .bind(id)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
+}
+
+/// `failed | cancelled → queued | blocked` with a fresh attempt count (an operator's retry).
+pub async fn retry(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar(
+        "UPDATE jobs SET state = CASE WHEN EXISTS (SELECT 1 FROM job_dependencies d \
+         JOIN jobs u ON u.id = d.depends_on WHERE d.job_id = jobs.id AND u.state != 'succeeded') \
+         THEN 'blocked' ELSE 'queued' END, attempt = 0, error = NULL, failed_upstream = 0, \
+         not_before_ms = 0, updated_at_ms = ?2 \
+         WHERE id = ?1 AND state IN ('failed', 'cancelled') RETURNING state",
+    )
+    .bind(id)
+    .bind(now_ms)
+    .fetch_optional(&mut **tx)
+    .await
+}
+
+/// `failed → blocked` for the jobs downstream of `id` that failed only because it did.
+pub async fn unblock_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(
+        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
+           UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
+         UPDATE jobs SET state = 'blocked', failed_upstream = 0, error = NULL, attempt = 0, \
+           updated_at_ms = ?2 \
+         WHERE state = 'failed' AND failed_upstream = 1 AND id IN (SELECT id FROM down)",
+    )
+    .bind(id)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
+}
+
+/// `blocked | queued | leased → cancelled` for the open jobs of a cancelled run that no
+/// active run still needs.
+pub async fn cancel_for_run(tx: &mut Tx<'_>, run_id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(
+        "UPDATE jobs SET state = 'cancelled', updated_at_ms = ?2 \
+         WHERE state IN ('blocked', 'queued', 'leased') \
+         AND id IN (SELECT job_id FROM run_jobs WHERE run_id = ?1) \
+         AND NOT EXISTS (SELECT 1 FROM run_jobs rj JOIN runs r ON r.id = rj.run_id \
+           WHERE rj.job_id = jobs.id AND r.state = 'active')",
+    )
+    .bind(run_id)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
+}
+
+/// One job.
+pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        job_columns!(),
+        " FROM jobs WHERE id = ?"
+    ))
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// Filters of the job list; `None` matches everything.
+#[derive(Debug, Clone, Default)]
+pub struct JobFilter {
+    pub run_id: Option<String>,
+    pub state: Option<String>,
+    pub stage: Option<String>,
+    pub scene: Option<String>,
+    pub limit: i64,
+}
+
+/// Jobs matching a filter, oldest first.
+pub async fn list(pool: &SqlitePool, filter: &JobFilter) -> Result<Vec<JobRow>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        job_columns!(),
+        " FROM jobs WHERE (?1 IS NULL OR id IN \
+         (SELECT job_id FROM run_jobs WHERE run_id = ?1)) AND (?2 IS NULL OR state = ?2) \
+         AND (?3 IS NULL OR stage = ?3) AND (?4 IS NULL OR scene = ?4) \
+         ORDER BY created_at_ms, rowid LIMIT ?5"
+    ))
+    .bind(&filter.run_id)
+    .bind(&filter.state)
+    .bind(&filter.stage)
+    .bind(&filter.scene)
+    .bind(filter.limit)
+    .fetch_all(pool)
+    .await
+}
+
+/// `(stage, state, count)` of a run's jobs.
+pub async fn counts_for_run(
+    pool: &SqlitePool,
+    run_id: &str,
+) -> Result<Vec<(String, String, i64)>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT j.stage, j.state, count(*) FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
+         WHERE rj.run_id = ? GROUP BY j.stage, j.state",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}
+
+/// `(stage, state, count)` over all jobs (for `/metrics`).
+pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(String, String, i64)>, sqlx::Error> {
+    sqlx::query_as("SELECT stage, state, count(*) FROM jobs GROUP BY stage, state")
+        .fetch_all(pool)
+        .await
+}

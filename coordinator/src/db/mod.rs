@@ -1,0 +1,80 @@
+//! The coordinator's SQLite state: one pool in WAL mode, migrations from `migrations/`, and
+//! one function per statement in the files below. Every state change is a guarded UPDATE whose
+//! zero-row outcome the caller turns into a typed [`DbError::Conflict`].
+
+pub mod datasets;
+pub mod events;
+pub mod jobs;
+pub mod results;
+pub mod runs;
+pub mod workers;
+
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{Sqlite, SqlitePool, Transaction};
+use std::str::FromStr;
+use std::time::Duration;
+
+/// A transaction on the coordinator database.
+pub type Tx<'a> = Transaction<'a, Sqlite>;
+
+/// Why a database call failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DbError {
+    /// The row is not in the state (or lease) the transition requires.
+    #[error("conflict: {0}")]
+    Conflict(String),
+    #[error("not found: {0}")]
+    NotFound(String),
+    /// The database itself failed; its text stays in the logs.
+    #[error("database: {0}")]
+    Sqlx(#[from] sqlx::Error),
+    #[error("migration: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    /// A stored JSON document did not parse (a bug or a hand-edited database).
+    #[error("stored json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// The current time in Unix milliseconds.
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|elapsed| elapsed.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// Opens (creating if needed) the database at a path or `sqlite:` URL, in WAL mode, and runs
+/// the migrations. `sqlite::memory:` gives a private in-memory database (one connection).
+pub async fn open(database: &str) -> Result<SqlitePool, DbError> {
+    let memory = database.contains(":memory:") || database.contains("mode=memory");
+    let url = if database.starts_with("sqlite:") {
+        database.to_string()
+    } else {
+        if let Some(parent) = std::path::Path::new(database).parent() {
+            if !parent.as_os_str().is_empty() {
+                std::fs::create_dir_all(parent).map_err(sqlx::Error::Io)?;
+            }
+        }
+        format!("sqlite://{database}")
+    };
+    let mut options = SqliteConnectOptions::from_str(&url)?
+        .create_if_missing(true)
+        .foreign_keys(true)
+        .busy_timeout(Duration::from_secs(10))
+        .synchronous(SqliteSynchronous::Normal);
+    if !memory {
+        options = options.journal_mode(SqliteJournalMode::Wal);
+    }
+    let pool = SqlitePoolOptions::new()
+        .max_connections(if memory { 1 } else { 8 })
+        .connect_with(options)
+        .await?;
+    migrate(&pool).await?;
+    Ok(pool)
+}
+
+/// Runs the migrations of `migrations/`.
+pub async fn migrate(pool: &SqlitePool) -> Result<(), DbError> {
+    sqlx::migrate!("../migrations").run(pool).await?;
+    Ok(())
+}

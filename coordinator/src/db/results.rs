@@ -1,0 +1,144 @@
+//! Committed artifacts (the cache) and the metric rows of completed jobs.
+
+use super::Tx;
+use nrgs_schemas::api::MetricRow;
+use sqlx::SqlitePool;
+
+/// Records a committed artifact (the cache entry of its key).
+pub async fn insert_artifact(
+    tx: &mut Tx<'_>,
+    cache_key: &str,
+    stage: &str,
+    location: (&str, &str),
+    manifest_key: &str,
+    job_id: &str,
+    now_ms: i64,
+) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO artifacts (cache_key, stage, dataset, scene, manifest_key, job_id, \
+         committed_at_ms) VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (cache_key) DO UPDATE SET \
+         manifest_key = excluded.manifest_key, job_id = excluded.job_id, \
+         committed_at_ms = excluded.committed_at_ms",
+    )
+    .bind(cache_key)
+    .bind(stage)
+    .bind(location.0)
+    .bind(location.1)
+    .bind(manifest_key)
+    .bind(job_id)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// The manifest key of a committed artifact.
+pub async fn artifact_manifest(
+    tx: &mut Tx<'_>,
+    cache_key: &str,
+) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT manifest_key FROM artifacts WHERE cache_key = ?")
+        .bind(cache_key)
+        .fetch_optional(&mut **tx)
+        .await
+}
+
+/// Stores a job's metric rows (replacing any earlier ones of the job).
+pub async fn insert_metrics(
+    tx: &mut Tx<'_>,
+    job_id: &str,
+    scene: &str,
+    rows: &[MetricRow],
+) -> Result<(), sqlx::Error> {
+    sqlx::query("DELETE FROM results WHERE job_id = ?")
+        .bind(job_id)
+        .execute(&mut **tx)
+        .await?;
+    // 6 parameters a row; SQLite allows 32766 per statement.
+    for chunk in rows.chunks(5_000) {
+        let mut builder = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+            "INSERT INTO results (job_id, scene, frame, query, metric, value) ",
+        );
+        builder.push_values(chunk, |mut row, metric| {
+            row.push_bind(job_id)
+                .push_bind(scene)
+                .push_bind(&metric.frame)
+                .push_bind(&metric.query)
+                .push_bind(&metric.metric)
+                .push_bind(metric.value);
+        });
+        builder.build().execute(&mut **tx).await?;
+    }
+    Ok(())
+}
+
+/// A result row with the run and trial it belongs to.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct ResultRecord {
+    pub run_id: String,
+    pub trial: String,
+    pub scene: String,
+    pub job_id: String,
+    pub frame: Option<String>,
+    pub query: Option<String>,
+    pub metric: String,
+    pub value: f64,
+}
+
+/// Filters of the results query; `None` matches everything.
+#[derive(Debug, Clone, Default)]
+pub struct ResultFilter {
+    pub run_id: Option<String>,
+    pub trial: Option<String>,
+    pub scene: Option<String>,
+    pub metric: Option<String>,
+    pub limit: i64,
+    pub offset: i64,
+}
+
+/// The result rows of evaluate jobs, labelled by run and trial.
+pub async fn list(pool: &SqlitePool, filter: &ResultFilter) -> Result<Vec<ResultRecord>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT tj.run_id, tj.trial, tj.scene, r.job_id, r.frame, r.query, r.metric, r.value \
+         FROM trial_jobs tj JOIN results r ON r.job_id = tj.job_id \
+         WHERE (?1 IS NULL OR tj.run_id = ?1) AND (?2 IS NULL OR tj.trial = ?2) \
+         AND (?3 IS NULL OR tj.scene = ?3) AND (?4 IS NULL OR r.metric = ?4) \
+         ORDER BY tj.run_id, tj.trial, tj.scene, r.id LIMIT ?5 OFFSET ?6",
+    )
+    .bind(&filter.run_id)
+    .bind(&filter.trial)
+    .bind(&filter.scene)
+    .bind(&filter.metric)
+    .bind(filter.limit)
+    .bind(filter.offset)
+    .fetch_all(pool)
+    .await
+}
+
+/// Per trial and metric: the mean over scenes of the scene-level figures (rows without frame
+/// and query) of a run, with the trial's swept values.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct GridRecord {
+    pub trial: String,
+    pub gamma: Option<f64>,
+    pub lambda_cos: Option<f64>,
+    pub variant: Option<String>,
+    pub metric: String,
+    pub mean: f64,
+    pub num_scenes: i64,
+}
+
+/// The sweep grid of a run.
+pub async fn grid(pool: &SqlitePool, run_id: &str) -> Result<Vec<GridRecord>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT t.name AS trial, t.gamma, t.lambda_cos, t.variant, r.metric, \
+         avg(r.value) AS mean, count(DISTINCT tj.scene) AS num_scenes \
+         FROM trials t JOIN trial_jobs tj ON tj.run_id = t.run_id AND tj.trial = t.name \
+         JOIN results r ON r.job_id = tj.job_id \
+         WHERE t.run_id = ? AND r.frame IS NULL AND r.query IS NULL \
+         GROUP BY t.name, r.metric ORDER BY t.name, r.metric",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}

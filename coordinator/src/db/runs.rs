@@ -1,0 +1,174 @@
+//! Runs, their trials, the jobs they need, and the evaluate job of each (trial, scene).
+
+use super::Tx;
+use sqlx::SqlitePool;
+
+/// A run as stored.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct RunRow {
+    pub id: String,
+    pub request_hash: String,
+    pub dataset: String,
+    pub request_json: String,
+    pub state: String,
+    pub priority: i64,
+    pub created_at_ms: i64,
+}
+
+macro_rules! run_columns {
+    () => {
+        "id, request_hash, dataset, request_json, state, priority, created_at_ms"
+    };
+}
+
+/// Inserts a run unless its request hash is known; returns whether it was inserted.
+pub async fn insert_if_absent(tx: &mut Tx<'_>, run: &RunRow) -> Result<bool, sqlx::Error> {
+    Ok(sqlx::query(
+        "INSERT INTO runs (id, request_hash, dataset, request_json, state, priority, created_at_ms) \
+         VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+    )
+    .bind(&run.id)
+    .bind(&run.request_hash)
+    .bind(&run.dataset)
+    .bind(&run.request_json)
+    .bind(&run.state)
+    .bind(run.priority)
+    .bind(run.created_at_ms)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected()
+        > 0)
+}
+
+/// One run.
+pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<RunRow>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        run_columns!(),
+        " FROM runs WHERE id = ?"
+    ))
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// All runs, newest first.
+pub async fn list(pool: &SqlitePool, limit: i64) -> Result<Vec<RunRow>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        run_columns!(),
+        " FROM runs ORDER BY created_at_ms DESC, rowid DESC LIMIT ?"
+    ))
+    .bind(limit)
+    .fetch_all(pool)
+    .await
+}
+
+/// `active → cancelled`.
+pub async fn mark_cancelled(tx: &mut Tx<'_>, id: &str) -> Result<u64, sqlx::Error> {
+    Ok(
+        sqlx::query("UPDATE runs SET state = 'cancelled' WHERE id = ? AND state = 'active'")
+            .bind(id)
+            .execute(&mut **tx)
+            .await?
+            .rows_affected(),
+    )
+}
+
+/// A trial of a run.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct TrialRow {
+    pub run_id: String,
+    pub name: String,
+    pub baseline: bool,
+    pub params_json: Option<String>,
+    pub gamma: Option<f64>,
+    pub lambda_cos: Option<f64>,
+    pub variant: Option<String>,
+}
+
+/// Inserts a trial.
+pub async fn insert_trial(tx: &mut Tx<'_>, trial: &TrialRow) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO trials (run_id, name, baseline, params_json, gamma, lambda_cos, variant) \
+         VALUES (?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(&trial.run_id)
+    .bind(&trial.name)
+    .bind(trial.baseline)
+    .bind(&trial.params_json)
+    .bind(trial.gamma)
+    .bind(trial.lambda_cos)
+    .bind(&trial.variant)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// A run's trials, by name.
+pub async fn trials(pool: &SqlitePool, run_id: &str) -> Result<Vec<TrialRow>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT run_id, name, baseline, params_json, gamma, lambda_cos, variant FROM trials \
+         WHERE run_id = ? ORDER BY name",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}
+
+/// Records that a run needs a job.
+pub async fn link_job(tx: &mut Tx<'_>, run_id: &str, job_id: &str) -> Result<(), sqlx::Error> {
+    sqlx::query("INSERT OR IGNORE INTO run_jobs (run_id, job_id) VALUES (?, ?)")
+        .bind(run_id)
+        .bind(job_id)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// Records the evaluate job of a (trial, scene).
+pub async fn link_trial_job(
+    tx: &mut Tx<'_>,
+    run_id: &str,
+    trial: &str,
+    scene: &str,
+    job_id: &str,
+) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT OR IGNORE INTO trial_jobs (run_id, trial, scene, job_id) VALUES (?, ?, ?, ?)",
+    )
+    .bind(run_id)
+    .bind(trial)
+    .bind(scene)
+    .bind(job_id)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// The scenes a run covers.
+pub async fn scenes(pool: &SqlitePool, run_id: &str) -> Result<Vec<String>, sqlx::Error> {
+    sqlx::query_scalar(
+        "SELECT DISTINCT j.scene FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
+         WHERE rj.run_id = ? ORDER BY j.scene",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}
+
+/// Number of jobs a run needs.
+pub async fn num_jobs(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Error> {
+    sqlx::query_scalar("SELECT count(*) FROM run_jobs WHERE run_id = ?")
+        .bind(run_id)
+        .fetch_one(&mut **tx)
+        .await
+}
+
+/// Number of trials of a run.
+pub async fn num_trials(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Error> {
+    sqlx::query_scalar("SELECT count(*) FROM trials WHERE run_id = ?")
+        .bind(run_id)
+        .fetch_one(&mut **tx)
+        .await
+}

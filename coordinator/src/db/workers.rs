@@ -1,0 +1,50 @@
+//! Registered workers.
+
+use sqlx::SqlitePool;
+
+/// A worker as stored.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct WorkerRow {
+    pub id: String,
+    pub name: String,
+    pub threads: i64,
+    pub stages_json: String,
+    pub registered_at_ms: i64,
+    pub last_seen_at_ms: i64,
+}
+
+/// Inserts a worker.
+pub async fn insert(pool: &SqlitePool, worker: &WorkerRow) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO workers (id, name, threads, stages_json, registered_at_ms, last_seen_at_ms) \
+         VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(&worker.id)
+    .bind(&worker.name)
+    .bind(worker.threads)
+    .bind(&worker.stages_json)
+    .bind(worker.registered_at_ms)
+    .bind(worker.last_seen_at_ms)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Marks a worker seen now; returns its stages JSON (`None`: unknown worker).
+pub async fn touch(pool: &SqlitePool, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar("UPDATE workers SET last_seen_at_ms = ? WHERE id = ? RETURNING stages_json")
+        .bind(now_ms)
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// All workers, by registration.
+pub async fn list(pool: &SqlitePool) -> Result<Vec<WorkerRow>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT id, name, threads, stages_json, registered_at_ms, last_seen_at_ms FROM workers \
+         ORDER BY registered_at_ms, rowid",
+    )
+    .fetch_all(pool)
+    .await
+}

@@ -1,0 +1,320 @@
+//! Leases (DESIGN.md §Coordinator): atomic claim with a fresh random token, heartbeats that
+//! extend the lease and carry progress (answering "cancel" for a cancelled job), completion and
+//! failure under the token, and the reaper that requeues expired leases with a backoff.
+
+use crate::config::Timings;
+use crate::db::{DbError, events, jobs, now_ms, results, workers};
+use nrgs_schemas::api::{
+    Completion, Failure, Heartbeat, HeartbeatAction, HeartbeatResponse, JobSpec, Lease, Release,
+};
+use rand::RngCore;
+use sqlx::SqlitePool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::Notify;
+
+/// A fresh 256-bit lease token, hex.
+pub fn new_lease_token() -> String {
+    let mut bytes = [0u8; 32];
+    rand::rng().fill_bytes(&mut bytes);
+    hex::encode(bytes)
+}
+
+fn backoff(timings: &Timings) -> (i64, i64) {
+    (
+        timings.backoff_base_ms as i64,
+        timings.backoff_max_ms as i64,
+    )
+}
+
+/// Claims the best runnable job of the stages the worker runs, or `None` when there is none.
+pub async fn claim(
+    pool: &SqlitePool,
+    timings: &Timings,
+    worker_id: &str,
+) -> Result<Option<Lease>, DbError> {
+    let now = now_ms();
+    let stages_json = workers::touch(pool, worker_id, now)
+        .await?
+        .ok_or_else(|| DbError::NotFound(format!("worker {worker_id:?} is not registered")))?;
+    let token = new_lease_token();
+    let mut tx = pool.begin().await?;
+    let Some(row) = jobs::claim(
+        &mut tx,
+        worker_id,
+        &stages_json,
+        &token,
+        now,
+        now + timings.lease_ms as i64,
+    )
+    .await?
+    else {
+        tx.rollback().await?;
+        return Ok(None);
+    };
+    events::insert(
+        &mut tx,
+        &events::NewEvent {
+            kind: "leased",
+            job_id: Some(&row.id),
+            worker_id: Some(worker_id),
+            message: &format!("attempt {}", row.attempt),
+            ..Default::default()
+        },
+        now,
+    )
+    .await?;
+    tx.commit().await?;
+    let job: JobSpec = serde_json::from_str(&row.spec_json)?;
+    Ok(Some(Lease {
+        job,
+        lease_token: token,
+        attempt: row.attempt as u32,
+        lease_ms: timings.lease_ms,
+        heartbeat_ms: timings.heartbeat_ms(),
+    }))
+}
+
+/// Claims a job, waiting up to `wait` (capped by `max_wait_ms`) for one to become runnable;
+/// wakes early when `notify` fires.
+pub async fn claim_waiting(
+    pool: &SqlitePool,
+    timings: &Timings,
+    notify: &Arc<Notify>,
+    worker_id: &str,
+    wait: Duration,
+) -> Result<Option<Lease>, DbError> {
+    let deadline = Instant::now() + wait.min(Duration::from_millis(timings.max_wait_ms));
+    loop {
+        let notified = notify.notified();
+        if let Some(lease) = claim(pool, timings, worker_id).await? {
+            return Ok(Some(lease));
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(None);
+        }
+        let nap = left.min(Duration::from_millis(timings.poll_ms.max(1)));
+        let _ = tokio::time::timeout(nap, notified).await;
+    }
+}
+
+/// Extends the lease and records progress; answers `Cancel` for a cancelled job; a stale
+/// token is a [`DbError::Conflict`].
+pub async fn heartbeat(
+    pool: &SqlitePool,
+    timings: &Timings,
+    job_id: &str,
+    beat: &Heartbeat,
+) -> Result<HeartbeatResponse, DbError> {
+    let now = now_ms();
+    let expires = now + timings.lease_ms as i64;
+    let progress = (beat.done as i64, beat.total as i64, beat.message.as_str());
+    if let Some(expires) =
+        jobs::heartbeat(pool, job_id, &beat.lease_token, expires, progress, now).await?
+    {
+        return Ok(HeartbeatResponse {
+            action: HeartbeatAction::Continue,
+            lease_expires_at_ms: expires,
+        });
+    }
+    match jobs::state_and_token(pool, job_id).await? {
+        None => Err(DbError::NotFound(format!("job {job_id:?}"))),
+        Some((state, Some(token))) if state == "cancelled" && token == beat.lease_token => {
+            Ok(HeartbeatResponse {
+                action: HeartbeatAction::Cancel,
+                lease_expires_at_ms: now,
+            })
+        }
+        Some((state, _)) => Err(stale(job_id, &state)),
+    }
+}
+
+fn stale(job_id: &str, state: &str) -> DbError {
+    DbError::Conflict(format!(
+        "job {job_id:?} is {state} and not leased under this token: the lease was lost"
+    ))
+}
+
+async fn conflict_or_missing(pool: &SqlitePool, job_id: &str) -> DbError {
+    match jobs::state_and_token(pool, job_id).await {
+        Ok(Some((state, _))) => stale(job_id, &state),
+        Ok(None) => DbError::NotFound(format!("job {job_id:?}")),
+        Err(error) => error.into(),
+    }
+}
+
+/// `leased → succeeded`: records the artifact (the cache entry) and the metric rows, and
+/// queues the dependents whose inputs are now all there. One transaction.
+pub async fn complete(
+    pool: &SqlitePool,
+    job_id: &str,
+    completion: &Completion,
+) -> Result<(), DbError> {
+    let now = now_ms();
+    let mut tx = pool.begin().await?;
+    let Some(row) = jobs::mark_succeeded(
+        &mut tx,
+        job_id,
+        &completion.lease_token,
+        &completion.manifest_key,
+        now,
+    )
+    .await?
+    else {
+        tx.rollback().await?;
+        return Err(conflict_or_missing(pool, job_id).await);
+    };
+    let spec: JobSpec = serde_json::from_str(&row.spec_json)?;
+    if completion.manifest_key != spec.output.manifest_key() {
+        tx.rollback().await?;
+        return Err(DbError::Conflict(format!(
+            "job {job_id:?} commits to {:?}, not {:?}",
+            spec.output.manifest_key(),
+            completion.manifest_key
+        )));
+    }
+    results::insert_artifact(
+        &mut tx,
+        &row.cache_key,
+        &row.stage,
+        (&row.dataset, &row.scene),
+        &completion.manifest_key,
+        job_id,
+        now,
+    )
+    .await?;
+    results::insert_metrics(&mut tx, job_id, &row.scene, &completion.metrics).await?;
+    jobs::promote_dependents(&mut tx, job_id, now).await?;
+    events::insert(
+        &mut tx,
+        &events::NewEvent {
+            kind: "succeeded",
+            job_id: Some(job_id),
+            worker_id: row.worker_id.as_deref(),
+            message: &completion.manifest_key,
+            ..Default::default()
+        },
+        now,
+    )
+    .await?;
+    tx.commit().await?;
+    Ok(())
+}
+
+/// A failed attempt: retryable ones are requeued after a backoff while attempts are left;
+/// others (bad input) fail at once, with everything downstream. Returns the new state.
+pub async fn fail(
+    pool: &SqlitePool,
+    timings: &Timings,
+    job_id: &str,
+    failure: &Failure,
+) -> Result<String, DbError> {
+    let now = now_ms();
+    let mut tx = pool.begin().await?;
+    let Some(state) = jobs::mark_attempt_failed(
+        &mut tx,
+        job_id,
+        &failure.lease_token,
+        &failure.error,
+        failure.retryable,
+        backoff(timings),
+        now,
+    )
+    .await?
+    else {
+        tx.rollback().await?;
+        return Err(conflict_or_missing(pool, job_id).await);
+    };
+    if state == "failed" {
+        jobs::fail_downstream(&mut tx, job_id, now).await?;
+    }
+    events::insert(
+        &mut tx,
+        &events::NewEvent {
+            kind: if state == "failed" { "failed" } else { "requeued" },
+            job_id: Some(job_id),
+            message: &failure.error,
+            ..Default::default()
+        },
+        now,
+    )
+    .await?;
+    tx.commit().await?;
+    Ok(state)
+}
+
+/// `leased → queued` without counting an attempt.
+pub async fn release(pool: &SqlitePool, job_id: &str, release: &Release) -> Result<(), DbError> {
+    let now = now_ms();
+    let mut tx = pool.begin().await?;
+    if jobs::release(&mut tx, job_id, &release.lease_token, now).await? == 0 {
+        tx.rollback().await?;
+        return Err(conflict_or_missing(pool, job_id).await);
+    }
+    events::insert(
+        &mut tx,
+        &events::NewEvent {
+            kind: "released",
+            job_id: Some(job_id),
+            ..Default::default()
+        },
+        now,
+    )
+    .await?;
+    tx.commit().await?;
+    Ok(())
+}
+
+/// Requeues (or fails, after `max_attempts`) every expired lease; returns how many.
+pub async fn reap(pool: &SqlitePool, timings: &Timings) -> Result<usize, DbError> {
+    let now = now_ms();
+    let mut tx = pool.begin().await?;
+    let reaped = jobs::reap_expired(&mut tx, backoff(timings), now).await?;
+    for (job_id, state) in &reaped {
+        if state == "failed" {
+            jobs::fail_downstream(&mut tx, job_id, now).await?;
+        }
+        events::insert(
+            &mut tx,
+            &events::NewEvent {
+                kind: "lease_expired",
+                job_id: Some(job_id),
+                message: state,
+                ..Default::default()
+            },
+            now,
+        )
+        .await?;
+    }
+    tx.commit().await?;
+    Ok(reaped.len())
+}
+
+/// Runs [`reap`] every `reaper_interval_ms` until the task is aborted; wakes waiting lease
+/// requests when it requeued something.
+pub fn spawn_reaper(
+    pool: SqlitePool,
+    timings: Timings,
+    notify: Arc<Notify>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut ticker =
+            tokio::time::interval(Duration::from_millis(timings.reaper_interval_ms.max(1)));
+        loop {
+            ticker.tick().await;
+            match reap(&pool, &timings).await {
+                Ok(0) => {}
+                Ok(count) => {
+                    tracing::info!(count, "requeued expired leases");
+                    notify.notify_waiters();
+                }
+                Err(error) => tracing::warn!(%error, "lease reaper failed"),
+            }
+        }
+    })
+}
+
+#[cfg(test)]
+#[path = "leases_tests.rs"]
+mod tests;

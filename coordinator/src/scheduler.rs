@@ -1,0 +1,489 @@
+//! The scheduler: a run request becomes a normalized plan (its identity), and the plan a DAG of
+//! jobs keyed by cache key (DESIGN.md §Data flow). Per scene one ingest and one lift, shared by
+//! every trial and every other run; per trial one regularize and one evaluate; the baseline
+//! evaluates the lifted features. A job whose key has a committed artifact starts succeeded.
+
+use crate::db::{self, DbError, Tx, events, jobs, now_ms, results, runs};
+use nrgs_schemas::api::{
+    BASELINE_TRIAL, JobInputs, JobSpec, RunCreated, RunRequest, SceneSelection, StageParams,
+};
+use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, CacheKey, canonical_json, keys};
+use nrgs_schemas::ids::validate_segment;
+use nrgs_schemas::stage::RegularizeParams;
+use nrgs_schemas::{SceneName, Stage};
+use sha2::{Digest, Sha256};
+use sqlx::SqlitePool;
+use std::collections::BTreeMap;
+
+/// Why a run was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ScheduleError {
+    /// The request is wrong; the message says how.
+    #[error("{0}")]
+    Invalid(String),
+    #[error("unknown dataset {0:?}: register it first with POST /api/datasets")]
+    UnknownDataset(String),
+    #[error(transparent)]
+    Db(#[from] DbError),
+}
+
+impl From<sqlx::Error> for ScheduleError {
+    fn from(error: sqlx::Error) -> Self {
+        ScheduleError::Db(DbError::Sqlx(error))
+    }
+}
+
+/// One trial of a plan: regularize params, or `None` for the baseline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedTrial {
+    pub name: String,
+    pub params: Option<RegularizeParams>,
+}
+
+/// A normalized run: what it computes, independent of how the request spelt it.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub request: RunRequest,
+    pub scenes: Vec<SceneName>,
+    pub trials: Vec<PlannedTrial>,
+    /// SHA-256 of the canonical JSON of the normalized request: the run's identity.
+    pub request_hash: String,
+}
+
+impl Plan {
+    /// `run-` and the first 16 hex digits of the request hash.
+    pub fn run_id(&self) -> String {
+        format!("run-{}", &self.request_hash[..16])
+    }
+}
+
+/// The name of a trial made from its params.
+pub fn trial_name(params: &RegularizeParams) -> String {
+    let mut name = format!(
+        "g{}_l{}_{}",
+        params.gamma,
+        params.lambda_cos,
+        params.variant.as_str()
+    );
+    if !params.variance_weighted {
+        name.push_str("_unweighted");
+    }
+    name.push_str(&format!("_s{}", params.seed));
+    name
+}
+
+/// Expands trials and grid over the seeds, resolves the scenes and validates everything.
+pub fn normalize(request: &RunRequest, registered_scenes: &[String]) -> Result<Plan, ScheduleError> {
+    let scenes: Vec<SceneName> = match &request.scenes {
+        SceneSelection::All => registered_scenes
+            .iter()
+            .map(|scene| SceneName::new(scene.clone()))
+            .collect::<Result<_, _>>()
+            .map_err(|e| ScheduleError::Invalid(e.to_string()))?,
+        SceneSelection::Only(scenes) => {
+            for scene in scenes {
+                if !registered_scenes.iter().any(|known| known == scene.as_str()) {
+                    return Err(ScheduleError::Invalid(format!(
+                        "unknown scene {:?} of dataset {:?}",
+                        scene.as_str(),
+                        request.dataset.as_str()
+                    )));
+                }
+            }
+            scenes.clone()
+        }
+    };
+    let mut scenes = scenes;
+    scenes.sort();
+    scenes.dedup();
+    if scenes.is_empty() {
+        return Err(ScheduleError::Invalid(format!(
+            "dataset {:?} has no scenes to run",
+            request.dataset.as_str()
+        )));
+    }
+    if request.seeds.is_empty() {
+        return Err(ScheduleError::Invalid("seeds must not be empty".into()));
+    }
+    let mut candidates: Vec<(Option<String>, RegularizeParams)> = request
+        .trials
+        .iter()
+        .map(|trial| (trial.name.clone(), trial.params.clone()))
+        .collect();
+    if let Some(grid) = &request.grid {
+        if grid.gamma.is_empty() || grid.lambda_cos.is_empty() || grid.variants.is_empty() {
+            return Err(ScheduleError::Invalid(
+                "a grid needs at least one gamma, lambda_cos and variant".into(),
+            ));
+        }
+        for &gamma in &grid.gamma {
+            for &lambda_cos in &grid.lambda_cos {
+                for &variant in &grid.variants {
+                    for &variance_weighted in &grid.variance_weighted {
+                        let params = RegularizeParams {
+                            gamma,
+                            lambda_cos,
+                            variant,
+                            variance_weighted,
+                            ..grid.base.clone()
+                        };
+                        candidates.push((None, params));
+                    }
+                }
+            }
+        }
+    }
+    let mut trials: BTreeMap<String, RegularizeParams> = BTreeMap::new();
+    for (name, params) in candidates {
+        for &seed in &request.seeds {
+            let params = RegularizeParams {
+                seed,
+                ..params.clone()
+            };
+            params
+                .validate()
+                .map_err(|message| ScheduleError::Invalid(format!("trial: {message}")))?;
+            let name = match &name {
+                Some(name) if request.seeds.len() > 1 => format!("{name}_s{seed}"),
+                Some(name) => name.clone(),
+                None => trial_name(&params),
+            };
+            validate_segment("trial name", &name)
+                .map_err(|e| ScheduleError::Invalid(e.to_string()))?;
+            if name == BASELINE_TRIAL {
+                return Err(ScheduleError::Invalid(format!(
+                    "the trial name {BASELINE_TRIAL:?} is reserved for the lift-only baseline"
+                )));
+            }
+            match trials.get(&name) {
+                Some(existing) if existing != &params => {
+                    return Err(ScheduleError::Invalid(format!(
+                        "two different trials are both named {name:?}"
+                    )));
+                }
+                _ => {
+                    trials.insert(name, params);
+                }
+            }
+        }
+    }
+    let mut planned: Vec<PlannedTrial> = trials
+        .into_iter()
+        .map(|(name, params)| PlannedTrial {
+            name,
+            params: Some(params),
+        })
+        .collect();
+    if request.baseline {
+        planned.insert(
+            0,
+            PlannedTrial {
+                name: BASELINE_TRIAL.into(),
+                params: None,
+            },
+        );
+    }
+    let document = serde_json::json!({
+        "dataset": request.dataset,
+        "scenes": scenes,
+        "trials": planned.iter().map(|t| serde_json::json!({"name": t.name, "params": t.params})).collect::<Vec<_>>(),
+        "ingest": request.ingest,
+        "lift": request.lift,
+        "evaluate": request.evaluate,
+    });
+    let request_hash = hex::encode(Sha256::digest(canonical_json(&document).as_bytes()));
+    Ok(Plan {
+        request: request.clone(),
+        scenes,
+        trials: planned,
+        request_hash,
+    })
+}
+
+/// Submits a run: creates it and its jobs, or returns the existing run of the same request.
+pub async fn submit(
+    pool: &SqlitePool,
+    request: &RunRequest,
+    max_attempts: u32,
+) -> Result<RunCreated, ScheduleError> {
+    let dataset = request.dataset.as_str();
+    if !db::datasets::exists(pool, dataset).await? {
+        return Err(ScheduleError::UnknownDataset(dataset.to_string()));
+    }
+    let registered = db::datasets::scenes(pool, dataset).await?;
+    let plan = normalize(request, &registered)?;
+    let run_id = plan.run_id();
+    let now = now_ms();
+    let mut tx = pool.begin().await?;
+    let created = runs::insert_if_absent(
+        &mut tx,
+        &runs::RunRow {
+            id: run_id.clone(),
+            request_hash: plan.request_hash.clone(),
+            dataset: dataset.to_string(),
+            request_json: serde_json::to_string(request).map_err(DbError::Json)?,
+            state: "active".into(),
+            priority: request.priority,
+            created_at_ms: now,
+        },
+    )
+    .await?;
+    if created {
+        expand(&mut tx, &plan, &run_id, max_attempts, now).await?;
+        events::insert(
+            &mut tx,
+            &events::NewEvent {
+                kind: "run_created",
+                run_id: Some(&run_id),
+                ..Default::default()
+            },
+            now,
+        )
+        .await?;
+    }
+    let num_jobs = runs::num_jobs(&mut tx, &run_id).await? as u64;
+    let num_trials = runs::num_trials(&mut tx, &run_id).await? as u64;
+    tx.commit().await?;
+    Ok(RunCreated {
+        run_id,
+        created,
+        num_jobs,
+        num_trials,
+    })
+}
+
+/// What `ensure_job` needs to know about a job.
+struct JobNeed<'a> {
+    spec: JobSpec,
+    depth: i64,
+    depends_on: &'a [&'a str],
+}
+
+/// Inserts the plan's trials and the jobs of every scene.
+async fn expand(
+    tx: &mut Tx<'_>,
+    plan: &Plan,
+    run_id: &str,
+    max_attempts: u32,
+    now: i64,
+) -> Result<(), ScheduleError> {
+    let request = &plan.request;
+    for trial in &plan.trials {
+        runs::insert_trial(
+            tx,
+            &runs::TrialRow {
+                run_id: run_id.to_string(),
+                name: trial.name.clone(),
+                baseline: trial.params.is_none(),
+                params_json: trial
+                    .params
+                    .as_ref()
+                    .map(|p| serde_json::to_string(p).map_err(DbError::Json))
+                    .transpose()?,
+                gamma: trial.params.as_ref().map(|p| p.gamma),
+                lambda_cos: trial.params.as_ref().map(|p| p.lambda_cos),
+                variant: trial.params.as_ref().map(|p| p.variant.as_str().to_string()),
+            },
+        )
+        .await?;
+    }
+    let context = ExpandContext {
+        run_id,
+        priority: request.priority,
+        max_attempts: i64::from(max_attempts),
+        now,
+    };
+    let dataset = &request.dataset;
+    for scene in &plan.scenes {
+        let location = |kind, cache_key: CacheKey| ArtifactLocation {
+            dataset: dataset.clone(),
+            scene: scene.clone(),
+            kind,
+            cache_key,
+        };
+        let spec = |stage, params, inputs, output, trial| JobSpec {
+            job_id: String::new(),
+            stage,
+            dataset: dataset.clone(),
+            scene: scene.clone(),
+            params,
+            inputs,
+            output,
+            trial,
+        };
+        let ingest_key = keys::ingest(dataset, scene, &request.ingest);
+        let gaussians = location(ArtifactKind::Gaussians, ingest_key.clone());
+        let ingest_job = ensure_job(
+            tx,
+            &context,
+            JobNeed {
+                spec: spec(
+                    Stage::Ingest,
+                    StageParams::Ingest(request.ingest.clone()),
+                    JobInputs::default(),
+                    gaussians.clone(),
+                    None,
+                ),
+                depth: 0,
+                depends_on: &[],
+            },
+        )
+        .await?;
+        let lift_key = keys::lift(&ingest_key, &request.lift);
+        let lifted = location(ArtifactKind::Lifted, lift_key.clone());
+        let lift_job = ensure_job(
+            tx,
+            &context,
+            JobNeed {
+                spec: spec(
+                    Stage::Lift,
+                    StageParams::Lift(request.lift.clone()),
+                    JobInputs {
+                        gaussians: Some(gaussians.clone()),
+                        ..Default::default()
+                    },
+                    lifted.clone(),
+                    None,
+                ),
+                depth: 1,
+                depends_on: &[&ingest_job],
+            },
+        )
+        .await?;
+        for trial in &plan.trials {
+            let (features, features_job) = match &trial.params {
+                None => (lifted.clone(), lift_job.clone()),
+                Some(params) => {
+                    let key = keys::regularize(&ingest_key, &lift_key, params);
+                    let regularized = location(ArtifactKind::Regularized, key);
+                    let job = ensure_job(
+                        tx,
+                        &context,
+                        JobNeed {
+                            spec: spec(
+                                Stage::Regularize,
+                                StageParams::Regularize(params.clone()),
+                                JobInputs {
+                                    gaussians: Some(gaussians.clone()),
+                                    lifted: Some(lifted.clone()),
+                                    features: None,
+                                },
+                                regularized.clone(),
+                                None,
+                            ),
+                            depth: 2,
+                            depends_on: &[&ingest_job, &lift_job],
+                        },
+                    )
+                    .await?;
+                    (regularized, job)
+                }
+            };
+            let evaluate_key = keys::evaluate(
+                dataset,
+                scene,
+                &ingest_key,
+                &lift_key,
+                &features.cache_key,
+                &request.evaluate,
+            );
+            let evaluate_job = ensure_job(
+                tx,
+                &context,
+                JobNeed {
+                    spec: spec(
+                        Stage::Evaluate,
+                        StageParams::Evaluate(request.evaluate.clone()),
+                        JobInputs {
+                            gaussians: Some(gaussians.clone()),
+                            lifted: Some(lifted.clone()),
+                            features: Some(features),
+                        },
+                        location(ArtifactKind::Metrics, evaluate_key),
+                        Some(trial.name.clone()),
+                    ),
+                    depth: 3,
+                    depends_on: &[&ingest_job, &lift_job, &features_job],
+                },
+            )
+            .await?;
+            runs::link_trial_job(tx, run_id, &trial.name, scene.as_str(), &evaluate_job).await?;
+        }
+    }
+    Ok(())
+}
+
+struct ExpandContext<'a> {
+    run_id: &'a str,
+    priority: i64,
+    max_attempts: i64,
+    now: i64,
+}
+
+/// The job id of a cache key: the stage and the key's first 16 hex digits.
+pub fn job_id(stage: Stage, cache_key: &CacheKey) -> String {
+    format!("{}-{}", stage.as_str(), cache_key.short())
+}
+
+/// Returns the job of the spec's cache key, creating it (or reviving a cancelled one), and
+/// links it to the run.
+async fn ensure_job(
+    tx: &mut Tx<'_>,
+    context: &ExpandContext<'_>,
+    need: JobNeed<'_>,
+) -> Result<String, ScheduleError> {
+    let cache_key = need.spec.output.cache_key.as_str().to_string();
+    let id = match jobs::find_by_cache_key(tx, &cache_key).await? {
+        Some((id, state)) => {
+            if state == "cancelled" {
+                jobs::revive_cancelled(tx, &id, context.now).await?;
+            }
+            jobs::raise_priority(tx, &id, context.priority).await?;
+            id
+        }
+        None => {
+            let id = job_id(need.spec.stage, &need.spec.output.cache_key);
+            let mut spec = need.spec.clone();
+            spec.job_id = id.clone();
+            let committed = results::artifact_manifest(tx, &cache_key).await?;
+            let mut all_deps_done = true;
+            for dependency in need.depends_on {
+                all_deps_done &= jobs::state_in_tx(tx, dependency).await?.as_deref() == Some("succeeded");
+            }
+            let state = match (&committed, all_deps_done) {
+                (Some(_), _) => "succeeded",
+                (None, true) => "queued",
+                (None, false) => "blocked",
+            };
+            let spec_json = serde_json::to_string(&spec).map_err(DbError::Json)?;
+            jobs::insert_if_absent(
+                tx,
+                &jobs::NewJob {
+                    id: &id,
+                    cache_key: &cache_key,
+                    stage: spec.stage.as_str(),
+                    depth: need.depth,
+                    dataset: spec.dataset.as_str(),
+                    scene: spec.scene.as_str(),
+                    spec_json: &spec_json,
+                    state,
+                    priority: context.priority,
+                    max_attempts: context.max_attempts,
+                    manifest_key: committed.as_deref(),
+                    now_ms: context.now,
+                },
+            )
+            .await?;
+            for dependency in need.depends_on {
+                jobs::insert_dependency(tx, &id, dependency).await?;
+            }
+            id
+        }
+    };
+    runs::link_job(tx, context.run_id, &id).await?;
+    Ok(id)
+}
+
+#[cfg(test)]
+#[path = "scheduler_tests.rs"]
+mod tests;

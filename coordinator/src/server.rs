@@ -1,0 +1,97 @@
+//! Starting the coordinator: open the database, bind, serve the API and run the reaper. Used by
+//! `serve` and by anything that needs a coordinator in-process (the demo, tests).
+
+use crate::api::{AppState, app};
+use crate::config::ServeConfig;
+use crate::{db, leases};
+use std::net::SocketAddr;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+/// A running coordinator; dropping it does not stop it, [`RunningServer::shutdown`] does.
+pub struct RunningServer {
+    /// The address it listens on (the real port when asked for port 0).
+    pub addr: SocketAddr,
+    pub state: AppState,
+    stop: Option<oneshot::Sender<()>>,
+    serve: JoinHandle<std::io::Result<()>>,
+    reaper: JoinHandle<()>,
+}
+
+impl RunningServer {
+    /// `http://addr`.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Stops accepting, finishes open requests, stops the reaper.
+    pub async fn shutdown(mut self) -> anyhow::Result<()> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        self.reaper.abort();
+        (&mut self.serve).await??;
+        Ok(())
+    }
+
+    /// Serves until the process gets Ctrl-C or SIGTERM.
+    pub async fn serve_until_signal(self) -> anyhow::Result<()> {
+        shutdown_signal().await;
+        tracing::info!("shutting down");
+        self.shutdown().await
+    }
+}
+
+/// Opens the database and starts serving on `config.listen`.
+pub async fn start(config: &ServeConfig, token: &str) -> anyhow::Result<RunningServer> {
+    let pool = db::open(&config.database).await?;
+    let listener = tokio::net::TcpListener::bind(config.listen).await?;
+    let addr = listener.local_addr()?;
+    let mut state = AppState::new(pool.clone(), config.timings.clone(), token, &config.store);
+    state.open_reads = addr.ip().is_loopback();
+    state.max_body_bytes = config.max_body_bytes;
+    let reaper = leases::spawn_reaper(
+        pool,
+        config.timings.clone(),
+        state.work_available.clone(),
+    );
+    let (stop, stopped) = oneshot::channel::<()>();
+    let router = app(state.clone());
+    let serve = tokio::spawn(async move {
+        axum::serve(listener, router)
+            .with_graceful_shutdown(async move {
+                let _ = stopped.await;
+            })
+            .await
+    });
+    tracing::info!(%addr, database = %config.database, store = %config.store, "coordinator listening");
+    Ok(RunningServer {
+        addr,
+        state,
+        stop: Some(stop),
+        serve,
+        reaper,
+    })
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut signal) => {
+                signal.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = terminate => {},
+    }
+}

@@ -1,0 +1,442 @@
+//! The REST bodies the coordinator and the workers exchange (DESIGN.md §Coordinator). Requests
+//! refuse unknown fields so that a misspelt option is an error, never silently ignored.
+
+use crate::artifact::ArtifactLocation;
+use crate::ids::{DatasetName, SceneName};
+use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage, Variant};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// The name of the lift-only baseline trial (evaluate of the lifted features).
+pub const BASELINE_TRIAL: &str = "baseline";
+
+/// `POST /api/datasets`: register a dataset and its scenes (already in the store).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RegisterDataset {
+    #[schema(value_type = String)]
+    pub name: DatasetName,
+    #[schema(value_type = Vec<String>)]
+    pub scenes: Vec<SceneName>,
+}
+
+/// A dataset and its scenes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DatasetInfo {
+    pub name: String,
+    pub scenes: Vec<String>,
+}
+
+/// Which scenes a run covers.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SceneSelection {
+    /// Every registered scene of the dataset.
+    #[default]
+    All,
+    /// The named scenes.
+    Only(Vec<SceneName>),
+}
+
+/// One explicit trial: a setting of the regularize params.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TrialSpec {
+    /// Defaults to a name made of the params (`g3_l1_shared_s0`).
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub params: RegularizeParams,
+}
+
+/// A sweep grid: every combination of the listed values, over `base`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepGrid {
+    pub gamma: Vec<f64>,
+    pub lambda_cos: Vec<f64>,
+    /// Defaults to `[shared]`.
+    #[serde(default = "default_variants")]
+    #[schema(value_type = Vec<String>)]
+    pub variants: Vec<Variant>,
+    /// Defaults to `[true]`.
+    #[serde(default = "default_variance_weighted")]
+    pub variance_weighted: Vec<bool>,
+    /// The params not swept.
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub base: RegularizeParams,
+}
+
+fn default_variants() -> Vec<Variant> {
+    vec![Variant::Shared]
+}
+
+fn default_variance_weighted() -> Vec<bool> {
+    vec![true]
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_seeds() -> Vec<u64> {
+    vec![0]
+}
+
+/// `POST /api/runs` (and `/api/sweeps`): a run over a dataset. Submitting the same request
+/// twice returns the first run and creates no new work.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RunRequest {
+    #[schema(value_type = String)]
+    pub dataset: DatasetName,
+    /// `"all"` or `{"only": [scene, ...]}`.
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub scenes: SceneSelection,
+    /// Explicit trials.
+    #[serde(default)]
+    pub trials: Vec<TrialSpec>,
+    /// A grid of trials, added to the explicit ones.
+    #[serde(default)]
+    pub grid: Option<SweepGrid>,
+    /// Every trial runs once per seed (the seed replaces the params' seed). Defaults to `[0]`.
+    #[serde(default = "default_seeds")]
+    pub seeds: Vec<u64>,
+    /// Also evaluate the lifted features (the lift-only baseline). Defaults to on.
+    #[serde(default = "default_true")]
+    pub baseline: bool,
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub ingest: IngestParams,
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub lift: LiftParams,
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub evaluate: EvaluateParams,
+    /// Higher runs first.
+    #[serde(default)]
+    pub priority: i64,
+}
+
+/// The reply to a run submission.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RunCreated {
+    pub run_id: String,
+    /// False when the same request had been submitted before.
+    pub created: bool,
+    pub num_jobs: u64,
+    pub num_trials: u64,
+}
+
+/// Job counts by state.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobCounts {
+    pub blocked: u64,
+    pub queued: u64,
+    pub leased: u64,
+    pub succeeded: u64,
+    pub failed: u64,
+    pub cancelled: u64,
+}
+
+impl JobCounts {
+    pub fn total(&self) -> u64 {
+        self.blocked + self.queued + self.leased + self.succeeded + self.failed + self.cancelled
+    }
+
+    /// No job can still run.
+    pub fn is_finished(&self) -> bool {
+        self.blocked + self.queued + self.leased == 0
+    }
+}
+
+/// A run as `GET /api/runs/{id}` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RunInfo {
+    pub id: String,
+    pub dataset: String,
+    /// `active`, `succeeded`, `failed` or `cancelled`.
+    pub state: String,
+    pub created_at_ms: i64,
+    pub scenes: Vec<String>,
+    pub trials: Vec<String>,
+    pub jobs: JobCounts,
+    /// Per stage, the counts of its jobs.
+    pub stages: Vec<StageCounts>,
+    #[schema(value_type = Object)]
+    pub request: serde_json::Value,
+}
+
+/// Job counts of one stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StageCounts {
+    #[schema(value_type = String)]
+    pub stage: Stage,
+    pub jobs: JobCounts,
+}
+
+/// The params of one job's stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "stage", content = "params")]
+pub enum StageParams {
+    Ingest(IngestParams),
+    Lift(LiftParams),
+    Regularize(RegularizeParams),
+    Evaluate(EvaluateParams),
+}
+
+impl StageParams {
+    pub fn stage(&self) -> Stage {
+        match self {
+            StageParams::Ingest(_) => Stage::Ingest,
+            StageParams::Lift(_) => Stage::Lift,
+            StageParams::Regularize(_) => Stage::Regularize,
+            StageParams::Evaluate(_) => Stage::Evaluate,
+        }
+    }
+}
+
+/// The artifacts a job reads, by role.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobInputs {
+    /// The ingest's gaussians artifact (lift, regularize, evaluate).
+    pub gaussians: Option<ArtifactLocation>,
+    /// The lift's artifact (regularize, evaluate).
+    pub lifted: Option<ArtifactLocation>,
+    /// The features evaluate renders: the lifted artifact (baseline) or a regularized one.
+    pub features: Option<ArtifactLocation>,
+}
+
+/// Everything a worker needs to run one job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JobSpec {
+    pub job_id: String,
+    #[schema(value_type = String)]
+    pub stage: Stage,
+    #[schema(value_type = String)]
+    pub dataset: DatasetName,
+    #[schema(value_type = String)]
+    pub scene: SceneName,
+    #[schema(value_type = Object)]
+    pub params: StageParams,
+    #[schema(value_type = Object)]
+    pub inputs: JobInputs,
+    /// Where the job's artifact is committed; its cache key is the job's identity.
+    #[schema(value_type = Object)]
+    pub output: ArtifactLocation,
+    /// The trial an evaluate job scores (`baseline` or a trial name); none for other stages.
+    pub trial: Option<String>,
+}
+
+/// `POST /api/workers`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RegisterWorker {
+    pub name: String,
+    pub threads: u32,
+    /// The stages this worker can run; it is only given jobs of these.
+    #[schema(value_type = Vec<String>)]
+    pub stages: Vec<Stage>,
+}
+
+/// A registered worker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct WorkerInfo {
+    pub id: String,
+    pub name: String,
+    pub threads: u32,
+    #[schema(value_type = Vec<String>)]
+    pub stages: Vec<Stage>,
+    pub registered_at_ms: i64,
+    pub last_seen_at_ms: i64,
+}
+
+/// `POST /api/leases`: ask for a job, waiting up to `wait_ms` for one (long poll).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LeaseRequest {
+    pub worker_id: String,
+    #[serde(default)]
+    pub wait_ms: u64,
+}
+
+/// A granted lease: the job, the token every later call must carry, and the timings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Lease {
+    pub job: JobSpec,
+    pub lease_token: String,
+    /// The attempt number, from 0.
+    pub attempt: u32,
+    pub lease_ms: u64,
+    /// How often the worker should heartbeat (lease / 3).
+    pub heartbeat_ms: u64,
+}
+
+/// `POST /api/leases` answers a lease, or none when the wait ran out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LeaseResponse {
+    pub lease: Option<Lease>,
+}
+
+/// `POST /api/jobs/{id}/heartbeat`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Heartbeat {
+    pub lease_token: String,
+    #[serde(default)]
+    pub done: u64,
+    #[serde(default)]
+    pub total: u64,
+    #[serde(default)]
+    pub message: String,
+}
+
+/// What the coordinator wants the worker to do after a heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HeartbeatAction {
+    Continue,
+    /// The job was cancelled: stop and drop the work.
+    Cancel,
+}
+
+/// The reply to a heartbeat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct HeartbeatResponse {
+    pub action: HeartbeatAction,
+    pub lease_expires_at_ms: i64,
+}
+
+/// One metric of an evaluate (or any) job: a scene figure when `frame` and `query` are empty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct MetricRow {
+    #[serde(default)]
+    pub frame: Option<String>,
+    #[serde(default)]
+    pub query: Option<String>,
+    pub metric: String,
+    pub value: f64,
+}
+
+/// `POST /api/jobs/{id}/complete`: the committed artifact and its metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Completion {
+    pub lease_token: String,
+    pub manifest_key: String,
+    #[serde(default)]
+    pub metrics: Vec<MetricRow>,
+}
+
+/// `POST /api/jobs/{id}/fail`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Failure {
+    pub lease_token: String,
+    pub error: String,
+    /// Whether another attempt can help (an I/O hiccup) or not (bad input).
+    pub retryable: bool,
+}
+
+/// `POST /api/jobs/{id}/release`: give the job back unfinished (e.g. on SIGTERM); no attempt
+/// is counted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Release {
+    pub lease_token: String,
+}
+
+/// A job as the API lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobInfo {
+    pub id: String,
+    #[schema(value_type = String)]
+    pub stage: Stage,
+    pub dataset: String,
+    pub scene: String,
+    pub state: String,
+    pub cache_key: String,
+    pub attempt: u32,
+    pub max_attempts: u32,
+    pub worker_id: Option<String>,
+    pub lease_expires_at_ms: Option<i64>,
+    pub progress_done: u64,
+    pub progress_total: u64,
+    pub progress_message: String,
+    pub error: Option<String>,
+    pub manifest_key: Option<String>,
+    /// How many times a worker completed it (1 for a job that ran; never more).
+    pub num_completions: u32,
+    pub created_at_ms: i64,
+    pub updated_at_ms: i64,
+}
+
+/// One result row, with the run's trial names that share it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ResultRow {
+    pub run_id: String,
+    pub trial: String,
+    pub scene: String,
+    pub job_id: String,
+    pub frame: Option<String>,
+    pub query: Option<String>,
+    pub metric: String,
+    pub value: f64,
+}
+
+/// One cell of a sweep grid: the mean of a metric over the run's scenes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct GridCell {
+    pub trial: String,
+    pub gamma: Option<f64>,
+    pub lambda_cos: Option<f64>,
+    pub variant: Option<String>,
+    pub metric: String,
+    pub mean: f64,
+    pub num_scenes: u64,
+}
+
+/// An error body: what went wrong, said for a person.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ErrorBody {
+    /// A short machine word: `bad_request`, `unauthorized`, `not_found`, `conflict`, …
+    pub error: String,
+    pub message: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_request_fills_defaults_and_refuses_unknown_fields() {
+        let request: RunRequest = serde_json::from_str(r#"{"dataset": "synth"}"#).unwrap();
+        assert_eq!(request.scenes, SceneSelection::All);
+        assert_eq!(request.seeds, vec![0]);
+        assert!(request.baseline);
+        let only: RunRequest =
+            serde_json::from_str(r#"{"dataset": "synth", "scenes": {"only": ["a"]}}"#).unwrap();
+        assert!(matches!(only.scenes, SceneSelection::Only(ref s) if s.len() == 1));
+        assert!(serde_json::from_str::<RunRequest>(r#"{"dataset": "s", "sceens": "all"}"#).is_err());
+        assert!(
+            serde_json::from_str::<RunRequest>(r#"{"dataset": "s", "scenes": {"only": ["../x"]}}"#)
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn job_spec_round_trips() {
+        let params = StageParams::Lift(LiftParams::default());
+        let text = serde_json::to_string(&params).unwrap();
+        assert!(text.starts_with(r#"{"stage":"lift","params":"#));
+        assert_eq!(serde_json::from_str::<StageParams>(&text).unwrap(), params);
+        assert_eq!(params.stage(), Stage::Lift);
+    }
+}
