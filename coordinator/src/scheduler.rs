@@ -486,4 +486,4 @@ async fn ensure_job(
 
 #[cfg(test)]
 #[path = "scheduler_tests.rs"]
-mod tests;
+pub(crate) mod tests;

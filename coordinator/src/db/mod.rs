@@ -78,3 +78,12 @@ pub async fn migrate(pool: &SqlitePool) -> Result<(), DbError> {
     sqlx::migrate!("../migrations").run(pool).await?;
     Ok(())
 }
+
+/// A fresh database in a temporary folder (file-backed, WAL, several connections).
+#[cfg(test)]
+pub async fn open_temp() -> (tempfile::TempDir, SqlitePool) {
+    let folder = tempfile::tempdir().unwrap();
+    let path = folder.path().join("test.db");
+    let pool = open(path.to_str().unwrap()).await.unwrap();
+    (folder, pool)
+}
