@@ -67,6 +67,7 @@ CREATE TABLE jobs (
     error               TEXT,
     failed_upstream     INTEGER NOT NULL DEFAULT 0,
     manifest_key        TEXT,
+    num_leases          INTEGER NOT NULL DEFAULT 0,
     num_completions     INTEGER NOT NULL DEFAULT 0,
     created_at_ms       INTEGER NOT NULL,
     updated_at_ms       INTEGER NOT NULL

@@ -372,6 +372,8 @@ pub struct JobInfo {
     pub progress_message: String,
     pub error: Option<String>,
     pub manifest_key: Option<String>,
+    /// How many times it was leased (1 for a job that ran without a fault).
+    pub num_leases: u32,
     /// How many times a worker completed it (1 for a job that ran; never more).
     pub num_completions: u32,
     pub created_at_ms: i64,

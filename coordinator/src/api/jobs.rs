@@ -40,6 +40,7 @@ pub fn job_info(row: db::jobs::JobRow) -> Result<JobInfo, AppError> {
         progress_message: row.progress_message,
         error: row.error,
         manifest_key: row.manifest_key,
+        num_leases: row.num_leases as u32,
         num_completions: row.num_completions as u32,
         created_at_ms: row.created_at_ms,
         updated_at_ms: row.updated_at_ms,

@@ -9,8 +9,8 @@ macro_rules! job_columns {
     () => {
         "id, cache_key, stage, depth, dataset, scene, spec_json, state, priority, attempt, \
          max_attempts, not_before_ms, worker_id, lease_token, lease_expires_at_ms, progress_done, \
-         progress_total, progress_message, error, manifest_key, num_completions, created_at_ms, \
-         updated_at_ms"
+         progress_total, progress_message, error, manifest_key, num_leases, num_completions, \
+         created_at_ms, updated_at_ms"
     };
 }
 
@@ -37,6 +37,7 @@ pub struct JobRow {
     pub progress_message: String,
     pub error: Option<String>,
     pub manifest_key: Option<String>,
+    pub num_leases: i64,
     pub num_completions: i64,
     pub created_at_ms: i64,
     pub updated_at_ms: i64,
@@ -156,7 +157,7 @@ pub async fn claim(
     sqlx::query_as(concat!(
         "UPDATE jobs SET state = 'leased', worker_id = ?1, lease_token = ?2, \
          lease_expires_at_ms = ?3, updated_at_ms = ?4, progress_done = 0, progress_total = 0, \
-         progress_message = '' \
+         progress_message = '', num_leases = num_leases + 1 \
          WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND not_before_ms <= ?4 \
            AND stage IN (SELECT value FROM json_each(?5)) \
            ORDER BY priority DESC, depth DESC, created_at_ms, rowid LIMIT 1) \
