@@ -1,1 +1,244 @@
-fn main() {}
+//! Benchmark (harness = false): lease → heartbeat → complete cycles per second through REST
+//! with 8 concurrent clients, and the results endpoint's p50/p99 latency with 10k jobs and
+//! 100k result rows. `cargo bench -p nrgs-coordinator --bench leases`.
+
+use nrgs_coordinator::config::{ServeConfig, Timings};
+use nrgs_coordinator::db;
+use nrgs_coordinator::server::{RunningServer, start};
+use nrgs_schemas::api::{LeaseResponse, MetricRow, RunCreated, WorkerInfo};
+use std::time::{Duration, Instant};
+
+const TOKEN: &str = "bench-token-123";
+const CLIENTS: usize = 8;
+
+async fn server(dir: &tempfile::TempDir) -> anyhow::Result<RunningServer> {
+    let config = ServeConfig {
+        listen: "127.0.0.1:0".parse()?,
+        database: dir.path().join("bench.db").to_string_lossy().into_owned(),
+        store: "memory://".into(),
+        max_body_bytes: 4 << 20,
+        timings: Timings {
+            lease_ms: 60_000,
+            ..Timings::default()
+        },
+        token: Default::default(),
+    };
+    start(&config, TOKEN).await
+}
+
+async fn post<T: serde::de::DeserializeOwned>(
+    client: &reqwest::Client,
+    url: String,
+    body: serde_json::Value,
+) -> anyhow::Result<Option<T>> {
+    let response = client
+        .post(url)
+        .bearer_auth(TOKEN)
+        .json(&body)
+        .send()
+        .await?;
+    let status = response.status();
+    anyhow::ensure!(status.is_success(), "{status}: {}", response.text().await?);
+    if status == reqwest::StatusCode::NO_CONTENT {
+        return Ok(None);
+    }
+    Ok(Some(response.json().await?))
+}
+
+async fn register_dataset(
+    client: &reqwest::Client,
+    base: &str,
+    num_scenes: usize,
+) -> anyhow::Result<()> {
+    let scenes: Vec<String> = (0..num_scenes).map(|i| format!("s{i:04}")).collect();
+    post::<serde_json::Value>(
+        client,
+        format!("{base}/api/datasets"),
+        serde_json::json!({"name": "bench", "scenes": scenes}),
+    )
+    .await?;
+    Ok(())
+}
+
+async fn lease_cycles() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let server = server(&dir).await?;
+    let base = server.url();
+    let client = reqwest::Client::new();
+    let num_scenes = 2_000;
+    register_dataset(&client, &base, num_scenes).await?;
+    let run: RunCreated = post(
+        &client,
+        format!("{base}/api/runs"),
+        serde_json::json!({"dataset": "bench", "baseline": false}),
+    )
+    .await?
+    .unwrap();
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for index in 0..CLIENTS {
+        let (client, base) = (client.clone(), base.clone());
+        tasks.push(tokio::spawn(async move {
+            let worker: WorkerInfo = post(
+                &client,
+                format!("{base}/api/workers"),
+                serde_json::json!({"name": format!("bench-{index}"), "threads": 1, "stages": ["ingest", "lift"]}),
+            )
+            .await?
+            .unwrap();
+            let mut cycles = 0u64;
+            loop {
+                let answer: LeaseResponse = post(
+                    &client,
+                    format!("{base}/api/leases"),
+                    serde_json::json!({"worker_id": worker.id, "wait_ms": 0}),
+                )
+                .await?
+                .unwrap();
+                let Some(lease) = answer.lease else { break };
+                let job = &lease.job.job_id;
+                post::<serde_json::Value>(
+                    &client,
+                    format!("{base}/api/jobs/{job}/heartbeat"),
+                    serde_json::json!({"lease_token": lease.lease_token, "done": 1, "total": 2}),
+                )
+                .await?;
+                post::<serde_json::Value>(
+                    &client,
+                    format!("{base}/api/jobs/{job}/complete"),
+                    serde_json::json!({"lease_token": lease.lease_token, "manifest_key": lease.job.output.manifest_key(),
+                        "metrics": [{"metric": "seconds", "value": 0.5}]}),
+                )
+                .await?;
+                cycles += 1;
+            }
+            anyhow::Ok(cycles)
+        }));
+    }
+    let mut total = 0;
+    for task in tasks {
+        total += task.await??;
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        total == run.num_jobs,
+        "{total} cycles for {} jobs",
+        run.num_jobs
+    );
+    println!(
+        "lease -> heartbeat -> complete: {total} cycles ({num_scenes} ingest + {num_scenes} lift jobs) \
+         with {CLIENTS} clients in {seconds:.2} s = {:.0} cycles/s",
+        total as f64 / seconds
+    );
+    server.shutdown().await
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
+}
+
+async fn results_latency() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let server = server(&dir).await?;
+    let base = server.url();
+    let client = reqwest::Client::new();
+    // 100 scenes x (ingest + lift + 49 regularize + 50 evaluate) = 10,100 jobs.
+    register_dataset(&client, &base, 100).await?;
+    let grid = [0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0];
+    let run: RunCreated = post(
+        &client,
+        format!("{base}/api/sweeps"),
+        serde_json::json!({"dataset": "bench", "grid": {"gamma": grid, "lambda_cos": grid}}),
+    )
+    .await?
+    .unwrap();
+    // 20 rows for each of the 5,000 evaluate jobs = 100,000 result rows.
+    let pool = &server.state.pool;
+    let evaluate_jobs: Vec<(String, String)> =
+        sqlx::query_as("SELECT id, scene FROM jobs WHERE stage = 'evaluate'")
+            .fetch_all(pool)
+            .await?;
+    let mut tx = pool.begin().await?;
+    for (index, (job, scene)) in evaluate_jobs.iter().enumerate() {
+        let rows: Vec<MetricRow> = (0..20)
+            .map(|r| MetricRow {
+                frame: (r > 1).then(|| format!("frame_{:05}", r / 6)),
+                query: (r > 1).then(|| format!("query_{}", r % 6)),
+                metric: if r % 2 == 0 {
+                    "miou".into()
+                } else {
+                    "localization".into()
+                },
+                value: ((index * 31 + r) % 97) as f64 / 97.0,
+            })
+            .collect();
+        db::results::insert_metrics(&mut tx, job, scene, &rows).await?;
+    }
+    tx.commit().await?;
+    let num_jobs: i64 = sqlx::query_scalar("SELECT count(*) FROM jobs")
+        .fetch_one(pool)
+        .await?;
+    let num_rows: i64 = sqlx::query_scalar("SELECT count(*) FROM results")
+        .fetch_one(pool)
+        .await?;
+    println!(
+        "results: {num_jobs} jobs, {num_rows} result rows, run {}",
+        run.run_id
+    );
+    let queries = [
+        format!("/api/results?run={}&limit=1000", run.run_id),
+        format!(
+            "/api/results?run={}&trial=g3_l1_shared_s0&scene=s0042",
+            run.run_id
+        ),
+        format!(
+            "/api/results?run={}&metric=miou&limit=1000&offset=40000",
+            run.run_id
+        ),
+        format!("/api/sweeps/{}/grid", run.run_id),
+    ];
+    for query in &queries {
+        let mut latencies = Vec::new();
+        for _ in 0..100 {
+            let started = Instant::now();
+            let response = client
+                .get(format!("{base}{query}"))
+                .bearer_auth(TOKEN)
+                .send()
+                .await?;
+            anyhow::ensure!(
+                response.status().is_success(),
+                "{query}: {}",
+                response.status()
+            );
+            let _ = response.bytes().await?;
+            latencies.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+        latencies.sort_by(f64::total_cmp);
+        println!(
+            "GET {query}: p50 {:.2} ms, p99 {:.2} ms",
+            percentile(&latencies, 0.5),
+            percentile(&latencies, 0.99)
+        );
+    }
+    server.shutdown().await
+}
+
+fn main() -> anyhow::Result<()> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "machine: {} cores available, tokio multi-thread runtime with {threads} threads, SQLite WAL on a temp file",
+        threads
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(threads)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        tokio::time::timeout(Duration::from_secs(600), async {
+            lease_cycles().await?;
+            results_latency().await
+        })
+        .await?
+    })
+}

@@ -112,9 +112,9 @@ impl TokenArgs {
                 .map_err(|e| anyhow::anyhow!("reading the token file {}: {e}", path.display()))?
                 .trim_end()
                 .to_string(),
-            (None, None) => anyhow::bail!(
-                "a bearer token is required: set NRGS_TOKEN, --token or --token-file"
-            ),
+            (None, None) => {
+                anyhow::bail!("a bearer token is required: set NRGS_TOKEN, --token or --token-file")
+            }
         };
         if token.len() < 8 {
             anyhow::bail!("the bearer token must be at least 8 characters");

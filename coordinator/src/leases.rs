@@ -232,7 +232,11 @@ pub async fn fail(
     events::insert(
         &mut tx,
         &events::NewEvent {
-            kind: if state == "failed" { "failed" } else { "requeued" },
+            kind: if state == "failed" {
+                "failed"
+            } else {
+                "requeued"
+            },
             job_id: Some(job_id),
             message: &failure.error,
             ..Default::default()

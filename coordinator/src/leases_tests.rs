@@ -3,7 +3,10 @@
 
 use super::*;
 use crate::db::{self, open_temp};
-use crate::scheduler::{self, tests::{register, request}};
+use crate::scheduler::{
+    self,
+    tests::{register, request},
+};
 use nrgs_schemas::api::HeartbeatAction;
 
 async fn worker(pool: &SqlitePool, name: &str) -> String {
@@ -89,10 +92,15 @@ async fn downstream_first_then_age() {
     let w = worker(&pool, "w").await;
     let first = claim(&pool, &timings(), &w).await.unwrap().unwrap();
     assert_eq!(first.job.scene.as_str(), "a");
-    complete(&pool, &first.job.job_id, &done(&first)).await.unwrap();
+    complete(&pool, &first.job.job_id, &done(&first))
+        .await
+        .unwrap();
     // Scene a's lift is now runnable and goes before scene b's ingest.
     let second = claim(&pool, &timings(), &w).await.unwrap().unwrap();
-    assert_eq!((second.job.stage.as_str(), second.job.scene.as_str()), ("lift", "a"));
+    assert_eq!(
+        (second.job.stage.as_str(), second.job.scene.as_str()),
+        ("lift", "a")
+    );
 }
 
 #[tokio::test]
@@ -106,18 +114,27 @@ async fn stale_tokens_are_conflicts_and_the_database_is_unchanged() {
         lease_token: "0".repeat(64),
         ..done(&lease)
     };
-    assert!(matches!(complete(&pool, &id, &wrong).await, Err(DbError::Conflict(_))));
+    assert!(matches!(
+        complete(&pool, &id, &wrong).await,
+        Err(DbError::Conflict(_))
+    ));
     let beat = Heartbeat {
         lease_token: "0".repeat(64),
         done: 1,
         total: 2,
         message: String::new(),
     };
-    assert!(matches!(heartbeat(&pool, &timings(), &id, &beat).await, Err(DbError::Conflict(_))));
+    assert!(matches!(
+        heartbeat(&pool, &timings(), &id, &beat).await,
+        Err(DbError::Conflict(_))
+    ));
     assert_eq!(state(&pool, &id).await, "leased");
     complete(&pool, &id, &done(&lease)).await.unwrap();
     // A second completion under the same (now spent) token is refused too.
-    assert!(matches!(complete(&pool, &id, &done(&lease)).await, Err(DbError::Conflict(_))));
+    assert!(matches!(
+        complete(&pool, &id, &done(&lease)).await,
+        Err(DbError::Conflict(_))
+    ));
     let job = jobs::get(&pool, &id).await.unwrap().unwrap();
     assert_eq!((job.state.as_str(), job.num_completions), ("succeeded", 1));
     assert!(matches!(
@@ -136,7 +153,11 @@ async fn a_completion_must_name_the_expected_manifest() {
         manifest_key: "artifacts/x/y/gaussians/z/manifest.json".into(),
         ..done(&lease)
     };
-    assert!(complete(&pool, &lease.job.job_id, &elsewhere).await.is_err());
+    assert!(
+        complete(&pool, &lease.job.job_id, &elsewhere)
+            .await
+            .is_err()
+    );
     assert_eq!(state(&pool, &lease.job.job_id).await, "leased");
 }
 
@@ -160,9 +181,15 @@ async fn the_reaper_requeues_expired_leases_until_max_attempts() {
             Err(DbError::Conflict(_))
         ));
     }
-    let all = jobs::list(&pool, &jobs::JobFilter { limit: 10, ..Default::default() })
-        .await
-        .unwrap();
+    let all = jobs::list(
+        &pool,
+        &jobs::JobFilter {
+            limit: 10,
+            ..Default::default()
+        },
+    )
+    .await
+    .unwrap();
     let ingest = all.iter().find(|j| j.stage == "ingest").unwrap().clone();
     assert_eq!(ingest.state, "failed");
     assert_eq!(ingest.attempt, 3);
@@ -188,8 +215,16 @@ async fn a_retry_waits_for_its_backoff() {
         error: "storage: connection reset".into(),
         retryable: true,
     };
-    assert_eq!(fail(&pool, &slow, &lease.job.job_id, &failure).await.unwrap(), "queued");
-    assert!(claim(&pool, &slow, &w).await.unwrap().is_none(), "still backing off");
+    assert_eq!(
+        fail(&pool, &slow, &lease.job.job_id, &failure)
+            .await
+            .unwrap(),
+        "queued"
+    );
+    assert!(
+        claim(&pool, &slow, &w).await.unwrap().is_none(),
+        "still backing off"
+    );
 }
 
 #[tokio::test]
@@ -204,12 +239,21 @@ async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back() {
         error: "bad input: point_cloud.ply: not found".into(),
         retryable: false,
     };
-    assert_eq!(fail(&pool, &timings(), &id, &failure).await.unwrap(), "failed");
+    assert_eq!(
+        fail(&pool, &timings(), &id, &failure).await.unwrap(),
+        "failed"
+    );
     let job = jobs::get(&pool, &id).await.unwrap().unwrap();
     assert_eq!(job.attempt, 1);
-    assert_eq!(job.error.as_deref(), Some("bad input: point_cloud.ply: not found"));
+    assert_eq!(
+        job.error.as_deref(),
+        Some("bad input: point_cloud.ply: not found")
+    );
     let mut tx = pool.begin().await.unwrap();
-    assert_eq!(jobs::retry(&mut tx, &id, 0).await.unwrap().as_deref(), Some("queued"));
+    assert_eq!(
+        jobs::retry(&mut tx, &id, 0).await.unwrap().as_deref(),
+        Some("queued")
+    );
     assert_eq!(jobs::unblock_downstream(&mut tx, &id, 0).await.unwrap(), 1);
     tx.commit().await.unwrap();
     let again = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -229,7 +273,9 @@ async fn cancelling_a_run_reaches_the_heartbeat_of_its_running_job() {
         total: 4,
         message: "view 1".into(),
     };
-    let answer = heartbeat(&pool, &timings(), &lease.job.job_id, &beat).await.unwrap();
+    let answer = heartbeat(&pool, &timings(), &lease.job.job_id, &beat)
+        .await
+        .unwrap();
     assert_eq!(answer.action, HeartbeatAction::Continue);
     let job = jobs::get(&pool, &lease.job.job_id).await.unwrap().unwrap();
     assert_eq!((job.progress_done, job.progress_total), (1, 4));
@@ -237,7 +283,9 @@ async fn cancelling_a_run_reaches_the_heartbeat_of_its_running_job() {
     assert_eq!(db::runs::mark_cancelled(&mut tx, &run_id).await.unwrap(), 1);
     assert_eq!(jobs::cancel_for_run(&mut tx, &run_id, 0).await.unwrap(), 2);
     tx.commit().await.unwrap();
-    let answer = heartbeat(&pool, &timings(), &lease.job.job_id, &beat).await.unwrap();
+    let answer = heartbeat(&pool, &timings(), &lease.job.job_id, &beat)
+        .await
+        .unwrap();
     assert_eq!(answer.action, HeartbeatAction::Cancel);
     assert!(matches!(
         complete(&pool, &lease.job.job_id, &done(&lease)).await,
@@ -255,14 +303,23 @@ async fn a_release_requeues_without_counting_an_attempt() {
         lease_token: lease.lease_token.clone(),
     };
     release(&pool, &lease.job.job_id, &token).await.unwrap();
-    assert!(matches!(release(&pool, &lease.job.job_id, &token).await, Err(DbError::Conflict(_))));
+    assert!(matches!(
+        release(&pool, &lease.job.job_id, &token).await,
+        Err(DbError::Conflict(_))
+    ));
     let again = claim(&pool, &timings(), &w).await.unwrap().unwrap();
-    assert_eq!((again.job.job_id.as_str(), again.attempt), (lease.job.job_id.as_str(), 0));
+    assert_eq!(
+        (again.job.job_id.as_str(), again.attempt),
+        (lease.job.job_id.as_str(), 0)
+    );
 }
 
 #[tokio::test]
 async fn an_unknown_worker_cannot_claim() {
     let (_dir, pool) = open_temp().await;
     lift_run(&pool, &["a"]).await;
-    assert!(matches!(claim(&pool, &timings(), "ghost").await, Err(DbError::NotFound(_))));
+    assert!(matches!(
+        claim(&pool, &timings(), "ghost").await,
+        Err(DbError::NotFound(_))
+    ));
 }

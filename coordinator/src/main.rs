@@ -30,7 +30,11 @@ enum Command {
 #[derive(clap::Args)]
 struct ClientArgs {
     /// The coordinator's base URL.
-    #[arg(long, env = "NRGS_COORDINATOR", default_value = "http://127.0.0.1:8080")]
+    #[arg(
+        long,
+        env = "NRGS_COORDINATOR",
+        default_value = "http://127.0.0.1:8080"
+    )]
     coordinator: String,
     #[command(flatten)]
     token: TokenArgs,
@@ -72,8 +76,8 @@ struct StatusArgs {
 
 fn run_request(args: &SubmitArgs) -> Result<RunRequest> {
     if let Some(path) = &args.file {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading {}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         return serde_json::from_str(&text)
             .with_context(|| format!("{} is not a valid run request", path.display()));
     }
@@ -91,7 +95,8 @@ fn run_request(args: &SubmitArgs) -> Result<RunRequest> {
         }),
         _ => bail!("a grid needs both --gamma and --lambda-cos"),
     };
-    let mut request: RunRequest = serde_json::from_value(serde_json::json!({ "dataset": dataset }))?;
+    let mut request: RunRequest =
+        serde_json::from_value(serde_json::json!({ "dataset": dataset }))?;
     request.scenes = if args.scenes.is_empty() {
         SceneSelection::All
     } else {
@@ -104,7 +109,10 @@ fn run_request(args: &SubmitArgs) -> Result<RunRequest> {
 }
 
 async fn send<T: serde::de::DeserializeOwned>(request: reqwest::RequestBuilder) -> Result<T> {
-    let response = request.send().await.context("the coordinator did not answer")?;
+    let response = request
+        .send()
+        .await
+        .context("the coordinator did not answer")?;
     let status = response.status();
     let text = response.text().await?;
     if !status.is_success() {
@@ -160,7 +168,11 @@ async fn main() -> Result<()> {
             println!(
                 "{} {} ({} jobs, {} trials)",
                 created.run_id,
-                if created.created { "created" } else { "already submitted" },
+                if created.created {
+                    "created"
+                } else {
+                    "already submitted"
+                },
                 created.num_jobs,
                 created.num_trials
             );

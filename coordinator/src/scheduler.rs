@@ -73,7 +73,10 @@ pub fn trial_name(params: &RegularizeParams) -> String {
 }
 
 /// Expands trials and grid over the seeds, resolves the scenes and validates everything.
-pub fn normalize(request: &RunRequest, registered_scenes: &[String]) -> Result<Plan, ScheduleError> {
+pub fn normalize(
+    request: &RunRequest,
+    registered_scenes: &[String],
+) -> Result<Plan, ScheduleError> {
     let scenes: Vec<SceneName> = match &request.scenes {
         SceneSelection::All => registered_scenes
             .iter()
@@ -82,7 +85,10 @@ pub fn normalize(request: &RunRequest, registered_scenes: &[String]) -> Result<P
             .map_err(|e| ScheduleError::Invalid(e.to_string()))?,
         SceneSelection::Only(scenes) => {
             for scene in scenes {
-                if !registered_scenes.iter().any(|known| known == scene.as_str()) {
+                if !registered_scenes
+                    .iter()
+                    .any(|known| known == scene.as_str())
+                {
                     return Err(ScheduleError::Invalid(format!(
                         "unknown scene {:?} of dataset {:?}",
                         scene.as_str(),
@@ -282,7 +288,10 @@ async fn expand(
                     .transpose()?,
                 gamma: trial.params.as_ref().map(|p| p.gamma),
                 lambda_cos: trial.params.as_ref().map(|p| p.lambda_cos),
-                variant: trial.params.as_ref().map(|p| p.variant.as_str().to_string()),
+                variant: trial
+                    .params
+                    .as_ref()
+                    .map(|p| p.variant.as_str().to_string()),
             },
         )
         .await?;
@@ -448,7 +457,8 @@ async fn ensure_job(
             let committed = results::artifact_manifest(tx, &cache_key).await?;
             let mut all_deps_done = true;
             for dependency in need.depends_on {
-                all_deps_done &= jobs::state_in_tx(tx, dependency).await?.as_deref() == Some("succeeded");
+                all_deps_done &=
+                    jobs::state_in_tx(tx, dependency).await?.as_deref() == Some("succeeded");
             }
             let state = match (&committed, all_deps_done) {
                 (Some(_), _) => "succeeded",

@@ -3,13 +3,15 @@
 
 use super::*;
 use crate::db::open_temp;
-use nrgs_schemas::api::SweepGrid;
 use nrgs_schemas::DatasetName;
+use nrgs_schemas::api::SweepGrid;
 use nrgs_schemas::stage::LiftParams;
 
 pub(crate) async fn register(pool: &SqlitePool, dataset: &str, scenes: &[&str]) {
     let mut tx = pool.begin().await.unwrap();
-    db::datasets::insert_dataset(&mut tx, dataset, 0).await.unwrap();
+    db::datasets::insert_dataset(&mut tx, dataset, 0)
+        .await
+        .unwrap();
     for scene in scenes {
         db::datasets::insert_scene(&mut tx, dataset, scene)
             .await
@@ -152,8 +154,10 @@ async fn a_committed_artifact_makes_its_job_start_succeeded() {
     submit(&pool, &run, 3).await.unwrap();
     let jobs = jobs_by_stage(&pool).await;
     assert_eq!(jobs["ingest"][0].state, "succeeded");
-    assert_eq!(jobs["lift"][0].state, "queued", "its input is already there");
-
+    assert_eq!(
+        jobs["lift"][0].state, "queued",
+        "its input is already there"
+    );
 }
 
 #[test]
@@ -163,14 +167,28 @@ fn requests_with_bad_values_are_refused_with_a_clear_message() {
         Err(ScheduleError::Invalid(message)) => message,
         other => panic!("expected a refusal, got {other:?}"),
     };
-    assert!(message(serde_json::json!({"dataset": "d", "trials": [{"params": {"gamma": -1.0}}]})).contains("gamma"));
-    assert!(message(serde_json::json!({"dataset": "d", "scenes": {"only": ["b"]}})).contains("unknown scene"));
+    assert!(
+        message(serde_json::json!({"dataset": "d", "trials": [{"params": {"gamma": -1.0}}]}))
+            .contains("gamma")
+    );
+    assert!(
+        message(serde_json::json!({"dataset": "d", "scenes": {"only": ["b"]}}))
+            .contains("unknown scene")
+    );
     assert!(message(serde_json::json!({"dataset": "d", "seeds": []})).contains("seeds"));
-    assert!(message(serde_json::json!({"dataset": "d", "trials": [{"name": "baseline"}]})).contains("reserved"));
-    assert!(message(serde_json::json!({"dataset": "d", "trials": [
+    assert!(
+        message(serde_json::json!({"dataset": "d", "trials": [{"name": "baseline"}]}))
+            .contains("reserved")
+    );
+    assert!(
+        message(serde_json::json!({"dataset": "d", "trials": [
         {"name": "t", "params": {"gamma": 1.0}}, {"name": "t", "params": {"gamma": 2.0}}]}))
-        .contains("both named"));
-    assert!(message(serde_json::json!({"dataset": "d", "trials": [{"name": "../x"}]})).contains("trial name"));
+        .contains("both named")
+    );
+    assert!(
+        message(serde_json::json!({"dataset": "d", "trials": [{"name": "../x"}]}))
+            .contains("trial name")
+    );
     let grid = SweepGrid {
         gamma: vec![f64::NAN],
         lambda_cos: vec![1.0],
@@ -180,7 +198,9 @@ fn requests_with_bad_values_are_refused_with_a_clear_message() {
     };
     let mut nan = request(serde_json::json!({"dataset": "d"}));
     nan.grid = Some(grid);
-    assert!(matches!(normalize(&nan, &scenes), Err(ScheduleError::Invalid(m)) if m.contains("gamma")));
+    assert!(
+        matches!(normalize(&nan, &scenes), Err(ScheduleError::Invalid(m)) if m.contains("gamma"))
+    );
 }
 
 #[test]
@@ -196,6 +216,11 @@ fn seeds_multiply_trials_and_names_follow_the_params() {
     let names: Vec<&str> = plan.trials.iter().map(|t| t.name.as_str()).collect();
     assert_eq!(
         names,
-        ["g0_l1_shared_s0", "g0_l1_shared_s1", "g3_l1_shared_s0", "g3_l1_shared_s1"]
+        [
+            "g0_l1_shared_s0",
+            "g0_l1_shared_s1",
+            "g3_l1_shared_s0",
+            "g3_l1_shared_s1"
+        ]
     );
 }

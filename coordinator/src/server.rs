@@ -50,11 +50,7 @@ pub async fn start(config: &ServeConfig, token: &str) -> anyhow::Result<RunningS
     let mut state = AppState::new(pool.clone(), config.timings.clone(), token, &config.store);
     state.open_reads = addr.ip().is_loopback();
     state.max_body_bytes = config.max_body_bytes;
-    let reaper = leases::spawn_reaper(
-        pool,
-        config.timings.clone(),
-        state.work_available.clone(),
-    );
+    let reaper = leases::spawn_reaper(pool, config.timings.clone(), state.work_available.clone());
     let (stop, stopped) = oneshot::channel::<()>();
     let router = app(state.clone());
     let serve = tokio::spawn(async move {

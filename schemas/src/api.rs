@@ -426,7 +426,9 @@ mod tests {
         let only: RunRequest =
             serde_json::from_str(r#"{"dataset": "synth", "scenes": {"only": ["a"]}}"#).unwrap();
         assert!(matches!(only.scenes, SceneSelection::Only(ref s) if s.len() == 1));
-        assert!(serde_json::from_str::<RunRequest>(r#"{"dataset": "s", "sceens": "all"}"#).is_err());
+        assert!(
+            serde_json::from_str::<RunRequest>(r#"{"dataset": "s", "sceens": "all"}"#).is_err()
+        );
         assert!(
             serde_json::from_str::<RunRequest>(r#"{"dataset": "s", "scenes": {"only": ["../x"]}}"#)
                 .is_err()

@@ -20,12 +20,22 @@ pub fn binary(name: &str) -> PathBuf {
     static BUILT: OnceLock<()> = OnceLock::new();
     let exe = std::env::current_exe().expect("the test binary's path");
     // target/<profile>/deps/<test> → target/<profile>
-    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>");
     BUILT.get_or_init(|| {
         let target_dir = profile_dir.parent().expect("target dir");
         let mut command = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
         command
-            .args(["build", "-p", "nrgs-coordinator", "-p", "nrgs-worker", "--bins"])
+            .args([
+                "build",
+                "-p",
+                "nrgs-coordinator",
+                "-p",
+                "nrgs-worker",
+                "--bins",
+            ])
             .arg("--target-dir")
             .arg(target_dir);
         if profile_dir.file_name().is_some_and(|n| n == "release") {
@@ -129,7 +139,14 @@ pub fn start_coordinator(
         .arg("--db")
         .arg(database)
         .args(["--lease-ms", &timings.lease_ms.to_string()])
-        .args(["--reaper-interval-ms", "50", "--backoff-base-ms", "0", "--poll-ms", "20"])
+        .args([
+            "--reaper-interval-ms",
+            "50",
+            "--backoff-base-ms",
+            "0",
+            "--poll-ms",
+            "20",
+        ])
         .env("NRGS_TOKEN", TEST_TOKEN)
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
@@ -156,7 +173,15 @@ pub fn start_coordinator(
 /// Starts `nrgs-worker run` with one compute thread.
 pub fn start_worker(coordinator: &str, store: &str, name: &str, log: &Path) -> Result<Process> {
     let child = Command::new(binary("nrgs-worker"))
-        .args(["--threads", "1", "run", "--coordinator", coordinator, "--store", store])
+        .args([
+            "--threads",
+            "1",
+            "run",
+            "--coordinator",
+            coordinator,
+            "--store",
+            store,
+        ])
         .args(["--name", name, "--poll-wait-ms", "300", "--retry-ms", "50"])
         .env("NRGS_TOKEN", TEST_TOKEN)
         .env("RUST_LOG", "info")

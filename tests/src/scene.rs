@@ -111,14 +111,7 @@ pub async fn write_scene(
     };
     put("point_cloud.ply".into(), write_gaussian_ply(&cloud(size))).await?;
     let mut cameras: Vec<CameraRecord> = (0..size.num_train_views)
-        .map(|i| {
-            camera(
-                format!("frame_{i:05}"),
-                size,
-                i as f64 * 0.01,
-                Split::Train,
-            )
-        })
+        .map(|i| camera(format!("frame_{i:05}"), size, i as f64 * 0.01, Split::Train))
         .collect();
     cameras.push(camera("frame_test".into(), size, 0.005, Split::Test));
     put(

@@ -117,7 +117,11 @@ impl Cluster {
     /// The logs of every process, for failure messages.
     fn logs(&self) -> String {
         let mut out = String::new();
-        for entry in std::fs::read_dir(self.dir.path()).into_iter().flatten().flatten() {
+        for entry in std::fs::read_dir(self.dir.path())
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
             if entry.path().extension().is_some_and(|e| e == "log") {
                 let text = std::fs::read_to_string(entry.path()).unwrap_or_default();
                 let tail: Vec<&str> = text.lines().rev().take(15).collect();
@@ -130,7 +134,11 @@ impl Cluster {
 }
 
 /// Every job succeeded exactly once, each lift was leased once.
-async fn assert_every_job_ran_once(cluster: &Cluster, run_id: &str, num_scenes: usize) -> Result<()> {
+async fn assert_every_job_ran_once(
+    cluster: &Cluster,
+    run_id: &str,
+    num_scenes: usize,
+) -> Result<()> {
     let jobs = cluster.jobs(run_id).await?;
     assert_eq!(jobs.len(), 2 * num_scenes);
     for job in &jobs {
@@ -143,7 +151,10 @@ async fn assert_every_job_ran_once(cluster: &Cluster, run_id: &str, num_scenes: 
     let store = Store::open(&cluster.store_url)?;
     for job in jobs.iter().filter(|j| j.stage.as_str() == "lift") {
         let manifest_key = job.manifest_key.clone().unwrap();
-        assert!(store.head(&manifest_key).await?.is_some(), "{manifest_key} missing");
+        assert!(
+            store.head(&manifest_key).await?.is_some(),
+            "{manifest_key} missing"
+        );
     }
     Ok(())
 }
@@ -152,7 +163,9 @@ async fn two_workers_run_every_scene(store_url: Option<String>) -> Result<()> {
     let cluster = Cluster::start(store_url, 3, SceneSize::SMALL, 2, 3_000).await?;
     let run = cluster.submit_lift_run().await?;
     assert_eq!(run.num_jobs, 6);
-    cluster.wait_for_success(&run.run_id, Duration::from_secs(60)).await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(60))
+        .await?;
     assert_every_job_ran_once(&cluster, &run.run_id, 3).await?;
     let again = cluster.submit_lift_run().await?;
     assert!(!again.created, "the same run again is the same run");
@@ -172,7 +185,11 @@ async fn two_workers_on_an_s3_store() -> Result<()> {
         eprintln!("NRGS_TEST_S3_URL is not set: skipping the S3 variant");
         return Ok(());
     };
-    let unique = format!("{}/orchestration-{}", base.trim_end_matches('/'), std::process::id());
+    let unique = format!(
+        "{}/orchestration-{}",
+        base.trim_end_matches('/'),
+        std::process::id()
+    );
     two_workers_run_every_scene(Some(unique)).await
 }
 
@@ -189,29 +206,38 @@ async fn a_worker_killed_mid_lift_loses_its_lease_to_the_other() -> Result<()> {
     let mut cluster = Cluster::start(None, 1, SLOW, 2, 1_500).await?;
     let run = cluster.submit_lift_run().await?;
     let api = cluster.api.clone();
-    let lift = wait_for("the lift to report progress", Duration::from_secs(60), || async {
-        let jobs: Vec<JobInfo> = api.get("/api/jobs?stage=lift").await?;
-        Ok(jobs
-            .first()
-            .filter(|job| job.state == "leased" && job.progress_done >= 1)
-            .cloned())
-    })
+    let lift = wait_for(
+        "the lift to report progress",
+        Duration::from_secs(60),
+        || async {
+            let jobs: Vec<JobInfo> = api.get("/api/jobs?stage=lift").await?;
+            Ok(jobs
+                .first()
+                .filter(|job| job.state == "leased" && job.progress_done >= 1)
+                .cloned())
+        },
+    )
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
-    assert!(lift.progress_done < lift.progress_total, "killed in the middle");
+    assert!(
+        lift.progress_done < lift.progress_total,
+        "killed in the middle"
+    );
     let workers: Vec<WorkerInfo> = cluster.api.get("/api/workers").await?;
     let victim = workers
         .iter()
         .find(|w| Some(&w.id) == lift.worker_id.as_ref())
         .unwrap();
-    let index = cluster.workers.iter().position(|p| p.name == victim.name).unwrap();
+    let index = cluster
+        .workers
+        .iter()
+        .position(|p| p.name == victim.name)
+        .unwrap();
     cluster.workers[index].kill();
     // The killed worker's token, read from the database as the worker held it.
-    let pool = sqlx::SqlitePool::connect(&format!(
-        "sqlite://{}?mode=ro",
-        cluster.database.display()
-    ))
-    .await?;
+    let pool =
+        sqlx::SqlitePool::connect(&format!("sqlite://{}?mode=ro", cluster.database.display()))
+            .await?;
     let token: String = sqlx::query_scalar("SELECT lease_token FROM jobs WHERE id = ?")
         .bind(&lift.id)
         .fetch_one(&pool)
@@ -229,14 +255,23 @@ async fn a_worker_killed_mid_lift_loses_its_lease_to_the_other() -> Result<()> {
             dataset: DatasetName::new(DATASET)?,
             scene: SceneName::new("scene_00")?,
             kind: nrgs_schemas::ArtifactKind::Lifted,
-            cache_key: lift.cache_key.clone().try_into().map_err(anyhow::Error::msg)?,
+            cache_key: lift
+                .cache_key
+                .clone()
+                .try_into()
+                .map_err(anyhow::Error::msg)?,
         }
     };
-    cluster.wait_for_success(&run.run_id, Duration::from_secs(120)).await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(120))
+        .await?;
     let after: JobInfo = cluster.api.get(&format!("/api/jobs/{}", lift.id)).await?;
     assert_eq!(after.num_leases, 2, "leased again after the expiry");
     assert_eq!(after.num_completions, 1);
-    assert_ne!(after.worker_id, lift.worker_id, "the other worker finished it");
+    assert_ne!(
+        after.worker_id, lift.worker_id,
+        "the other worker finished it"
+    );
     let manifest = read_manifest(&store, &spec_location).await?.unwrap();
     assert_eq!(manifest.producing_job.as_deref(), Some(lift.id.as_str()));
     let (status, text) = cluster
@@ -246,7 +281,10 @@ async fn a_worker_killed_mid_lift_loses_its_lease_to_the_other() -> Result<()> {
             &serde_json::json!({"lease_token": token, "manifest_key": spec_location.manifest_key()}),
         )
         .await?;
-    assert_eq!(status, 409, "a late completion under the killed worker's token: {text}");
+    assert_eq!(
+        status, 409,
+        "a late completion under the killed worker's token: {text}"
+    );
     Ok(())
 }
 
@@ -262,20 +300,34 @@ const MEDIUM: SceneSize = SceneSize {
 async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Result<()> {
     let mut cluster = Cluster::start(None, 4, MEDIUM, 2, 3_000).await?;
     let run = cluster.submit_lift_run().await?;
-    let finished = wait_for("a first lift to finish", Duration::from_secs(60), || async {
-        let jobs = cluster.jobs(&run.run_id).await?;
-        let finished: Vec<JobInfo> = jobs.into_iter().filter(|j| j.state == "succeeded").collect();
-        Ok(finished
-            .iter()
-            .any(|j| j.stage.as_str() == "lift")
-            .then_some(finished))
-    })
+    let finished = wait_for(
+        "a first lift to finish",
+        Duration::from_secs(60),
+        || async {
+            let jobs = cluster.jobs(&run.run_id).await?;
+            let finished: Vec<JobInfo> = jobs
+                .into_iter()
+                .filter(|j| j.state == "succeeded")
+                .collect();
+            Ok(finished
+                .iter()
+                .any(|j| j.stage.as_str() == "lift")
+                .then_some(finished))
+        },
+    )
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
-    let listen = cluster.api.base_url.trim_start_matches("http://").to_string();
+    let listen = cluster
+        .api
+        .base_url
+        .trim_start_matches("http://")
+        .to_string();
     cluster.coordinator.kill();
     let info_before = finished.len();
-    assert!(info_before < 8, "the run was still going when the coordinator died");
+    assert!(
+        info_before < 8,
+        "the run was still going when the coordinator died"
+    );
     let (coordinator, url) = start_coordinator(
         &cluster.database,
         &cluster.store_url,
@@ -285,14 +337,23 @@ async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Re
     )?;
     assert_eq!(url, cluster.api.base_url);
     cluster.coordinator = coordinator;
-    cluster.wait_for_success(&run.run_id, Duration::from_secs(120)).await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(120))
+        .await?;
     let jobs = cluster.jobs(&run.run_id).await?;
     for before in &finished {
         let after = jobs.iter().find(|j| j.id == before.id).unwrap();
-        assert_eq!(after.num_leases, before.num_leases, "{} ran again", before.id);
+        assert_eq!(
+            after.num_leases, before.num_leases,
+            "{} ran again",
+            before.id
+        );
         assert_eq!(after.num_completions, 1);
     }
-    assert!(jobs.iter().all(|j| j.state == "succeeded" && j.num_completions == 1));
+    assert!(
+        jobs.iter()
+            .all(|j| j.state == "succeeded" && j.num_completions == 1)
+    );
     // A worker stops on SIGTERM.
     let status = cluster.workers[0].terminate(Duration::from_secs(20))?;
     assert!(status.success(), "worker exit status {status}");

@@ -104,7 +104,10 @@ impl CoordinatorClient {
 
     /// Registers this worker.
     pub async fn register(&self, body: &RegisterWorker) -> Result<WorkerInfo, ClientError> {
-        Self::required(self.post("/api/workers", body, Duration::from_secs(10)).await?)
+        Self::required(
+            self.post("/api/workers", body, Duration::from_secs(10))
+                .await?,
+        )
     }
 
     /// Asks for a job, waiting up to `wait_ms` on the coordinator's side.
@@ -114,7 +117,8 @@ impl CoordinatorClient {
             wait_ms,
         };
         let timeout = Duration::from_millis(wait_ms) + Duration::from_secs(10);
-        let answer: LeaseResponse = Self::required(self.post("/api/leases", &body, timeout).await?)?;
+        let answer: LeaseResponse =
+            Self::required(self.post("/api/leases", &body, timeout).await?)?;
         Ok(answer.lease)
     }
 

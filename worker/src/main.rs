@@ -42,9 +42,9 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     if let Command::Run(args) = cli.command {
-        let threads = cli.threads.unwrap_or_else(|| {
-            std::thread::available_parallelism().map_or(1, |count| count.get())
-        });
+        let threads = cli
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |count| count.get()));
         return tokio::runtime::Runtime::new()?.block_on(cli::run::run(args, threads));
     }
     if let Some(threads) = cli.threads {

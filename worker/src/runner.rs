@@ -206,7 +206,9 @@ pub async fn run_lease(
     heartbeats.abort();
     let token = lease.lease_token.clone();
     if shutting_down {
-        let _ = client.release(&job_id, &Release { lease_token: token }).await;
+        let _ = client
+            .release(&job_id, &Release { lease_token: token })
+            .await;
         return JobEnd::Released;
     }
     match stop_reason.load(Ordering::Relaxed) {
@@ -236,7 +238,8 @@ pub async fn run_lease(
                     }
                     Err(error)
                         if error.is_retryable()
-                            && started.elapsed().as_millis() < u128::from(config.completion_retry_ms) =>
+                            && started.elapsed().as_millis()
+                                < u128::from(config.completion_retry_ms) =>
                     {
                         tracing::warn!(job = %job_id, %error, "completing; retrying");
                         tokio::time::sleep(Duration::from_millis(config.retry_ms)).await;

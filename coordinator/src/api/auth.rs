@@ -14,7 +14,11 @@ pub fn token_matches(given: &[u8], expected: &[u8]) -> bool {
 }
 
 /// The middleware: refuses a request without the right `Authorization: Bearer` token.
-pub async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
+pub async fn require_token(
+    State(state): State<AppState>,
+    request: Request,
+    next: Next,
+) -> Response {
     let path = request.uri().path();
     let public = path == "/healthz" || path == "/api/openapi.json";
     let read = request.method() == Method::GET || request.method() == Method::HEAD;

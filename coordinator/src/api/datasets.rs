@@ -15,7 +15,9 @@ pub async fn register(
     ApiJson(body): ApiJson<RegisterDataset>,
 ) -> Result<Json<DatasetInfo>, AppError> {
     if body.scenes.is_empty() {
-        return Err(AppError::BadRequest("a dataset needs at least one scene".into()));
+        return Err(AppError::BadRequest(
+            "a dataset needs at least one scene".into(),
+        ));
     }
     let mut tx = state.pool.begin().await?;
     db::datasets::insert_dataset(&mut tx, body.name.as_str(), now_ms()).await?;
@@ -50,7 +52,12 @@ pub async fn scenes(
 ) -> Result<Json<Vec<String>>, AppError> {
     let name = DatasetName::new(name).map_err(|e| AppError::BadRequest(e.to_string()))?;
     if !db::datasets::exists(&state.pool, name.as_str()).await? {
-        return Err(AppError::NotFound(format!("unknown dataset {:?}", name.as_str())));
+        return Err(AppError::NotFound(format!(
+            "unknown dataset {:?}",
+            name.as_str()
+        )));
     }
-    Ok(Json(db::datasets::scenes(&state.pool, name.as_str()).await?))
+    Ok(Json(
+        db::datasets::scenes(&state.pool, name.as_str()).await?,
+    ))
 }

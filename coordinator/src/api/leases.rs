@@ -35,7 +35,10 @@ pub async fn lease(
     )
     .await?;
     if lease.is_some() {
-        state.counters.leases_granted.fetch_add(1, Ordering::Relaxed);
+        state
+            .counters
+            .leases_granted
+            .fetch_add(1, Ordering::Relaxed);
     }
     Ok(Json(LeaseResponse { lease }))
 }

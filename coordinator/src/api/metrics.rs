@@ -25,11 +25,31 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
     );
     let counters = &state.counters;
     for (name, help, value) in [
-        ("nrgs_leases_granted_total", "Leases granted.", &counters.leases_granted),
-        ("nrgs_heartbeats_total", "Heartbeats received.", &counters.heartbeats),
-        ("nrgs_completions_total", "Jobs completed.", &counters.completions),
-        ("nrgs_failures_total", "Failed attempts reported.", &counters.failures),
-        ("nrgs_lease_conflicts_total", "Calls refused with 409 (stale lease).", &counters.conflicts),
+        (
+            "nrgs_leases_granted_total",
+            "Leases granted.",
+            &counters.leases_granted,
+        ),
+        (
+            "nrgs_heartbeats_total",
+            "Heartbeats received.",
+            &counters.heartbeats,
+        ),
+        (
+            "nrgs_completions_total",
+            "Jobs completed.",
+            &counters.completions,
+        ),
+        (
+            "nrgs_failures_total",
+            "Failed attempts reported.",
+            &counters.failures,
+        ),
+        (
+            "nrgs_lease_conflicts_total",
+            "Calls refused with 409 (stale lease).",
+            &counters.conflicts,
+        ),
     ] {
         let _ = writeln!(
             out,

@@ -117,7 +117,9 @@ pub async fn cancel(
     let now = now_ms();
     let mut tx = state.pool.begin().await?;
     if db::runs::mark_cancelled(&mut tx, &id).await? == 0 {
-        return Err(AppError::Conflict(format!("run {id:?} is already cancelled")));
+        return Err(AppError::Conflict(format!(
+            "run {id:?} is already cancelled"
+        )));
     }
     let count = db::jobs::cancel_for_run(&mut tx, &id, now).await?;
     events::insert(

@@ -55,7 +55,12 @@ async fn row_counts(state: &AppState) -> Vec<i64> {
             "jobs" => "SELECT count(*) FROM jobs",
             _ => "SELECT count(*) FROM workers",
         };
-        counts.push(sqlx::query_scalar(query).fetch_one(&state.pool).await.unwrap());
+        counts.push(
+            sqlx::query_scalar(query)
+                .fetch_one(&state.pool)
+                .await
+                .unwrap(),
+        );
     }
     counts
 }
@@ -87,46 +92,142 @@ async fn mutating_calls_need_the_right_token() {
 #[tokio::test]
 async fn bad_requests_get_4xx_with_a_clear_message_and_change_nothing() {
     let (_dir, state) = state().await;
-    let (status, _) = post(&state, "/api/datasets", r#"{"name": "synth", "scenes": ["a"]}"#).await;
+    let (status, _) = post(
+        &state,
+        "/api/datasets",
+        r#"{"name": "synth", "scenes": ["a"]}"#,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     let before = row_counts(&state).await;
     let cases: &[(&str, &str, StatusCode, &str)] = &[
-        ("/api/runs", r#"{"dataset": "synth""#, StatusCode::BAD_REQUEST, "eof"),
-        ("/api/runs", r#"{"dataset": "synth", "sceens": "all"}"#, StatusCode::BAD_REQUEST, "unknown field"),
-        ("/api/runs", r#"{"dataset": "synth", "trials": [{"params": {"gamma": NaN}}]}"#, StatusCode::BAD_REQUEST, "expected value"),
-        ("/api/runs", r#"{"dataset": "synth", "trials": [{"params": {"gamma": -1}}]}"#, StatusCode::BAD_REQUEST, "gamma must be a finite number >= 0"),
-        ("/api/runs", r#"{"dataset": "synth", "grid": {"gamma": [-0.5], "lambda_cos": [1]}}"#, StatusCode::BAD_REQUEST, "gamma"),
-        ("/api/runs", r#"{"dataset": "nope"}"#, StatusCode::NOT_FOUND, "unknown dataset"),
-        ("/api/runs", r#"{"dataset": "synth", "scenes": {"only": ["../x"]}}"#, StatusCode::BAD_REQUEST, "scene name"),
-        ("/api/runs", r#"{"dataset": "synth", "scenes": {"only": ["b"]}}"#, StatusCode::BAD_REQUEST, "unknown scene"),
-        ("/api/runs", r#"{"dataset": "../etc"}"#, StatusCode::BAD_REQUEST, "dataset name"),
-        ("/api/datasets", r#"{"name": "x", "scenes": ["../x"]}"#, StatusCode::BAD_REQUEST, "scene name"),
-        ("/api/sweeps", r#"{"dataset": "synth"}"#, StatusCode::BAD_REQUEST, "needs a grid"),
-        ("/api/leases", r#"{"worker_id": "ghost"}"#, StatusCode::NOT_FOUND, "not registered"),
-        ("/api/jobs/nope/heartbeat", r#"{"lease_token": "x"}"#, StatusCode::NOT_FOUND, "job"),
-        ("/api/jobs/nope/retry", "", StatusCode::NOT_FOUND, "unknown job"),
-        ("/api/runs/nope/cancel", "", StatusCode::NOT_FOUND, "unknown run"),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth""#,
+            StatusCode::BAD_REQUEST,
+            "eof",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth", "sceens": "all"}"#,
+            StatusCode::BAD_REQUEST,
+            "unknown field",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth", "trials": [{"params": {"gamma": NaN}}]}"#,
+            StatusCode::BAD_REQUEST,
+            "expected value",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth", "trials": [{"params": {"gamma": -1}}]}"#,
+            StatusCode::BAD_REQUEST,
+            "gamma must be a finite number >= 0",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth", "grid": {"gamma": [-0.5], "lambda_cos": [1]}}"#,
+            StatusCode::BAD_REQUEST,
+            "gamma",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "nope"}"#,
+            StatusCode::NOT_FOUND,
+            "unknown dataset",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth", "scenes": {"only": ["../x"]}}"#,
+            StatusCode::BAD_REQUEST,
+            "scene name",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "synth", "scenes": {"only": ["b"]}}"#,
+            StatusCode::BAD_REQUEST,
+            "unknown scene",
+        ),
+        (
+            "/api/runs",
+            r#"{"dataset": "../etc"}"#,
+            StatusCode::BAD_REQUEST,
+            "dataset name",
+        ),
+        (
+            "/api/datasets",
+            r#"{"name": "x", "scenes": ["../x"]}"#,
+            StatusCode::BAD_REQUEST,
+            "scene name",
+        ),
+        (
+            "/api/sweeps",
+            r#"{"dataset": "synth"}"#,
+            StatusCode::BAD_REQUEST,
+            "needs a grid",
+        ),
+        (
+            "/api/leases",
+            r#"{"worker_id": "ghost"}"#,
+            StatusCode::NOT_FOUND,
+            "not registered",
+        ),
+        (
+            "/api/jobs/nope/heartbeat",
+            r#"{"lease_token": "x"}"#,
+            StatusCode::NOT_FOUND,
+            "job",
+        ),
+        (
+            "/api/jobs/nope/retry",
+            "",
+            StatusCode::NOT_FOUND,
+            "unknown job",
+        ),
+        (
+            "/api/runs/nope/cancel",
+            "",
+            StatusCode::NOT_FOUND,
+            "unknown run",
+        ),
     ];
     for (uri, body, expected, needle) in cases {
         let (status, text) = post(&state, uri, body).await;
         assert_eq!(status, *expected, "{uri} {body}: {text}");
         let error: nrgs_schemas::api::ErrorBody = serde_json::from_str(&text).unwrap();
-        assert!(error.message.contains(needle), "{uri} {body}: {}", error.message);
+        assert!(
+            error.message.contains(needle),
+            "{uri} {body}: {}",
+            error.message
+        );
     }
-    let big = format!(r#"{{"dataset": "synth", "pad": "{}"}}"#, "x".repeat(100_000));
+    let big = format!(
+        r#"{{"dataset": "synth", "pad": "{}"}}"#,
+        "x".repeat(100_000)
+    );
     let (status, _) = post(&state, "/api/runs", &big).await;
     assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
     let (status, _) = call(&state, "GET", "/api/results?limit=0", Some(TOKEN), "").await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
     let (status, _) = call(&state, "GET", "/api/nothing", Some(TOKEN), "").await;
     assert_eq!(status, StatusCode::NOT_FOUND);
-    assert_eq!(row_counts(&state).await, before, "the database is unchanged");
+    assert_eq!(
+        row_counts(&state).await,
+        before,
+        "the database is unchanged"
+    );
 }
 
 #[tokio::test]
 async fn a_run_over_rest_from_submission_to_lease_and_results() {
     let (_dir, state) = state().await;
-    post(&state, "/api/datasets", r#"{"name": "synth", "scenes": ["a", "b"]}"#).await;
+    post(
+        &state,
+        "/api/datasets",
+        r#"{"name": "synth", "scenes": ["a", "b"]}"#,
+    )
+    .await;
     let (status, text) = call(&state, "GET", "/api/datasets/synth/scenes", Some(TOKEN), "").await;
     assert_eq!((status, text.as_str()), (StatusCode::OK, r#"["a","b"]"#));
     let run = r#"{"dataset": "synth", "grid": {"gamma": [0, 3], "lambda_cos": [1]}}"#;
@@ -136,14 +237,34 @@ async fn a_run_over_rest_from_submission_to_lease_and_results() {
     assert_eq!((created.num_jobs, created.num_trials), (2 + 2 + 4 + 6, 3));
     let (_, again) = post(&state, "/api/runs", run).await;
     assert!(again.contains(r#""created":false"#), "{again}");
-    let (status, text) = call(&state, "GET", &format!("/api/runs/{}", created.run_id), Some(TOKEN), "").await;
+    let (status, text) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{}", created.run_id),
+        Some(TOKEN),
+        "",
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     let info: nrgs_schemas::api::RunInfo = serde_json::from_str(&text).unwrap();
-    assert_eq!((info.state.as_str(), info.jobs.queued, info.jobs.blocked), ("active", 2, 12));
+    assert_eq!(
+        (info.state.as_str(), info.jobs.queued, info.jobs.blocked),
+        ("active", 2, 12)
+    );
 
-    let (_, text) = post(&state, "/api/workers", r#"{"name": "w", "threads": 1, "stages": ["ingest"]}"#).await;
+    let (_, text) = post(
+        &state,
+        "/api/workers",
+        r#"{"name": "w", "threads": 1, "stages": ["ingest"]}"#,
+    )
+    .await;
     let worker: nrgs_schemas::api::WorkerInfo = serde_json::from_str(&text).unwrap();
-    let (_, text) = post(&state, "/api/leases", &format!(r#"{{"worker_id": "{}"}}"#, worker.id)).await;
+    let (_, text) = post(
+        &state,
+        "/api/leases",
+        &format!(r#"{{"worker_id": "{}"}}"#, worker.id),
+    )
+    .await;
     let lease: nrgs_schemas::api::LeaseResponse = serde_json::from_str(&text).unwrap();
     let lease = lease.lease.unwrap();
     assert_eq!(lease.job.stage, nrgs_schemas::Stage::Ingest);
@@ -152,17 +273,36 @@ async fn a_run_over_rest_from_submission_to_lease_and_results() {
         r#"{{"lease_token": "{}", "manifest_key": "{}", "metrics": [{{"metric": "seconds", "value": 1.5}}]}}"#,
         "f".repeat(64), lease.job.output.manifest_key())).await;
     assert_eq!(status, StatusCode::CONFLICT);
-    let (status, text) = post(&state, &format!("{job_uri}/complete"), &format!(
-        r#"{{"lease_token": "{}", "manifest_key": "{}"}}"#,
-        lease.lease_token, lease.job.output.manifest_key())).await;
+    let (status, text) = post(
+        &state,
+        &format!("{job_uri}/complete"),
+        &format!(
+            r#"{{"lease_token": "{}", "manifest_key": "{}"}}"#,
+            lease.lease_token,
+            lease.job.output.manifest_key()
+        ),
+    )
+    .await;
     assert_eq!(status, StatusCode::NO_CONTENT, "{text}");
     let (_, text) = call(&state, "GET", &job_uri, Some(TOKEN), "").await;
     assert!(text.contains(r#""state":"succeeded""#), "{text}");
-    let (_, text) = call(&state, "GET", "/api/jobs?stage=lift&state=queued", Some(TOKEN), "").await;
+    let (_, text) = call(
+        &state,
+        "GET",
+        "/api/jobs?stage=lift&state=queued",
+        Some(TOKEN),
+        "",
+    )
+    .await;
     let queued: Vec<nrgs_schemas::api::JobInfo> = serde_json::from_str(&text).unwrap();
     assert_eq!(queued.len(), 1, "the finished ingest's lift is queued");
     // Only ingest jobs are given to an ingest-only worker.
-    let (_, text) = post(&state, "/api/leases", &format!(r#"{{"worker_id": "{}"}}"#, worker.id)).await;
+    let (_, text) = post(
+        &state,
+        "/api/leases",
+        &format!(r#"{{"worker_id": "{}"}}"#, worker.id),
+    )
+    .await;
     let next: nrgs_schemas::api::LeaseResponse = serde_json::from_str(&text).unwrap();
     assert_eq!(next.lease.unwrap().job.stage, nrgs_schemas::Stage::Ingest);
 
@@ -170,12 +310,23 @@ async fn a_run_over_rest_from_submission_to_lease_and_results() {
     assert_eq!(status, StatusCode::OK);
     assert!(text.starts_with("run_id,trial,scene,job_id,frame,query,metric,value\n"));
     let (_, text) = call(&state, "GET", "/metrics", Some(TOKEN), "").await;
-    assert!(text.contains(r#"nrgs_jobs{stage="ingest",state="succeeded"} 1"#), "{text}");
+    assert!(
+        text.contains(r#"nrgs_jobs{stage="ingest",state="succeeded"} 1"#),
+        "{text}"
+    );
     assert!(text.contains("nrgs_lease_conflicts_total 1"), "{text}");
     let (_, text) = call(&state, "GET", "/api/openapi.json", None, "").await;
     let openapi: serde_json::Value = serde_json::from_str(&text).unwrap();
-    for path in ["/api/runs", "/api/leases", "/api/jobs/{id}/heartbeat", "/api/sweeps/{id}/grid"] {
-        assert!(openapi["paths"].get(path).is_some(), "{path} missing from the OpenAPI document");
+    for path in [
+        "/api/runs",
+        "/api/leases",
+        "/api/jobs/{id}/heartbeat",
+        "/api/sweeps/{id}/grid",
+    ] {
+        assert!(
+            openapi["paths"].get(path).is_some(),
+            "{path} missing from the OpenAPI document"
+        );
     }
     let (status, text) = post(&state, &format!("/api/runs/{}/cancel", created.run_id), "").await;
     assert_eq!(status, StatusCode::OK, "{text}");

@@ -9,8 +9,8 @@ use nrgs_schemas::api::{ErrorBody, RegisterWorker, WorkerInfo};
 use rand::RngCore;
 
 fn worker_info(row: db::workers::WorkerRow) -> Result<WorkerInfo, AppError> {
-    let stages: Vec<Stage> = serde_json::from_str(&row.stages_json)
-        .map_err(|e| AppError::Internal(e.to_string()))?;
+    let stages: Vec<Stage> =
+        serde_json::from_str(&row.stages_json).map_err(|e| AppError::Internal(e.to_string()))?;
     Ok(WorkerInfo {
         id: row.id,
         name: row.name,
@@ -59,6 +59,8 @@ pub async fn register(
 pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<WorkerInfo>>, AppError> {
     let rows = db::workers::list(&state.pool).await?;
     Ok(Json(
-        rows.into_iter().map(worker_info).collect::<Result<_, _>>()?,
+        rows.into_iter()
+            .map(worker_info)
+            .collect::<Result<_, _>>()?,
     ))
 }

@@ -305,7 +305,11 @@ pub async fn reap_expired(
 }
 
 /// `blocked → queued` for the dependents of `id` whose every dependency succeeded.
-pub async fn promote_dependents(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+pub async fn promote_dependents(
+    tx: &mut Tx<'_>,
+    id: &str,
+    now_ms: i64,
+) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
         "UPDATE jobs SET state = 'queued', updated_at_ms = ?2 WHERE state = 'blocked' \
          AND id IN (SELECT job_id FROM job_dependencies WHERE depends_on = ?1) \
@@ -351,7 +355,11 @@ pub async fn retry(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<Option<Stri
 }
 
 /// `failed → blocked` for the jobs downstream of `id` that failed only because it did.
-pub async fn unblock_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+pub async fn unblock_downstream(
+    tx: &mut Tx<'_>,
+    id: &str,
+    now_ms: i64,
+) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
         "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
            UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
@@ -368,7 +376,11 @@ pub async fn unblock_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Resul
 
 /// `blocked | queued | leased → cancelled` for the open jobs of a cancelled run that no
 /// active run still needs.
-pub async fn cancel_for_run(tx: &mut Tx<'_>, run_id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+pub async fn cancel_for_run(
+    tx: &mut Tx<'_>,
+    run_id: &str,
+    now_ms: i64,
+) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
         "UPDATE jobs SET state = 'cancelled', updated_at_ms = ?2 \
          WHERE state IN ('blocked', 'queued', 'leased') \
@@ -390,9 +402,9 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, sqlx::Er
         job_columns!(),
         " FROM jobs WHERE id = ?"
     ))
-        .bind(id)
-        .fetch_optional(pool)
-        .await
+    .bind(id)
+    .fetch_optional(pool)
+    .await
 }
 
 /// Filters of the job list; `None` matches everything.

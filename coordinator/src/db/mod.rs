@@ -50,10 +50,10 @@ pub async fn open(database: &str) -> Result<SqlitePool, DbError> {
     let url = if database.starts_with("sqlite:") {
         database.to_string()
     } else {
-        if let Some(parent) = std::path::Path::new(database).parent() {
-            if !parent.as_os_str().is_empty() {
-                std::fs::create_dir_all(parent).map_err(sqlx::Error::Io)?;
-            }
+        if let Some(parent) = std::path::Path::new(database).parent()
+            && !parent.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(parent).map_err(sqlx::Error::Io)?;
         }
         format!("sqlite://{database}")
     };

@@ -97,7 +97,10 @@ pub struct ResultFilter {
 }
 
 /// The result rows of evaluate jobs, labelled by run and trial.
-pub async fn list(pool: &SqlitePool, filter: &ResultFilter) -> Result<Vec<ResultRecord>, sqlx::Error> {
+pub async fn list(
+    pool: &SqlitePool,
+    filter: &ResultFilter,
+) -> Result<Vec<ResultRecord>, sqlx::Error> {
     sqlx::query_as(
         "SELECT tj.run_id, tj.trial, tj.scene, r.job_id, r.frame, r.query, r.metric, r.value \
          FROM trial_jobs tj JOIN results r ON r.job_id = tj.job_id \

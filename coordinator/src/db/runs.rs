@@ -47,9 +47,9 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<RunRow>, sqlx::Er
         run_columns!(),
         " FROM runs WHERE id = ?"
     ))
-        .bind(id)
-        .fetch_optional(pool)
-        .await
+    .bind(id)
+    .fetch_optional(pool)
+    .await
 }
 
 /// All runs, newest first.

@@ -31,7 +31,11 @@ pub async fn insert(pool: &SqlitePool, worker: &WorkerRow) -> Result<(), sqlx::E
 }
 
 /// Marks a worker seen now; returns its stages JSON (`None`: unknown worker).
-pub async fn touch(pool: &SqlitePool, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
+pub async fn touch(
+    pool: &SqlitePool,
+    id: &str,
+    now_ms: i64,
+) -> Result<Option<String>, sqlx::Error> {
     sqlx::query_scalar("UPDATE workers SET last_seen_at_ms = ? WHERE id = ? RETURNING stages_json")
         .bind(now_ms)
         .bind(id)

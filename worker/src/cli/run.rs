@@ -9,7 +9,11 @@ use std::path::PathBuf;
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
     /// The coordinator's base URL.
-    #[arg(long, env = "NRGS_COORDINATOR", default_value = "http://127.0.0.1:8080")]
+    #[arg(
+        long,
+        env = "NRGS_COORDINATOR",
+        default_value = "http://127.0.0.1:8080"
+    )]
     pub coordinator: String,
     /// Object store URL shared with the other workers.
     #[arg(long, env = "NRGS_STORE", default_value = crate::store::DEFAULT_STORE_PATH)]
@@ -41,7 +45,9 @@ fn token(args: &RunArgs) -> Result<String> {
             .with_context(|| format!("reading the token file {}", path.display()))?
             .trim_end()
             .to_string()),
-        (None, None) => bail!("a bearer token is required: set NRGS_TOKEN, --token or --token-file"),
+        (None, None) => {
+            bail!("a bearer token is required: set NRGS_TOKEN, --token or --token-file")
+        }
     }
 }
 
