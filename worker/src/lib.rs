@@ -2,9 +2,11 @@
 //! rasterizer, and the ingest, lift, regularize and evaluate stages.
 
 pub mod cli;
+pub mod client;
 pub mod formats;
 pub mod gaussians;
 pub mod nrgs;
+pub mod runner;
 pub mod splat;
 pub mod stages;
 pub mod store;

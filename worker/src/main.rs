@@ -32,6 +32,9 @@ enum Command {
     Render(cli::render::RenderArgs),
     /// Generate a synthetic dataset in the real on-disk formats, with known ground truth.
     Synth(nrgs_worker::stages::synth::cli::SynthArgs),
+    /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
+    #[command(alias = "work")]
+    Run(cli::run::RunArgs),
     /// Run one stage of one scene locally.
     #[command(subcommand)]
     Stage(cli::stage::StageCommand),
@@ -45,6 +48,12 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    if let Command::Run(args) = cli.command {
+        let threads = cli
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |count| count.get()));
+        return tokio::runtime::Runtime::new()?.block_on(cli::run::run(args, threads));
+    }
     if let Some(threads) = cli.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -59,5 +68,6 @@ fn main() -> Result<()> {
         Command::Synth(args) => {
             tokio::runtime::Runtime::new()?.block_on(nrgs_worker::stages::synth::cli::run_cli(args))
         }
+        Command::Run(_) => unreachable!("handled above"),
     }
 }
