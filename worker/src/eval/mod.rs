@@ -1,0 +1,10 @@
+//! The evaluation math of the LangSplat LERF protocol (PROTOCOL.md §6), free of I/O:
+//! relevancy from rendered dot products ([`relevancy`]), the mean and majority filters
+//! ([`filters`]), segmentation, localization, level selection and the scene figures
+//! ([`metrics`]), and the colour-mapped heatmaps ([`heatmap`]). The evaluate stage
+//! (`stages::evaluate`) renders the features and drives these.
+
+pub mod filters;
+pub mod heatmap;
+pub mod metrics;
+pub mod relevancy;
