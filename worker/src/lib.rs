@@ -2,6 +2,7 @@
 //! rasterizer, and the ingest, lift, regularize and evaluate stages.
 
 pub mod cli;
+pub mod eval;
 pub mod formats;
 pub mod gaussians;
 pub mod splat;

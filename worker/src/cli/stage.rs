@@ -1,4 +1,4 @@
-//! `nrgs-worker stage <ingest|lift> --store URL --dataset D --scene S`: runs one stage of one
+//! `nrgs-worker stage <ingest|lift|evaluate> --store URL --dataset D --scene S`: runs one stage of one
 //! scene locally, without a coordinator, and prints the manifest's key and summary.
 
 use crate::stages::{StageContext, ingest, lift};
@@ -35,6 +35,9 @@ pub enum StageCommand {
         #[arg(long)]
         f32: bool,
     },
+    /// Evaluate a scene's features with the LangSplat protocol (runs ingest and lift first
+    /// when their artifacts are not there yet).
+    Evaluate(crate::cli::evaluate::EvaluateArgs),
 }
 
 /// Runs a stage command.
@@ -69,6 +72,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
                 .with_context(|| format!("lift {}/{}", scene.dataset, scene.scene))?;
             print_manifest(&manifest)?;
         }
+        StageCommand::Evaluate(args) => crate::cli::evaluate::run(args).await?,
     }
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! a [`StageContext`] (store, progress callback, cancellation flag) so that the CLI, the
 //! worker loop and tests run the same code.
 
+pub mod evaluate;
 pub mod ingest;
 #[cfg(test)]
 mod ingest_tests;

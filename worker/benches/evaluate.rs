@@ -1,0 +1,236 @@
+//! Evaluate benchmark: `cargo bench -p nrgs-worker --bench evaluate`.
+//!
+//! A seeded LERF-sized scene (300k Gaussians on a few surfaces in a [−2, 2]² × [3, 5] slab,
+//! 512-d unit features drawn near 12 "object" directions) seen by one 986×728 test view with
+//! 5 queries and the 4 negatives. Prints, per test view (three levels), at 1 and 2 rayon
+//! threads: the chosen path (K = 9 projection channels, plus the pixel norm rendered in
+//! chunks of 64 or 128 channels), the naive one (a full 512-channel render, then dot products
+//! and norms), and the relevancy + filters + metrics of the 5 queries.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use nrgs_schemas::stage::RasterParams;
+use nrgs_worker::eval::metrics::{ProtocolConstants, evaluate_level};
+use nrgs_worker::eval::relevancy::PixelDots;
+use nrgs_worker::gaussians::Gaussians;
+use nrgs_worker::splat::{Camera, project, rasterize};
+use nrgs_worker::stages::evaluate::{
+    ChunkedFeatures, direction_dots, normalize_rows, render_dots, render_norms,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const NUM_GAUSSIANS: usize = 300_000;
+const WIDTH: u32 = 986;
+const HEIGHT: u32 = 728;
+const DIM: usize = 512;
+const NUM_QUERIES: usize = 5;
+const NUM_LEVELS: usize = 3;
+
+fn unit(rng: &mut ChaCha8Rng, dim: usize) -> Vec<f32> {
+    let v: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    v.into_iter().map(|x| x / norm).collect()
+}
+
+fn scene(rng: &mut ChaCha8Rng) -> Gaussians {
+    let n = NUM_GAUSSIANS;
+    let positions = (0..n)
+        .map(|_| {
+            // Five depth layers, like a table with objects in front of a wall.
+            let layer = rng.random_range(0..5) as f32;
+            [
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                3.0 + 0.5 * layer + rng.random_range(-0.05..0.05),
+            ]
+        })
+        .collect();
+    Gaussians {
+        positions,
+        scales: (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(0.003..0.02)))
+            .collect(),
+        rotations: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        opacities: (0..n).map(|_| rng.random_range(0.2..1.0)).collect(),
+        rgb: vec![[0.5; 3]; n],
+    }
+}
+
+/// Median wall time in ms of `repeats` runs (no warm-up for the slow cases: repeats = 1).
+fn time_ms(repeats: usize, mut run: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..repeats)
+        .map(|_| {
+            let start = Instant::now();
+            run();
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            let line = text.lines().find(|line| line.starts_with("model name"))?;
+            Some(line.split(':').nth(1)?.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".to_string())
+}
+
+fn main() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let gaussians = scene(&mut rng);
+    let centres: Vec<Vec<f32>> = (0..12).map(|_| unit(&mut rng, DIM)).collect();
+    let mut features: Vec<f32> = (0..NUM_GAUSSIANS)
+        .flat_map(|i| {
+            let noise = unit(&mut rng, DIM);
+            let centre = &centres[i % centres.len()];
+            centre
+                .iter()
+                .zip(noise)
+                .map(|(c, n)| c + 0.3 * n)
+                .collect::<Vec<f32>>()
+        })
+        .collect();
+    normalize_rows(&mut features, DIM);
+    let mut directions: Vec<Vec<f32>> = centres[..NUM_QUERIES].to_vec();
+    directions.extend((0..4).map(|_| unit(&mut rng, DIM)));
+    let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
+    let k = directions.len();
+
+    let fx = 0.5 * WIDTH as f32 / (30.0f32.to_radians()).tan();
+    let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let intrinsics = [fx, fx, WIDTH as f32 / 2.0, HEIGHT as f32 / 2.0];
+    let camera = Camera::new(WIDTH, HEIGHT, intrinsics, identity, [0.0; 3]).unwrap();
+    let raster = RasterParams::default();
+    let projection = project(&gaussians, &camera, &raster).unwrap();
+    let (w, h) = (WIDTH as usize, HEIGHT as usize);
+    // A GT mask and box for the metrics: the central quarter of the image.
+    let gt: Vec<u8> = (0..w * h)
+        .map(|p| {
+            u8::from((h / 4..3 * h / 4).contains(&(p / w)) && (w / 4..3 * w / 4).contains(&(p % w)))
+        })
+        .collect();
+    let boxes = [nrgs_worker::formats::lerf_labels::PixelBox {
+        x_min: (w / 4) as i64,
+        y_min: (h / 4) as i64,
+        x_max: (3 * w / 4) as i64,
+        y_max: (3 * h / 4) as i64,
+    }];
+    let dots_per_gaussian = direction_dots(&features, DIM, &refs);
+    let chunks_64 = ChunkedFeatures::new(&features, DIM, 64);
+    let chunks_128 = ChunkedFeatures::new(&features, DIM, 128);
+
+    println!(
+        "machine: {} ({} hardware threads)",
+        cpu_model(),
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    println!(
+        "scene: {NUM_GAUSSIANS} Gaussians ({} visible), {WIDTH}x{HEIGHT} px, {DIM}-d features, {NUM_QUERIES} queries + 4 negatives (K = {k}), {NUM_LEVELS} levels per view",
+        projection.num_visible()
+    );
+    let constants = ProtocolConstants::default();
+    let mut table: Vec<(&str, [f64; 2])> = Vec::new();
+    let cases = [
+        "project (once per view)",
+        "K = 9 projections",
+        "norm, chunks of 64",
+        "norm, chunks of 128",
+        "full 512 + dots + norm",
+        "relevancy + metrics, 5 q",
+    ];
+    for name in cases {
+        let mut row = [0.0; 2];
+        for (slot, threads) in [1usize, 2].into_iter().enumerate() {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            row[slot] = pool.install(|| match name {
+                "project (once per view)" => time_ms(5, || {
+                    black_box(project(&gaussians, &camera, &raster).unwrap());
+                }),
+                "K = 9 projections" => time_ms(3, || {
+                    black_box(
+                        render_dots(&projection, &camera, &raster, &dots_per_gaussian, k).unwrap(),
+                    );
+                }),
+                "norm, chunks of 64" => time_ms(1, || {
+                    black_box(render_norms(&projection, &camera, &raster, &chunks_64).unwrap());
+                }),
+                "norm, chunks of 128" => time_ms(1, || {
+                    black_box(render_norms(&projection, &camera, &raster, &chunks_128).unwrap());
+                }),
+                "full 512 + dots + norm" => time_ms(1, || {
+                    let out = rasterize(
+                        &projection,
+                        &camera,
+                        &raster,
+                        Some((&features, DIM)),
+                        &[],
+                        false,
+                    )
+                    .unwrap();
+                    let per_pixel: Vec<f32> = out
+                        .channels
+                        .chunks_exact(DIM)
+                        .flat_map(|phi| {
+                            let norm = phi.iter().map(|v| v * v).sum::<f32>().sqrt();
+                            refs.iter().map(move |d| {
+                                phi.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f32>()
+                                    / norm.max(1e-12)
+                            })
+                        })
+                        .collect();
+                    black_box(per_pixel);
+                }),
+                _ => {
+                    let dots =
+                        render_dots(&projection, &camera, &raster, &dots_per_gaussian, k).unwrap();
+                    let pixel = PixelDots {
+                        width: w,
+                        height: h,
+                        num_directions: k,
+                        num_queries: NUM_QUERIES,
+                        dots,
+                        norms: Some(vec![1.0; w * h]),
+                    };
+                    time_ms(3, || {
+                        for q in 0..NUM_QUERIES {
+                            let raw = pixel.relevancy_map(q, 10.0);
+                            black_box(evaluate_level(&raw, w, h, &gt, &boxes, &constants));
+                        }
+                    })
+                }
+            });
+        }
+        println!(
+            "{name:<26} {:>10.1} ms {:>10.1} ms  (1 / 2 threads, per level)",
+            row[0], row[1]
+        );
+        table.push((name, row));
+    }
+    let get = |name: &str, slot: usize| table.iter().find(|(n, _)| *n == name).unwrap().1[slot];
+    for (slot, threads) in [(0, 1), (1, 2)] {
+        let levels = NUM_LEVELS as f64;
+        let metrics = get("relevancy + metrics, 5 q", slot);
+        let project_ms = get("project (once per view)", slot);
+        let chosen = project_ms
+            + levels * (get("K = 9 projections", slot) + get("norm, chunks of 64", slot) + metrics);
+        let chosen_off = project_ms + levels * (get("K = 9 projections", slot) + metrics);
+        let naive = project_ms + levels * (get("full 512 + dots + norm", slot) + metrics);
+        println!(
+            "per test view, {threads} thread(s): pixel_norm on {:.2} s (naive 512-channel {:.2} s, {:.2}x), pixel_norm off {:.2} s ({:.1}x faster than naive)",
+            chosen / 1e3,
+            naive / 1e3,
+            naive / chosen,
+            chosen_off / 1e3,
+            naive / chosen_off
+        );
+    }
+}

@@ -1,0 +1,500 @@
+//! The evaluate stage (PROTOCOL.md §6, the LangSplat LERF protocol): render the features of
+//! every annotated test view at the label's size, three levels, compute each query's
+//! relevancy against the canonical negatives, and score segmentation (IoU) and localization
+//! (hit) with the reference's filters and level choice; write one metrics row per (frame,
+//! query), the scene figures and a heatmap per (frame, query).
+//!
+//! Rules where the reference is silent (each tested):
+//! - a label of another size than its camera is evaluated on the camera rescaled to the
+//!   label's size (field of view kept) when the aspect ratios agree within 1 %, and refused
+//!   otherwise; test views without a label file are skipped and counted;
+//! - a query without an embedding, a missing canonical negative, an empty GT mask: errors
+//!   naming the file;
+//! - a pixel that no Gaussian covers has φ = 0 and relevancy 0.5, with or without
+//!   `pixel_norm` (φ / max(‖φ‖, 1e-12));
+//! - `query_index` is the query's position among the label file's categories (order of first
+//!   appearance, the order LangSplat iterates); levels are reported as g ∈ {1, 2, 3};
+//!   `max_relevancy` is max r' (the blended map) at the segmentation level.
+//!
+//! Speed: see [`render`]; all queries of a frame share one render per level.
+
+mod inputs;
+mod render;
+#[cfg(test)]
+mod tests;
+
+pub use inputs::{
+    ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, query_directions, read_feature_level,
+    read_pruned, reference_box,
+};
+pub use render::{
+    ChunkedFeatures, NORM_CHUNK_CHANNELS, direction_dots, normalize_rows, render_dots, render_norms,
+};
+
+use super::ingest::load_gaussians;
+use super::{StageContext, StageError};
+use crate::eval::heatmap::{heatmap_rgb, quantize};
+use crate::eval::metrics::{
+    LevelOutcome, ProtocolConstants, SceneFigures, choose, evaluate_level, scene_figures,
+};
+use crate::eval::relevancy::PixelDots;
+use crate::formats::npy::{write_npy_f32, write_npy_u8};
+use crate::formats::png_mask::write_png_rgb8;
+use crate::gaussians::Gaussians;
+use crate::splat::{Camera, Projection, project};
+use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
+use arrow_array::{
+    ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt8Array,
+    UInt32Array,
+};
+use bytes::Bytes;
+use nrgs_schemas::Stage;
+use nrgs_schemas::arrow::metrics_schema;
+use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, Manifest, keys};
+use nrgs_schemas::stage::{EvaluateParams, LEVELS};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The shard set of the metrics artifact.
+pub const METRICS_SET: &str = "metrics";
+/// The trial name of the lift-only baseline.
+pub const BASELINE_TRIAL: &str = "baseline";
+
+/// One evaluated (scene, trial, frame, query): a row of `arrow::metrics_schema`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricsRow {
+    pub scene: String,
+    pub trial: String,
+    pub frame: String,
+    pub query: String,
+    pub query_index: u32,
+    pub seg_level: u8,
+    pub iou: f64,
+    pub loc_level: u8,
+    pub hit: bool,
+    pub max_relevancy: f32,
+}
+
+/// A scene's evaluation: the figures, how it was made, and the rows. The metrics manifest's
+/// summary is this, as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneEvaluation {
+    pub scene: String,
+    pub trial: String,
+    #[serde(flatten)]
+    pub figures: SceneFigures,
+    /// Whether rendered pixels were L2-normalized before the relevancy.
+    pub pixel_norm: bool,
+    pub include_pruned: bool,
+    pub num_frames: usize,
+    /// Test views skipped because they have no label file.
+    pub num_unlabelled_test_views: usize,
+    /// Frames whose camera was rescaled to the label's size.
+    pub num_rescaled_frames: usize,
+    pub num_gaussians_rendered: usize,
+    pub seconds: f64,
+    pub render_seconds: f64,
+    pub rows: Vec<MetricsRow>,
+}
+
+/// Options that change what the stage writes besides its artifact, not its results.
+#[derive(Debug, Clone, Default)]
+pub struct EvaluateOptions {
+    /// Write `relevancy_<frame>_<query index>_<level>.npy` (raw H × W f32 before any
+    /// filter), `gt_<frame>_<query index>.npy` (H × W u8) and `results.json` here; the scene
+    /// is evaluated even when its artifact is committed already.
+    pub dump_dir: Option<PathBuf>,
+}
+
+/// Where the evaluation of `features` (the lifted artifact itself for the baseline, or a
+/// regularized one) lives.
+pub fn evaluate_location(
+    gaussians: &Manifest,
+    lifted: &Manifest,
+    features: &Manifest,
+    params: &EvaluateParams,
+) -> ArtifactLocation {
+    let (dataset, scene) = (&gaussians.location.dataset, &gaussians.location.scene);
+    ArtifactLocation {
+        dataset: dataset.clone(),
+        scene: scene.clone(),
+        kind: ArtifactKind::Metrics,
+        cache_key: keys::evaluate(
+            dataset,
+            scene,
+            &gaussians.location.cache_key,
+            &lifted.location.cache_key,
+            &features.location.cache_key,
+            params,
+        ),
+    }
+}
+
+/// Runs the evaluation of one scene and trial; returns the committed metrics manifest (or
+/// the one already there). `features` is `lifted` for the baseline.
+pub async fn run_evaluate(
+    ctx: &StageContext,
+    gaussians: &Manifest,
+    lifted: &Manifest,
+    features: &Manifest,
+    trial: &str,
+    params: &EvaluateParams,
+) -> Result<Manifest, StageError> {
+    run_evaluate_with(
+        ctx,
+        gaussians,
+        lifted,
+        features,
+        trial,
+        params,
+        &EvaluateOptions::default(),
+    )
+    .await
+}
+
+/// [`run_evaluate`] with options (the CLI's `--dump-relevancy`).
+pub async fn run_evaluate_with(
+    ctx: &StageContext,
+    gaussians: &Manifest,
+    lifted: &Manifest,
+    features: &Manifest,
+    trial: &str,
+    params: &EvaluateParams,
+    options: &EvaluateOptions,
+) -> Result<Manifest, StageError> {
+    let location = evaluate_location(gaussians, lifted, features, params);
+    if options.dump_dir.is_none()
+        && let Some(manifest) = read_manifest(&ctx.store, &location).await?
+    {
+        ctx.report(Stage::Evaluate, 1, 1, "already committed (cache hit)");
+        return Ok(manifest);
+    }
+    let (evaluation, heatmaps) =
+        evaluate_scene(ctx, gaussians, lifted, features, trial, params, options).await?;
+    let mut writer = ArtifactWriter::begin(&ctx.store, location);
+    let written = async {
+        let mut shards = writer.shard_set(METRICS_SET, Arc::new(metrics_schema()), 1 << 20);
+        shards.write(&metrics_batch(&evaluation.rows)).await?;
+        writer.add_shards(shards.finish().await?);
+        for (name, png) in heatmaps {
+            writer.put_file(&name, Bytes::from(png)).await?;
+        }
+        Ok::<_, StageError>(())
+    }
+    .await;
+    if let Err(error) = written {
+        let _ = writer.abort().await;
+        return Err(error);
+    }
+    let outcome = writer
+        .commit(CommitDetails {
+            stage: Stage::Evaluate,
+            params: serde_json::to_value(params).expect("params serialize"),
+            inputs: vec![
+                gaussians.location.cache_key.clone(),
+                lifted.location.cache_key.clone(),
+                features.location.cache_key.clone(),
+            ],
+            producing_job: ctx.producing_job.clone(),
+            summary: serde_json::to_value(&evaluation).expect("evaluation serializes"),
+        })
+        .await?;
+    Ok(outcome.manifest().clone())
+}
+
+/// The scene evaluation recorded in a metrics manifest's summary.
+pub fn scene_evaluation(manifest: &Manifest) -> Result<SceneEvaluation, StageError> {
+    serde_json::from_value(manifest.summary.clone()).map_err(|e| {
+        StageError::bad_input(format!(
+            "{}: summary is not a scene evaluation: {e}",
+            manifest.location.manifest_key()
+        ))
+    })
+}
+
+/// The metrics rows as a record batch of `arrow::metrics_schema`.
+pub fn metrics_batch(rows: &[MetricsRow]) -> RecordBatch {
+    fn strings<'a>(values: impl Iterator<Item = &'a str>) -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(values))
+    }
+    let columns: Vec<ArrayRef> = vec![
+        strings(rows.iter().map(|r| r.scene.as_str())),
+        strings(rows.iter().map(|r| r.trial.as_str())),
+        strings(rows.iter().map(|r| r.frame.as_str())),
+        strings(rows.iter().map(|r| r.query.as_str())),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.query_index),
+        )),
+        Arc::new(UInt8Array::from_iter_values(
+            rows.iter().map(|r| r.seg_level),
+        )),
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.iou))),
+        Arc::new(UInt8Array::from_iter_values(
+            rows.iter().map(|r| r.loc_level),
+        )),
+        Arc::new(BooleanArray::from(
+            rows.iter().map(|r| r.hit).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float32Array::from_iter_values(
+            rows.iter().map(|r| r.max_relevancy),
+        )),
+    ];
+    RecordBatch::try_new(Arc::new(metrics_schema()), columns)
+        .expect("columns match the metrics schema")
+}
+
+fn check_params(params: &EvaluateParams) -> Result<ProtocolConstants, StageError> {
+    let ok = params.relevancy_temperature.is_finite()
+        && params.box_filter_size > 0
+        && params.majority_filter_size > 0
+        && (0.0..=1.0).contains(&params.blend)
+        && params.threshold.is_finite();
+    if !ok {
+        return Err(StageError::bad_input(format!(
+            "evaluate params: expected a finite temperature and threshold, filter sizes > 0 and \
+             a blend in [0, 1], got {params:?}"
+        )));
+    }
+    Ok(ProtocolConstants {
+        box_filter_size: params.box_filter_size as usize,
+        blend: params.blend,
+        threshold: params.threshold,
+        majority_filter_size: params.majority_filter_size as usize,
+    })
+}
+
+/// The Gaussians at `keep`, in that order.
+fn select(gaussians: &Gaussians, keep: &[usize]) -> Gaussians {
+    Gaussians {
+        positions: keep.iter().map(|&i| gaussians.positions[i]).collect(),
+        scales: keep.iter().map(|&i| gaussians.scales[i]).collect(),
+        rotations: keep.iter().map(|&i| gaussians.rotations[i]).collect(),
+        opacities: keep.iter().map(|&i| gaussians.opacities[i]).collect(),
+        rgb: keep.iter().map(|&i| gaussians.rgb[i]).collect(),
+    }
+}
+
+fn dump(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), StageError> {
+    std::fs::create_dir_all(dir)
+        .and_then(|()| std::fs::write(dir.join(name), bytes))
+        .map_err(|e| {
+            StageError::bad_input(format!("{}: cannot write: {e}", dir.join(name).display()))
+        })
+}
+
+type Heatmaps = Vec<(String, Vec<u8>)>;
+
+/// Evaluates the scene: the rows, figures and heatmap PNGs (`relevancy/<frame>_<query
+/// index>.png`), writing the dumps of `options`.
+async fn evaluate_scene(
+    ctx: &StageContext,
+    gaussians_manifest: &Manifest,
+    lifted: &Manifest,
+    features_manifest: &Manifest,
+    trial: &str,
+    params: &EvaluateParams,
+    options: &EvaluateOptions,
+) -> Result<(SceneEvaluation, Heatmaps), StageError> {
+    let started = Instant::now();
+    let constants = check_params(params)?;
+    let (dataset, scene) = (
+        &gaussians_manifest.location.dataset,
+        &gaussians_manifest.location.scene,
+    );
+    let (cloud, cameras) = load_gaussians(&ctx.store, gaussians_manifest).await?;
+    let gaussians = cloud.activate();
+    drop(cloud);
+    let n = gaussians.len();
+    let pruned = read_pruned(&ctx.store, lifted, n).await?;
+    let keep: Vec<usize> = (0..n)
+        .filter(|&i| params.include_pruned || !pruned[i])
+        .collect();
+    if keep.is_empty() {
+        return Err(StageError::bad_input(format!(
+            "scene {dataset}/{scene}: the lift pruned every gaussian; nothing to render"
+        )));
+    }
+    let subset = select(&gaussians, &keep);
+    drop(gaussians);
+    let (frames, num_unlabelled) = load_frames(&ctx.store, dataset, scene, &cameras).await?;
+    let embeddings = inputs::load_text_embeddings(&ctx.store, dataset).await?;
+    let cameras: Vec<Camera> = frames
+        .iter()
+        .map(|f| {
+            Camera::from_record(&f.camera)
+                .map_err(|e| StageError::bad_input(format!("{}: {e}", f.label_key)))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut projections: Vec<Projection> = Vec::with_capacity(frames.len());
+    for camera in &cameras {
+        projections.push(
+            project(&subset, camera, &params.raster)
+                .map_err(|e| StageError::bad_input(e.to_string()))?,
+        );
+    }
+    // outcomes[frame][query][level] and the quantized blended maps for the heatmaps.
+    let mut outcomes: Vec<Vec<Vec<LevelOutcome>>> = frames
+        .iter()
+        .map(|f| vec![Vec::new(); f.queries.len()])
+        .collect();
+    let mut blended_maps: Vec<Vec<Vec<Vec<u8>>>> = frames
+        .iter()
+        .map(|f| vec![Vec::new(); f.queries.len()])
+        .collect();
+    let mut directions_of = None;
+    let mut render_seconds = 0.0;
+    let total = (LEVELS.len() * frames.len()) as u64;
+    for (level_index, &level) in LEVELS.iter().enumerate() {
+        ctx.check_cancelled()?;
+        let (features, dim) = read_feature_level(&ctx.store, features_manifest, level, n).await?;
+        if directions_of.is_none() {
+            directions_of = Some(query_directions(&embeddings, &frames, dim)?);
+        }
+        let (directions, per_frame) = directions_of.as_ref().expect("set above");
+        if directions[0].len() != dim {
+            return Err(StageError::bad_input(format!(
+                "{}: level {level} has {dim} feature values, level 1 had {}",
+                features_manifest.location.prefix(),
+                directions[0].len()
+            )));
+        }
+        let mut selected = Vec::with_capacity(keep.len() * dim);
+        for &i in &keep {
+            selected.extend_from_slice(&features[i * dim..(i + 1) * dim]);
+        }
+        drop(features);
+        normalize_rows(&mut selected, dim);
+        let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
+        let all_dots = direction_dots(&selected, dim, &refs);
+        let chunked = params
+            .pixel_norm
+            .then(|| ChunkedFeatures::new(&selected, dim, NORM_CHUNK_CHANNELS));
+        drop(selected);
+        let num_all = directions.len();
+        let negatives = num_all - nrgs_schemas::stage::CANONICAL_NEGATIVES.len()..num_all;
+        for (f, frame) in frames.iter().enumerate() {
+            ctx.check_cancelled()?;
+            let columns: Vec<usize> = per_frame[f]
+                .iter()
+                .copied()
+                .chain(negatives.clone())
+                .collect();
+            let k = columns.len();
+            let frame_dots: Vec<f32> = all_dots
+                .chunks_exact(num_all)
+                .flat_map(|row| columns.iter().map(move |&c| row[c]))
+                .collect();
+            let rendering = Instant::now();
+            let camera = &cameras[f];
+            let dots = render_dots(&projections[f], camera, &params.raster, &frame_dots, k)?;
+            let norms = match &chunked {
+                Some(chunked) => Some(render_norms(
+                    &projections[f],
+                    camera,
+                    &params.raster,
+                    chunked,
+                )?),
+                None => None,
+            };
+            render_seconds += rendering.elapsed().as_secs_f64();
+            let (width, height) = (camera.width() as usize, camera.height() as usize);
+            let pixel_dots = PixelDots {
+                width,
+                height,
+                num_directions: k,
+                num_queries: frame.queries.len(),
+                dots,
+                norms,
+            };
+            for q in 0..frame.queries.len() {
+                let raw = pixel_dots.relevancy_map(q, params.relevancy_temperature);
+                if let Some(dir) = &options.dump_dir {
+                    let name = &frame.camera.name;
+                    let npy = write_npy_f32(&[height, width], &raw)?;
+                    dump(dir, &format!("relevancy_{name}_{q}_{level}.npy"), &npy)?;
+                    if level_index == 0 {
+                        let npy = write_npy_u8(&[height, width], &frame.gt_masks[q])?;
+                        dump(dir, &format!("gt_{name}_{q}.npy"), &npy)?;
+                    }
+                }
+                let (outcome, blended) = evaluate_level(
+                    &raw,
+                    width,
+                    height,
+                    &frame.gt_masks[q],
+                    &frame.gt_boxes[q],
+                    &constants,
+                );
+                outcomes[f][q].push(outcome);
+                blended_maps[f][q].push(quantize(&blended));
+            }
+            let done = (level_index * frames.len() + f + 1) as u64;
+            ctx.report(
+                Stage::Evaluate,
+                done,
+                total,
+                format!("level {level}, view {}", frame.camera.name),
+            );
+        }
+    }
+    let mut rows = Vec::new();
+    let mut chosen = Vec::new();
+    let mut heatmaps = Vec::new();
+    for (f, frame) in frames.iter().enumerate() {
+        for (q, query) in frame.queries.iter().enumerate() {
+            let outcome = choose(&outcomes[f][q]);
+            chosen.push(outcome);
+            rows.push(MetricsRow {
+                scene: scene.to_string(),
+                trial: trial.to_string(),
+                frame: frame.camera.name.clone(),
+                query: query.clone(),
+                query_index: q as u32,
+                seg_level: LEVELS[outcome.seg_level],
+                iou: outcome.iou,
+                loc_level: LEVELS[outcome.loc_level],
+                hit: outcome.hit,
+                max_relevancy: outcome.max_relevancy,
+            });
+            let (width, height) = (frame.camera.width, frame.camera.height);
+            let rgb = heatmap_rgb(
+                &blended_maps[f][q][outcome.seg_level],
+                &frame.gt_masks[q],
+                width as usize,
+                height as usize,
+            );
+            heatmaps.push((
+                format!("relevancy/{}_{q}.png", frame.camera.name),
+                write_png_rgb8(width, height, &rgb)?,
+            ));
+        }
+    }
+    if let Some(dir) = &options.dump_dir {
+        let results: Vec<serde_json::Value> = rows
+            .iter()
+            .map(|r| {
+                serde_json::json!({"frame": r.frame, "query": r.query, "query_index": r.query_index,
+                    "seg_level": r.seg_level, "iou": r.iou, "loc_level": r.loc_level, "hit": r.hit})
+            })
+            .collect();
+        let text = serde_json::to_vec_pretty(&results).expect("results serialize");
+        dump(dir, "results.json", &text)?;
+    }
+    let evaluation = SceneEvaluation {
+        scene: scene.to_string(),
+        trial: trial.to_string(),
+        figures: scene_figures(&chosen),
+        pixel_norm: params.pixel_norm,
+        include_pruned: params.include_pruned,
+        num_frames: frames.len(),
+        num_unlabelled_test_views: num_unlabelled,
+        num_rescaled_frames: frames.iter().filter(|f| f.rescaled).count(),
+        num_gaussians_rendered: keep.len(),
+        seconds: started.elapsed().as_secs_f64(),
+        render_seconds,
+        rows,
+    };
+    Ok((evaluation, heatmaps))
+}

@@ -1,0 +1,313 @@
+//! What the evaluate stage reads: per-Gaussian features of a level (lifted or regularized,
+//! one reader), the lift's pruned flags, and the annotated test views with their GT.
+
+use crate::formats::lerf_labels::{LerfLabels, PixelBox, read_lerf_labels};
+use crate::formats::text_embeddings::{TextEmbeddings, read_text_embeddings};
+use crate::stages::StageError;
+use crate::stages::lift::level_set;
+use crate::store::columns::read_fixed_list_f32;
+use crate::store::shards::for_each_batch;
+use crate::store::{Store, StoreError};
+use arrow_array::{Array, BooleanArray, UInt32Array};
+use nrgs_schemas::artifact::{ArtifactKind, Manifest, dataset_file_key};
+use nrgs_schemas::stage::CANONICAL_NEGATIVES;
+use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split};
+
+/// Largest relative difference of the aspect ratios (W_label / W_camera against H_label /
+/// H_camera) for which a label of another size is evaluated on the rescaled camera.
+pub const ASPECT_TOLERANCE: f64 = 0.01;
+
+fn corrupt(manifest: &Manifest, set: &str, problem: String) -> StoreError {
+    StoreError::Corrupt {
+        key: format!("{} set {set}", manifest.location.prefix()),
+        problem,
+    }
+}
+
+fn ids_of<'a>(
+    manifest: &Manifest,
+    set: &str,
+    batch: &'a arrow_array::RecordBatch,
+    first_row: u64,
+) -> Result<&'a UInt32Array, StoreError> {
+    let ids = batch
+        .column_by_name("id")
+        .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
+        .ok_or_else(|| corrupt(manifest, set, "expected a uint32 column \"id\"".into()))?;
+    if ids
+        .values()
+        .iter()
+        .enumerate()
+        .any(|(i, &id)| u64::from(id) != first_row + i as u64)
+    {
+        return Err(corrupt(
+            manifest,
+            set,
+            format!("ids are not consecutive from row {first_row}"),
+        ));
+    }
+    Ok(ids)
+}
+
+/// Reads (id, feature) of one level (g ∈ {1, 2, 3}) from a lifted or a regularized artifact:
+/// both write shard sets `level_<g>` whose columns include `id` (consecutive from 0) and
+/// `feature` (fixed-size list of f16 or f32). Returns the N × dim features and dim; N must be
+/// `num_gaussians`.
+pub async fn read_feature_level(
+    store: &Store,
+    manifest: &Manifest,
+    level: u8,
+    num_gaussians: usize,
+) -> Result<(Vec<f32>, usize), StageError> {
+    let kind = manifest.location.kind;
+    if !matches!(kind, ArtifactKind::Lifted | ArtifactKind::Regularized) {
+        return Err(StageError::bad_input(format!(
+            "{}: expected a lifted or regularized artifact to read features from, got {kind}",
+            manifest.location.manifest_key()
+        )));
+    }
+    let set = level_set(level);
+    let mut features = Vec::new();
+    let mut dim = 0usize;
+    let rows = for_each_batch(store, manifest.shards_of(&set), None, |first_row, batch| {
+        ids_of(manifest, &set, batch, first_row)?;
+        let column = batch
+            .column_by_name("feature")
+            .ok_or_else(|| corrupt(manifest, &set, "expected a column \"feature\"".into()))?;
+        let expected = (dim > 0).then_some(dim);
+        let values = read_fixed_list_f32(column.as_ref(), expected)
+            .map_err(|problem| corrupt(manifest, &set, format!("column \"feature\": {problem}")))?;
+        if dim == 0 && batch.num_rows() > 0 {
+            dim = values.len() / batch.num_rows();
+        }
+        features.extend(values);
+        Ok(())
+    })
+    .await?;
+    if rows as usize != num_gaussians || dim == 0 {
+        return Err(StageError::bad_input(format!(
+            "{} set {set}: expected features of {num_gaussians} gaussians, got {rows} rows",
+            manifest.location.prefix()
+        )));
+    }
+    Ok((features, dim))
+}
+
+/// The lift's pruned flags (Gaussians no valid pixel saw at any level), from its `level_1` set.
+pub async fn read_pruned(
+    store: &Store,
+    lifted: &Manifest,
+    num_gaussians: usize,
+) -> Result<Vec<bool>, StageError> {
+    if lifted.location.kind != ArtifactKind::Lifted {
+        return Err(StageError::bad_input(format!(
+            "{}: expected the lifted artifact (it says which gaussians are pruned), got {}",
+            lifted.location.manifest_key(),
+            lifted.location.kind
+        )));
+    }
+    let set = level_set(1);
+    let mut pruned = Vec::with_capacity(num_gaussians);
+    let rows = for_each_batch(store, lifted.shards_of(&set), None, |first_row, batch| {
+        ids_of(lifted, &set, batch, first_row)?;
+        let flags = batch
+            .column_by_name("pruned")
+            .and_then(|c| c.as_any().downcast_ref::<BooleanArray>())
+            .ok_or_else(|| corrupt(lifted, &set, "expected a boolean column \"pruned\"".into()))?;
+        pruned.extend(flags.values().iter());
+        Ok(())
+    })
+    .await?;
+    if rows as usize != num_gaussians {
+        return Err(StageError::bad_input(format!(
+            "{} set {set}: expected {num_gaussians} gaussians, got {rows}",
+            lifted.location.prefix()
+        )));
+    }
+    Ok(pruned)
+}
+
+/// One annotated test view, ready to evaluate.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// The camera at the label's size (rescaled when the label is smaller or larger).
+    pub camera: CameraRecord,
+    /// Whether the camera was rescaled to the label's size.
+    pub rescaled: bool,
+    /// The label file's store key.
+    pub label_key: String,
+    /// The categories in order of first appearance in the label file (the query index).
+    pub queries: Vec<String>,
+    /// Per query: the GT mask (H × W of 0/1) and its boxes.
+    pub gt_masks: Vec<Vec<u8>>,
+    pub gt_boxes: Vec<Vec<PixelBox>>,
+}
+
+/// The box of a stored float bbox, with min and max taken per axis as the reference does
+/// (`x_min = min(x1, x2)` …), inclusive bounds (see [`PixelBox`]).
+pub fn reference_box(bbox: [f64; 4]) -> PixelBox {
+    let [x1, y1, x2, y2] = bbox;
+    PixelBox::from_float([x1.min(x2), y1.min(y2), x1.max(x2), y1.max(y2)])
+}
+
+/// The camera at the label's size: the same camera when the sizes agree, the camera rescaled
+/// (field of view kept, `CameraRecord::rescaled`) when the aspect ratios agree within
+/// [`ASPECT_TOLERANCE`], an error otherwise.
+pub fn camera_for_label(
+    camera: &CameraRecord,
+    labels: &LerfLabels,
+) -> Result<(CameraRecord, bool), StageError> {
+    if (labels.width, labels.height) == (camera.width, camera.height) {
+        return Ok((camera.clone(), false));
+    }
+    let sx = f64::from(labels.width) / f64::from(camera.width);
+    let sy = f64::from(labels.height) / f64::from(camera.height);
+    if (sx / sy - 1.0).abs() > ASPECT_TOLERANCE {
+        return Err(StageError::bad_input(format!(
+            "{}: label size {}×{} does not match camera {:?} ({}×{}); expected the same size or \
+             the same aspect ratio",
+            labels.file, labels.width, labels.height, camera.name, camera.width, camera.height
+        )));
+    }
+    Ok((camera.rescaled(labels.width, labels.height), true))
+}
+
+/// The test views that have a label file `label/<camera name>.json`, in camera order, with
+/// their GT; test views without one are skipped (their number is returned). Refused: a label
+/// whose image name is another view's, a size that no rescale explains, an empty GT mask, a
+/// query without an embedding (checked by [`query_directions`]), no labelled view at all.
+pub async fn load_frames(
+    store: &Store,
+    dataset: &DatasetName,
+    scene: &SceneName,
+    cameras: &[CameraRecord],
+) -> Result<(Vec<Frame>, usize), StageError> {
+    let mut frames = Vec::new();
+    let mut unlabelled = 0;
+    for camera in cameras.iter().filter(|c| c.split == Split::Test) {
+        let key = dataset_file_key(dataset, scene, &format!("label/{}.json", camera.name));
+        let bytes = match store.get(&key).await {
+            Ok(bytes) => bytes,
+            Err(StoreError::NotFound { .. }) => {
+                unlabelled += 1;
+                continue;
+            }
+            Err(error) => return Err(error.into()),
+        };
+        let labels = read_lerf_labels(&bytes, &key)?;
+        let stem = labels.stem().rsplit('/').next().unwrap_or_default();
+        if stem != camera.name {
+            return Err(StageError::bad_input(format!(
+                "{key}: the label is for image {:?}, expected {:?}",
+                labels.image_name, camera.name
+            )));
+        }
+        let (camera, rescaled) = camera_for_label(camera, &labels)?;
+        let queries: Vec<String> = labels.categories().iter().map(|c| c.to_string()).collect();
+        let mut gt_masks = Vec::with_capacity(queries.len());
+        let mut gt_boxes = Vec::with_capacity(queries.len());
+        for query in &queries {
+            let mask = labels.category_mask(query);
+            if !mask.contains(&1) {
+                return Err(StageError::bad_input(format!(
+                    "{key}: the gt mask of {query:?} is empty (its polygons cover no pixel of \
+                     the {}×{} image); expected at least one pixel",
+                    labels.width, labels.height
+                )));
+            }
+            gt_masks.push(mask);
+            gt_boxes.push(
+                labels
+                    .objects
+                    .iter()
+                    .filter(|o| &o.category == query)
+                    .map(|o| reference_box(o.bbox))
+                    .collect(),
+            );
+        }
+        frames.push(Frame {
+            camera,
+            rescaled,
+            label_key: key,
+            queries,
+            gt_masks,
+            gt_boxes,
+        });
+    }
+    if frames.is_empty() {
+        return Err(StageError::bad_input(format!(
+            "scene {dataset}/{scene}: no test view has a label file under {}",
+            dataset_file_key(dataset, scene, "label/")
+        )));
+    }
+    Ok((frames, unlabelled))
+}
+
+/// Reads the dataset's `text_embeddings.parquet`.
+pub async fn load_text_embeddings(
+    store: &Store,
+    dataset: &DatasetName,
+) -> Result<TextEmbeddings, StageError> {
+    let key = format!("datasets/{dataset}/text_embeddings.parquet");
+    let bytes = match store.get(&key).await {
+        Err(StoreError::NotFound { .. }) => {
+            return Err(StageError::bad_input(format!(
+                "{key}: missing; evaluate needs the embeddings of the queries and negatives"
+            )));
+        }
+        other => other?,
+    };
+    Ok(read_text_embeddings(bytes, &key)?)
+}
+
+/// The scene's directions: every query of the frames (order of first appearance), then the
+/// four canonical negatives. Returns the embeddings and, per frame, the indices of its
+/// queries among them. Errors name the label file of a query without an embedding, or a
+/// missing negative.
+pub fn query_directions(
+    embeddings: &TextEmbeddings,
+    frames: &[Frame],
+    dim: usize,
+) -> Result<(Vec<Vec<f32>>, Vec<Vec<usize>>), StageError> {
+    if embeddings.dim != dim {
+        return Err(StageError::bad_input(format!(
+            "text embeddings have {} values, the features {dim}; expected the same size",
+            embeddings.dim
+        )));
+    }
+    let mut names: Vec<&str> = Vec::new();
+    let mut directions = Vec::new();
+    let mut per_frame = Vec::with_capacity(frames.len());
+    for frame in frames {
+        let mut indices = Vec::with_capacity(frame.queries.len());
+        for query in &frame.queries {
+            let index = match names.iter().position(|n| *n == query.as_str()) {
+                Some(index) => index,
+                None => {
+                    let embedding = embeddings.query(query).map_err(|problem| {
+                        StageError::bad_input(format!("{}: {problem}", frame.label_key))
+                    })?;
+                    names.push(query.as_str());
+                    directions.push(embedding.to_vec());
+                    names.len() - 1
+                }
+            };
+            indices.push(index);
+        }
+        per_frame.push(indices);
+    }
+    for negative in CANONICAL_NEGATIVES {
+        let (_, embedding) = embeddings
+            .negatives
+            .iter()
+            .find(|(name, _)| name == negative)
+            .ok_or_else(|| {
+                StageError::bad_input(format!(
+                    "text embeddings: no negative {negative:?}; expected the four canonical \
+                     negatives {CANONICAL_NEGATIVES:?}"
+                ))
+            })?;
+        directions.push(embedding.clone());
+    }
+    Ok((directions, per_frame))
+}

@@ -1,0 +1,489 @@
+//! The evaluate stage end to end on a constructed scene in a `memory://` store: a plane of
+//! Gaussians with two objects ("apple" on the left, "banana" on the right) on a table, five
+//! training views with LangSplat features, two annotated test views; then its bad inputs.
+
+use super::*;
+use crate::formats::cameras_json::write_cameras_json;
+use crate::formats::ply::write_gaussian_ply;
+use crate::formats::text_embeddings::{TextEmbeddings, write_text_embeddings};
+use crate::gaussians::GaussianCloud;
+use crate::stages::ingest::run_ingest;
+use crate::stages::lift::run_lift;
+use crate::store::Store;
+use crate::store::columns::feature_array;
+use nrgs_schemas::arrow::regularized_schema;
+use nrgs_schemas::artifact::{CacheKey, dataset_file_key};
+use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams};
+use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
+
+const DIM: usize = 8;
+const WIDTH: u32 = 96;
+const HEIGHT: u32 = 72;
+const FOCAL: f64 = 90.0;
+const DEPTH: f64 = 4.0;
+
+fn unit(hot: usize) -> Vec<f32> {
+    (0..DIM).map(|d| if d == hot { 1.0 } else { 0.0 }).collect()
+}
+
+fn names() -> (DatasetName, SceneName) {
+    (
+        DatasetName::new("toy").unwrap(),
+        SceneName::new("s").unwrap(),
+    )
+}
+
+fn record(name: &str, split: Split, shift_x: f64) -> CameraRecord {
+    CameraRecord {
+        name: name.into(),
+        width: WIDTH,
+        height: HEIGHT,
+        fx: FOCAL,
+        fy: FOCAL,
+        cx: f64::from(WIDTH) / 2.0,
+        cy: f64::from(HEIGHT) / 2.0,
+        world_to_camera: [
+            [1.0, 0.0, 0.0, shift_x],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, DEPTH],
+            [0.0, 0.0, 0.0, 1.0],
+        ],
+        split,
+    }
+}
+
+/// A 61 × 41 grid on the plane z = 0 (x ∈ [−1.5, 1.5], y ∈ [−1, 1]), plus three Gaussians
+/// far outside every view (the lift prunes them).
+fn cloud() -> GaussianCloud {
+    let mut positions: Vec<[f32; 3]> = (0..61)
+        .flat_map(|i| (0..41).map(move |j| [-1.5 + 0.05 * i as f32, -1.0 + 0.05 * j as f32, 0.0]))
+        .collect();
+    positions.extend([[30.0, 0.0, 0.0], [0.0, 30.0, 0.0], [-30.0, 0.0, 0.0]]);
+    let n = positions.len();
+    GaussianCloud {
+        positions,
+        f_dc: vec![[0.0; 3]; n],
+        sh_degree: 0,
+        f_rest: vec![],
+        opacity_raw: vec![3.0; n],
+        scale_raw: vec![[0.03f32.ln(); 3]; n],
+        rotation_raw: vec![[1.0, 0.0, 0.0, 0.0]; n],
+    }
+}
+
+/// Region of a world point of the plane: 0 apple (x < −0.3), 1 banana (x ≥ 0.3), 2 table,
+/// −1 outside the grid.
+fn region(x: f64, y: f64) -> i32 {
+    if !(-1.5..=1.5).contains(&x) || !(-1.0..=1.0).contains(&y) {
+        -1
+    } else if x < -0.3 {
+        0
+    } else if x >= 0.3 {
+        1
+    } else {
+        2
+    }
+}
+
+/// The world point on z = 0 seen at pixel (row, col) of a view shifted by `shift_x`.
+fn world_at(shift_x: f64, row: usize, col: usize) -> (f64, f64) {
+    let u = col as f64 + 0.5 - f64::from(WIDTH) / 2.0;
+    let v = row as f64 + 0.5 - f64::from(HEIGHT) / 2.0;
+    (u * DEPTH / FOCAL - shift_x, v * DEPTH / FOCAL)
+}
+
+fn segment_map(shift_x: f64) -> Vec<f32> {
+    let (w, h) = (WIDTH as usize, HEIGHT as usize);
+    let mut map = vec![-1.0f32; 4 * h * w];
+    for row in 0..h {
+        for col in 0..w {
+            let (x, y) = world_at(shift_x, row, col);
+            for level in 1..4 {
+                map[level * h * w + row * w + col] = region(x, y) as f32;
+            }
+        }
+    }
+    map
+}
+
+/// The pixel (u, v) of a world point in a view shifted by `shift_x`.
+fn pixel_of(shift_x: f64, x: f64, y: f64) -> [f64; 2] {
+    [
+        (x + shift_x) * FOCAL / DEPTH + f64::from(WIDTH) / 2.0,
+        y * FOCAL / DEPTH + f64::from(HEIGHT) / 2.0,
+    ]
+}
+
+/// A LERF label file with one rectangle per (category, x range) over y ∈ [−1, 1].
+fn label_json(name: &str, shift_x: f64, objects: &[(&str, f64, f64)], size: (u32, u32)) -> Vec<u8> {
+    let scale = f64::from(size.0) / f64::from(WIDTH);
+    let objects: Vec<serde_json::Value> = objects
+        .iter()
+        .map(|&(category, x0, x1)| {
+            let [u0, v0] = pixel_of(shift_x, x0, -1.0).map(|c| c * scale);
+            let [u1, v1] = pixel_of(shift_x, x1, 1.0).map(|c| c * scale);
+            serde_json::json!({
+                "category": category,
+                "segmentation": [[u0, v0], [u1, v0], [u1, v1], [u0, v1]],
+                "bbox": [u0, v0, u1, v1],
+            })
+        })
+        .collect();
+    serde_json::to_vec(&serde_json::json!({
+        "info": {"name": format!("{name}.jpg"), "width": size.0, "height": size.1},
+        "objects": objects,
+    }))
+    .unwrap()
+}
+
+const TRAIN_SHIFTS: [f64; 5] = [-0.2, -0.1, 0.0, 0.1, 0.2];
+const TEST_SHIFTS: [f64; 2] = [0.07, -0.15];
+const OBJECTS: [(&str, f64, f64); 2] = [("apple", -1.5, -0.3), ("banana", 0.3, 1.5)];
+
+fn test_name(index: usize) -> String {
+    format!("frame_{:05}", 100 + index)
+}
+
+/// Writes the scene (PLY, cameras, train features, test labels, text embeddings).
+async fn put_scene(store: &Store) {
+    let (dataset, scene) = names();
+    let put = |relative: String, bytes: Vec<u8>| {
+        let key = dataset_file_key(&dataset, &scene, &relative);
+        async move { store.put(&key, Bytes::from(bytes)).await.unwrap() }
+    };
+    put("point_cloud.ply".into(), write_gaussian_ply(&cloud())).await;
+    let mut cameras: Vec<CameraRecord> = TRAIN_SHIFTS
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| record(&format!("frame_{:05}", i + 1), Split::Train, s))
+        .collect();
+    cameras.extend(
+        TEST_SHIFTS
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| record(&test_name(i), Split::Test, s)),
+    );
+    cameras.push(record("frame_00200", Split::Test, 0.0)); // no label: skipped
+    put(
+        "cameras.json".into(),
+        write_cameras_json(&CamerasFile {
+            cameras: cameras.clone(),
+        }),
+    )
+    .await;
+    let rows = [unit(0), unit(1), unit(2)].concat();
+    for (camera, &shift) in cameras.iter().zip(&TRAIN_SHIFTS) {
+        put(
+            format!("language_features/{}_f.npy", camera.name),
+            write_npy_f32(&[3, DIM], &rows).unwrap(),
+        )
+        .await;
+        put(
+            format!("language_features/{}_s.npy", camera.name),
+            write_npy_f32(&[4, HEIGHT as usize, WIDTH as usize], &segment_map(shift)).unwrap(),
+        )
+        .await;
+    }
+    for (index, &shift) in TEST_SHIFTS.iter().enumerate() {
+        let name = test_name(index);
+        put(
+            format!("label/{name}.json"),
+            label_json(&name, shift, &OBJECTS, (WIDTH, HEIGHT)),
+        )
+        .await;
+    }
+    let negative = |hot: usize| {
+        let mut v = unit(hot);
+        v[2] = 0.3; // a little of the table, as generic CLIP negatives have
+        let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        v.iter().map(|x| x / norm).collect::<Vec<f32>>()
+    };
+    let embeddings = TextEmbeddings {
+        dim: DIM,
+        queries: vec![("apple".into(), unit(0)), ("banana".into(), unit(1))],
+        negatives: ["object", "things", "stuff", "texture"]
+            .iter()
+            .enumerate()
+            .map(|(i, name)| (name.to_string(), negative(4 + i)))
+            .collect(),
+    };
+    store
+        .put(
+            &format!("datasets/{dataset}/text_embeddings.parquet"),
+            Bytes::from(write_text_embeddings(&embeddings).unwrap()),
+        )
+        .await
+        .unwrap();
+}
+
+/// Ingest and lift of the stored scene.
+async fn prepare(store: &Store) -> (StageContext, Manifest, Manifest) {
+    let ctx = StageContext::new(store.clone());
+    let (dataset, scene) = names();
+    let gaussians = run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
+        .await
+        .unwrap();
+    let params = LiftParams {
+        feature_dim: DIM as u32,
+        precision: FeaturePrecision::F32,
+        ..Default::default()
+    };
+    let lifted = run_lift(&ctx, &gaussians, &params).await.unwrap();
+    (ctx, gaussians, lifted)
+}
+
+#[tokio::test]
+async fn clean_features_segment_and_localize_the_objects() {
+    let store = Store::open("memory://").unwrap();
+    put_scene(&store).await;
+    let (ctx, gaussians, lifted) = prepare(&store).await;
+    let params = EvaluateParams::default();
+    let dump = tempfile::tempdir().unwrap();
+    let options = EvaluateOptions {
+        dump_dir: Some(dump.path().to_path_buf()),
+    };
+    let manifest = run_evaluate_with(
+        &ctx,
+        &gaussians,
+        &lifted,
+        &lifted,
+        BASELINE_TRIAL,
+        &params,
+        &options,
+    )
+    .await
+    .unwrap();
+    let evaluation = scene_evaluation(&manifest).unwrap();
+    eprintln!(
+        "constructed scene, clean features: mIoU {:.4}, localization {:.4} over {} pairs; rows {:?}",
+        evaluation.figures.miou,
+        evaluation.figures.localization_accuracy,
+        evaluation.figures.num_pairs,
+        evaluation.rows
+    );
+    assert_eq!(evaluation.figures.num_pairs, 4);
+    assert_eq!(
+        (evaluation.num_frames, evaluation.num_unlabelled_test_views),
+        (2, 1)
+    );
+    assert_eq!(
+        evaluation.num_gaussians_rendered,
+        61 * 41,
+        "the 3 pruned gaussians are left out"
+    );
+    assert!(evaluation.pixel_norm);
+    assert!(evaluation.figures.miou > 0.8, "{}", evaluation.figures.miou);
+    assert_eq!(evaluation.figures.localization_accuracy, 1.0);
+    assert!(
+        evaluation
+            .rows
+            .iter()
+            .all(|r| r.max_relevancy > 0.9 && (1..=3).contains(&r.seg_level))
+    );
+    // The artifact: one metrics row per pair, a heatmap per pair, the dumps.
+    assert_eq!(manifest.num_rows_of(METRICS_SET), 4);
+    for name in ["relevancy/frame_00100_0.png", "relevancy/frame_00101_1.png"] {
+        assert!(manifest.file(name).is_some(), "{name}");
+    }
+    for name in [
+        "relevancy_frame_00100_0_1.npy",
+        "relevancy_frame_00101_1_3.npy",
+        "gt_frame_00100_1.npy",
+        "results.json",
+    ] {
+        assert!(dump.path().join(name).exists(), "{name}");
+    }
+    let raw = crate::formats::npy::read_npy(
+        &std::fs::read(dump.path().join("relevancy_frame_00100_0_3.npy")).unwrap(),
+        "r",
+    )
+    .unwrap();
+    assert_eq!(raw.shape, [HEIGHT as usize, WIDTH as usize]);
+    let results: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(dump.path().join("results.json")).unwrap()).unwrap();
+    assert_eq!(results.len(), 4);
+    assert_eq!(results[1]["query"], "banana");
+    assert_eq!(results[1]["query_index"], 1);
+    // A second run without dumps is a cache hit.
+    let again = run_evaluate(&ctx, &gaussians, &lifted, &lifted, BASELINE_TRIAL, &params)
+        .await
+        .unwrap();
+    assert_eq!(again.attempt_id, manifest.attempt_id);
+
+    // Without pixel_norm and with the pruned gaussians: recorded, and still good here.
+    let other = EvaluateParams {
+        pixel_norm: false,
+        include_pruned: true,
+        ..Default::default()
+    };
+    let manifest = run_evaluate(&ctx, &gaussians, &lifted, &lifted, BASELINE_TRIAL, &other)
+        .await
+        .unwrap();
+    let evaluation = scene_evaluation(&manifest).unwrap();
+    assert!(!evaluation.pixel_norm);
+    assert_eq!(evaluation.num_gaussians_rendered, 61 * 41 + 3);
+    assert!(evaluation.figures.miou > 0.8, "{}", evaluation.figures.miou);
+}
+
+/// Writes a regularized artifact holding the lifted features of every level (f16) under
+/// its own key.
+async fn regularized_copy(store: &Store, lifted: &Manifest) -> Manifest {
+    let location = ArtifactLocation {
+        kind: ArtifactKind::Regularized,
+        cache_key: CacheKey::try_from("ab".repeat(32)).unwrap(),
+        ..lifted.location.clone()
+    };
+    let mut writer = ArtifactWriter::begin(store, location);
+    let n = lifted.num_rows_of("level_1") as usize;
+    let schema = Arc::new(regularized_schema(DIM as u32, FeaturePrecision::F16));
+    for level in LEVELS {
+        let (features, dim) = read_feature_level(store, lifted, level, n).await.unwrap();
+        let mut shards =
+            writer.shard_set(&crate::stages::lift::level_set(level), schema.clone(), 1000);
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![
+                Arc::new(UInt32Array::from_iter_values(0..n as u32)),
+                Arc::new(UInt8Array::from(vec![level; n])),
+                Arc::new(feature_array(&features, dim, FeaturePrecision::F16)),
+            ],
+        )
+        .unwrap();
+        shards.write(&batch).await.unwrap();
+        writer.add_shards(shards.finish().await.unwrap());
+    }
+    let details = CommitDetails {
+        stage: Stage::Regularize,
+        params: serde_json::json!({}),
+        inputs: vec![],
+        producing_job: None,
+        summary: serde_json::json!({}),
+    };
+    writer.commit(details).await.unwrap().manifest().clone()
+}
+
+#[tokio::test]
+async fn regularized_features_are_read_by_the_same_reader() {
+    let store = Store::open("memory://").unwrap();
+    put_scene(&store).await;
+    let (ctx, gaussians, lifted) = prepare(&store).await;
+    let regularized = regularized_copy(&store, &lifted).await;
+    let params = EvaluateParams::default();
+    let baseline = run_evaluate(&ctx, &gaussians, &lifted, &lifted, BASELINE_TRIAL, &params)
+        .await
+        .unwrap();
+    let trial = run_evaluate(&ctx, &gaussians, &lifted, &regularized, "copy", &params)
+        .await
+        .unwrap();
+    assert_ne!(baseline.location, trial.location);
+    let (a, b) = (
+        scene_evaluation(&baseline).unwrap(),
+        scene_evaluation(&trial).unwrap(),
+    );
+    assert_eq!(b.trial, "copy");
+    // f16 rounding of unit-ish features moves the relevancy a little, not the outcome.
+    for (x, y) in a.rows.iter().zip(&b.rows) {
+        assert_eq!(
+            (x.seg_level, x.loc_level, x.hit),
+            (y.seg_level, y.loc_level, y.hit)
+        );
+        assert!((x.iou - y.iou).abs() < 0.02, "{} vs {}", x.iou, y.iou);
+    }
+    // The gaussians artifact is no feature source.
+    let error = read_feature_level(&store, &gaussians, 1, 10)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("expected a lifted or regularized artifact"),
+        "{error}"
+    );
+}
+
+/// Runs the evaluation after replacing the first test view's label file.
+async fn evaluate_with_label(label: Vec<u8>) -> Result<SceneEvaluation, String> {
+    let store = Store::open("memory://").unwrap();
+    put_scene(&store).await;
+    let (dataset, scene) = names();
+    let key = dataset_file_key(&dataset, &scene, "label/frame_00100.json");
+    store.put(&key, Bytes::from(label)).await.unwrap();
+    let (ctx, gaussians, lifted) = prepare(&store).await;
+    let result = run_evaluate(
+        &ctx,
+        &gaussians,
+        &lifted,
+        &lifted,
+        BASELINE_TRIAL,
+        &EvaluateParams::default(),
+    )
+    .await;
+    match result {
+        Ok(manifest) => Ok(scene_evaluation(&manifest).unwrap()),
+        Err(error) => {
+            assert!(!error.is_retryable(), "bad input is permanent: {error}");
+            assert!(
+                store
+                    .list("artifacts/toy/s/metrics")
+                    .await
+                    .unwrap()
+                    .is_empty(),
+                "nothing committed"
+            );
+            Err(error.to_string())
+        }
+    }
+}
+
+#[tokio::test]
+async fn label_sizes_rescale_when_the_aspect_agrees_and_fail_otherwise() {
+    let name = test_name(0);
+    let half = label_json(&name, TEST_SHIFTS[0], &OBJECTS, (WIDTH / 2, HEIGHT / 2));
+    let evaluation = evaluate_with_label(half).await.unwrap();
+    assert_eq!(evaluation.num_rescaled_frames, 1);
+    assert!(evaluation.figures.miou > 0.6, "{}", evaluation.figures.miou);
+    let wide = label_json(&name, TEST_SHIFTS[0], &OBJECTS, (WIDTH, HEIGHT / 2));
+    let error = evaluate_with_label(wide).await.unwrap_err();
+    assert!(
+        error.contains("label/frame_00100.json") && error.contains("label size 96×36"),
+        "{error}"
+    );
+}
+
+#[tokio::test]
+async fn a_query_without_embedding_and_an_empty_mask_are_refused() {
+    let name = test_name(0);
+    let unknown = label_json(
+        &name,
+        TEST_SHIFTS[0],
+        &[("cherry", -1.0, -0.5)],
+        (WIDTH, HEIGHT),
+    );
+    let error = evaluate_with_label(unknown).await.unwrap_err();
+    assert!(
+        error.contains("label/frame_00100.json")
+            && error.contains("no embedding for query \"cherry\""),
+        "{error}"
+    );
+    // A polygon entirely left of the image fills no pixel.
+    let outside = label_json(
+        &name,
+        TEST_SHIFTS[0],
+        &[("apple", -9.0, -8.0)],
+        (WIDTH, HEIGHT),
+    );
+    let error = evaluate_with_label(outside).await.unwrap_err();
+    assert!(
+        error.contains("label/frame_00100.json") && error.contains("gt mask of \"apple\" is empty"),
+        "{error}"
+    );
+    // A label for another image.
+    let other = label_json("frame_00007", TEST_SHIFTS[0], &OBJECTS, (WIDTH, HEIGHT));
+    let error = evaluate_with_label(other).await.unwrap_err();
+    assert!(error.contains("expected \"frame_00100\""), "{error}");
+}
+
+#[test]
+fn reference_boxes_swap_reversed_corners() {
+    let b = reference_box([10.5, 8.0, 2.2, 1.0]);
+    assert_eq!((b.x_min, b.y_min, b.x_max, b.y_max), (3, 1, 10, 8));
+}
