@@ -3,9 +3,9 @@
 //! A seeded LERF-sized scene (300k Gaussians on a few surfaces in a [−2, 2]² × [3, 5] slab,
 //! 512-d unit features drawn near 12 "object" directions) seen by one 986×728 test view with
 //! 5 queries and the 4 negatives. Prints, per test view (three levels), at 1 and 2 rayon
-//! threads: the chosen path (K = 9 projection channels, plus the pixel norm rendered in
-//! chunks of 64 or 128 channels), the naive one (a full 512-channel render, then dot products
-//! and norms), and the relevancy + filters + metrics of the 5 queries.
+//! threads: `pixel_norm` off (K = 9 projection channels), `pixel_norm` on (the 512 channels
+//! reduced per pixel to dots and norm, in one pass or in chunks of 128 or 64 channels), and
+//! the relevancy + filters + metrics of the 5 queries.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -14,9 +14,9 @@ use nrgs_schemas::stage::RasterParams;
 use nrgs_worker::eval::metrics::{ProtocolConstants, evaluate_level};
 use nrgs_worker::eval::relevancy::PixelDots;
 use nrgs_worker::gaussians::Gaussians;
-use nrgs_worker::splat::{Camera, project, rasterize};
+use nrgs_worker::splat::{Camera, project};
 use nrgs_worker::stages::evaluate::{
-    ChunkedFeatures, direction_dots, normalize_rows, render_dots, render_norms,
+    ChunkedFeatures, direction_dots, normalize_rows, render_dots, render_dots_and_norms,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -122,8 +122,9 @@ fn main() {
         y_max: (3 * h / 4) as i64,
     }];
     let dots_per_gaussian = direction_dots(&features, DIM, &refs);
-    let chunks_64 = ChunkedFeatures::new(&features, DIM, 64);
-    let chunks_128 = ChunkedFeatures::new(&features, DIM, 128);
+    let chunks_64 = ChunkedFeatures::new(features.clone(), DIM, 64);
+    let chunks_128 = ChunkedFeatures::new(features.clone(), DIM, 128);
+    let one_pass = ChunkedFeatures::new(features, DIM, DIM);
 
     println!(
         "machine: {} ({} hardware threads)",
@@ -131,7 +132,8 @@ fn main() {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     println!(
-        "scene: {NUM_GAUSSIANS} Gaussians ({} visible), {WIDTH}x{HEIGHT} px, {DIM}-d features, {NUM_QUERIES} queries + 4 negatives (K = {k}), {NUM_LEVELS} levels per view",
+        "scene: {NUM_GAUSSIANS} Gaussians ({} visible), {WIDTH}x{HEIGHT} px, {DIM}-d features, \
+         {NUM_QUERIES} queries + 4 negatives (K = {k}), {NUM_LEVELS} levels per view",
         projection.num_visible()
     );
     let constants = ProtocolConstants::default();
@@ -139,9 +141,9 @@ fn main() {
     let cases = [
         "project (once per view)",
         "K = 9 projections",
-        "norm, chunks of 64",
-        "norm, chunks of 128",
-        "full 512 + dots + norm",
+        "512 in 1 pass, dots+norm",
+        "chunks of 128, dots+norm",
+        "chunks of 64, dots+norm",
         "relevancy + metrics, 5 q",
     ];
     for name in cases {
@@ -151,6 +153,14 @@ fn main() {
                 .num_threads(threads)
                 .build()
                 .unwrap();
+            let chunked = |features: &ChunkedFeatures| {
+                time_ms(1, || {
+                    black_box(
+                        render_dots_and_norms(&projection, &camera, &raster, features, &refs)
+                            .unwrap(),
+                    );
+                })
+            };
             row[slot] = pool.install(|| match name {
                 "project (once per view)" => time_ms(5, || {
                     black_box(project(&gaussians, &camera, &raster).unwrap());
@@ -160,35 +170,9 @@ fn main() {
                         render_dots(&projection, &camera, &raster, &dots_per_gaussian, k).unwrap(),
                     );
                 }),
-                "norm, chunks of 64" => time_ms(1, || {
-                    black_box(render_norms(&projection, &camera, &raster, &chunks_64).unwrap());
-                }),
-                "norm, chunks of 128" => time_ms(1, || {
-                    black_box(render_norms(&projection, &camera, &raster, &chunks_128).unwrap());
-                }),
-                "full 512 + dots + norm" => time_ms(1, || {
-                    let out = rasterize(
-                        &projection,
-                        &camera,
-                        &raster,
-                        Some((&features, DIM)),
-                        &[],
-                        false,
-                    )
-                    .unwrap();
-                    let per_pixel: Vec<f32> = out
-                        .channels
-                        .chunks_exact(DIM)
-                        .flat_map(|phi| {
-                            let norm = phi.iter().map(|v| v * v).sum::<f32>().sqrt();
-                            refs.iter().map(move |d| {
-                                phi.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f32>()
-                                    / norm.max(1e-12)
-                            })
-                        })
-                        .collect();
-                    black_box(per_pixel);
-                }),
+                "512 in 1 pass, dots+norm" => chunked(&one_pass),
+                "chunks of 128, dots+norm" => chunked(&chunks_128),
+                "chunks of 64, dots+norm" => chunked(&chunks_64),
                 _ => {
                     let dots =
                         render_dots(&projection, &camera, &raster, &dots_per_gaussian, k).unwrap();
@@ -220,17 +204,17 @@ fn main() {
         let levels = NUM_LEVELS as f64;
         let metrics = get("relevancy + metrics, 5 q", slot);
         let project_ms = get("project (once per view)", slot);
-        let chosen = project_ms
-            + levels * (get("K = 9 projections", slot) + get("norm, chunks of 64", slot) + metrics);
-        let chosen_off = project_ms + levels * (get("K = 9 projections", slot) + metrics);
-        let naive = project_ms + levels * (get("full 512 + dots + norm", slot) + metrics);
+        let per_view = |render: &str| project_ms + levels * (get(render, slot) + metrics);
+        let on = per_view("512 in 1 pass, dots+norm");
+        let off = per_view("K = 9 projections");
         println!(
-            "per test view, {threads} thread(s): pixel_norm on {:.2} s (naive 512-channel {:.2} s, {:.2}x), pixel_norm off {:.2} s ({:.1}x faster than naive)",
-            chosen / 1e3,
-            naive / 1e3,
-            naive / chosen,
-            chosen_off / 1e3,
-            naive / chosen_off
+            "per test view, {threads} thread(s): pixel_norm on {:.2} s (one pass; chunks of 64: \
+             {:.2} s), pixel_norm off {:.2} s ({:.1}x less); 512-channel rendering {:.2} Mpx/s",
+            on / 1e3,
+            per_view("chunks of 64, dots+norm") / 1e3,
+            off / 1e3,
+            on / off,
+            f64::from(WIDTH * HEIGHT) / get("512 in 1 pass, dots+norm", slot) / 1e3
         );
     }
 }

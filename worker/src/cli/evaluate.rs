@@ -119,3 +119,49 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stages::evaluate::tests::{names, put_scene};
+
+    fn args(store: &str, features: &str, dump: Option<PathBuf>) -> EvaluateArgs {
+        let (dataset, scene) = names();
+        EvaluateArgs {
+            scene: SceneArgs {
+                store: store.to_string(),
+                dataset,
+                scene,
+            },
+            features: features.to_string(),
+            features_manifest: None,
+            no_pixel_norm: false,
+            include_pruned: false,
+            json: true,
+            dump_relevancy: dump,
+        }
+    }
+
+    #[tokio::test]
+    async fn stage_evaluate_runs_ingest_and_lift_first_and_dumps() {
+        let folder = tempfile::tempdir().unwrap();
+        let root = folder.path().join("store");
+        std::fs::create_dir_all(&root).unwrap();
+        let url = root.display().to_string();
+        put_scene(&crate::store::Store::open(&url).unwrap()).await;
+        let dump = folder.path().join("dump");
+        run(args(&url, "lifted", Some(dump.clone()))).await.unwrap();
+        let results: Vec<serde_json::Value> =
+            serde_json::from_slice(&std::fs::read(dump.join("results.json")).unwrap()).unwrap();
+        assert_eq!(results.len(), 4);
+        assert!(results.iter().all(|r| r["hit"] == true), "{results:?}");
+        for name in ["relevancy_frame_00101_1_2.npy", "gt_frame_00101_0.npy"] {
+            assert!(dump.join(name).exists(), "{name}");
+        }
+        let error = run(args(&url, "g3_l1", None))
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("--features-manifest"), "{error}");
+    }
+}

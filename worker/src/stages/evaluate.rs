@@ -21,14 +21,15 @@
 mod inputs;
 mod render;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 pub use inputs::{
     ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, query_directions, read_feature_level,
     read_pruned, reference_box,
 };
 pub use render::{
-    ChunkedFeatures, NORM_CHUNK_CHANNELS, direction_dots, normalize_rows, render_dots, render_norms,
+    ChunkedFeatures, FEATURE_RENDER_BUDGET_BYTES, direction_dots, feature_chunk_channels,
+    normalize_rows, render_dots, render_dots_and_norms,
 };
 
 use super::ingest::load_gaussians;
@@ -286,6 +287,13 @@ fn dump(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), StageError> {
 
 type Heatmaps = Vec<(String, Vec<u8>)>;
 
+/// What a level renders from: per-Gaussian projections onto the scene's directions (N × K,
+/// `pixel_norm` off), or the unit features themselves (`pixel_norm` on).
+enum LevelFeatures {
+    Projected(Vec<f32>),
+    Rendered(ChunkedFeatures),
+}
+
 /// Evaluates the scene: the rows, figures and heatmap PNGs (`relevancy/<frame>_<query
 /// index>.png`), writing the dumps of `options`.
 async fn evaluate_scene(
@@ -327,6 +335,7 @@ async fn evaluate_scene(
                 .map_err(|e| StageError::bad_input(format!("{}: {e}", f.label_key)))
         })
         .collect::<Result<_, _>>()?;
+    let max_pixels = cameras.iter().map(Camera::num_pixels).max().unwrap_or(1);
     let mut projections: Vec<Projection> = Vec::with_capacity(frames.len());
     for camera in &cameras {
         projections.push(
@@ -367,11 +376,13 @@ async fn evaluate_scene(
         drop(features);
         normalize_rows(&mut selected, dim);
         let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
-        let all_dots = direction_dots(&selected, dim, &refs);
-        let chunked = params
-            .pixel_norm
-            .then(|| ChunkedFeatures::new(&selected, dim, NORM_CHUNK_CHANNELS));
-        drop(selected);
+        // pixel_norm off: K projection channels; on: the features, reduced per pixel.
+        let source = if params.pixel_norm {
+            let chunk = feature_chunk_channels(max_pixels, dim);
+            LevelFeatures::Rendered(ChunkedFeatures::new(selected, dim, chunk))
+        } else {
+            LevelFeatures::Projected(direction_dots(&selected, dim, &refs))
+        };
         let num_all = directions.len();
         let negatives = num_all - nrgs_schemas::stage::CANONICAL_NEGATIVES.len()..num_all;
         for (f, frame) in frames.iter().enumerate() {
@@ -382,21 +393,29 @@ async fn evaluate_scene(
                 .chain(negatives.clone())
                 .collect();
             let k = columns.len();
-            let frame_dots: Vec<f32> = all_dots
-                .chunks_exact(num_all)
-                .flat_map(|row| columns.iter().map(move |&c| row[c]))
-                .collect();
             let rendering = Instant::now();
             let camera = &cameras[f];
-            let dots = render_dots(&projections[f], camera, &params.raster, &frame_dots, k)?;
-            let norms = match &chunked {
-                Some(chunked) => Some(render_norms(
-                    &projections[f],
-                    camera,
-                    &params.raster,
-                    chunked,
-                )?),
-                None => None,
+            let (dots, norms) = match &source {
+                LevelFeatures::Projected(all_dots) => {
+                    let frame_dots: Vec<f32> = all_dots
+                        .chunks_exact(num_all)
+                        .flat_map(|row| columns.iter().map(move |&c| row[c]))
+                        .collect();
+                    let dots =
+                        render_dots(&projections[f], camera, &params.raster, &frame_dots, k)?;
+                    (dots, None)
+                }
+                LevelFeatures::Rendered(chunked) => {
+                    let frame_refs: Vec<&[f32]> = columns.iter().map(|&c| refs[c]).collect();
+                    let (dots, norms) = render_dots_and_norms(
+                        &projections[f],
+                        camera,
+                        &params.raster,
+                        chunked,
+                        &frame_refs,
+                    )?;
+                    (dots, Some(norms))
+                }
             };
             render_seconds += rendering.elapsed().as_secs_f64();
             let (width, height) = (camera.width() as usize, camera.height() as usize);

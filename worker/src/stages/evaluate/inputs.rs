@@ -260,6 +260,10 @@ pub async fn load_text_embeddings(
     Ok(read_text_embeddings(bytes, &key)?)
 }
 
+/// The scene's unit directions (queries, then negatives) and per frame the indices of its
+/// queries among them.
+pub type Directions = (Vec<Vec<f32>>, Vec<Vec<usize>>);
+
 /// The scene's directions: every query of the frames (order of first appearance), then the
 /// four canonical negatives. Returns the embeddings and, per frame, the indices of its
 /// queries among them. Errors name the label file of a query without an embedding, or a
@@ -268,7 +272,7 @@ pub fn query_directions(
     embeddings: &TextEmbeddings,
     frames: &[Frame],
     dim: usize,
-) -> Result<(Vec<Vec<f32>>, Vec<Vec<usize>>), StageError> {
+) -> Result<Directions, StageError> {
     if embeddings.dim != dim {
         return Err(StageError::bad_input(format!(
             "text embeddings have {} values, the features {dim}; expected the same size",

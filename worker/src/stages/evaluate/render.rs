@@ -3,22 +3,37 @@
 //!
 //! Rendering is linear: φ = Σ w_i f̂_i (f̂_i the unit per-Gaussian feature, w_i = α T), so
 //! φ·t = Σ w_i (f̂_i·t). The relevancy needs only φ·t for the frame's queries and the four
-//! negatives: we render those K ≈ 5–20 projections as channels instead of 512 ([`render_dots`]).
-//! `pixel_norm` also needs ‖φ‖, which is not linear in the w_i (‖Σ w_i f̂_i‖² has cross terms
-//! f̂_i·f̂_j). A basis of the features' span would make it exact in fewer channels only if the
-//! span were small, but lifted features are weighted means of distinct CLIP vectors (rank 512
-//! in practice), so [`render_norms`] renders the 512 channels in chunks of
-//! [`NORM_CHUNK_CHANNELS`] and keeps only Σ φ_c² per pixel: the same arithmetic as a 512-channel
-//! render, in 1/8 of its memory (184 MB instead of 1.47 GB at 986×728), with the per-Gaussian
-//! features laid out chunk-major once per level so that each pass reads them contiguously.
+//! negatives. Without `pixel_norm` we render just those K ≈ 5–20 projections as channels
+//! ([`render_dots`]): exact, and 7.5× faster than 512 channels at 986×728 (benches/evaluate.rs).
+//!
+//! `pixel_norm` also needs ‖φ‖, which is not linear in the w_i (‖Σ w_i f̂_i‖² has the cross
+//! terms f̂_i·f̂_j). A basis of the features' span would make it exact in fewer channels only
+//! if the span were small, but lifted features are weighted means of distinct CLIP vectors
+//! (rank 512 in practice). So [`render_dots_and_norms`] renders the 512 channels and reduces
+//! each pixel to its K dot products and its norm, in chunks of channels when one pass would
+//! exceed [`FEATURE_RENDER_BUDGET_BYTES`]. Measured: each pass repeats the rasterizer's
+//! per-pixel walk, so chunks cost more time than one pass (at 986×728, 300k Gaussians, one
+//! thread: 13.0 s per level in one pass, 15.3 s in chunks of 128, 22.2 s in chunks of 64):
+//! one pass whenever it fits the budget (1.47 GB at 986×728), chunks only beyond it.
 
 use crate::splat::{Camera, Projection, rasterize};
 use crate::stages::StageError;
 use nrgs_schemas::stage::RasterParams;
 use rayon::prelude::*;
 
-/// Channels per pass of the norm render (measured in `benches/evaluate.rs`).
-pub const NORM_CHUNK_CHANNELS: usize = 64;
+/// Largest output buffer (H × W × channels × 4 bytes) of one feature-render pass.
+pub const FEATURE_RENDER_BUDGET_BYTES: usize = 1536 << 20;
+
+/// Channels per pass for an image of `num_pixels`: all `dim` when the output fits
+/// [`FEATURE_RENDER_BUDGET_BYTES`], else the largest multiple of 16 that fits (at least 16).
+pub fn feature_chunk_channels(num_pixels: usize, dim: usize) -> usize {
+    let fitting = FEATURE_RENDER_BUDGET_BYTES / (num_pixels.max(1) * 4);
+    if fitting >= dim {
+        dim
+    } else {
+        (fitting / 16 * 16).max(16).min(dim)
+    }
+}
 
 /// L2-normalizes each row of an N × dim matrix in place; a zero row stays zero.
 pub fn normalize_rows(features: &mut [f32], dim: usize) {
@@ -46,12 +61,21 @@ pub fn direction_dots(features: &[f32], dim: usize, directions: &[&[f32]]) -> Ve
 
 /// The per-Gaussian features cut into channel chunks, each N × chunk and contiguous.
 pub struct ChunkedFeatures {
-    pub chunks: Vec<(Vec<f32>, usize)>,
+    pub dim: usize,
+    /// (values, first channel, channels).
+    pub chunks: Vec<(Vec<f32>, usize, usize)>,
 }
 
 impl ChunkedFeatures {
-    /// Cuts an N × dim matrix into chunks of at most `chunk` channels.
-    pub fn new(features: &[f32], dim: usize, chunk: usize) -> ChunkedFeatures {
+    /// Cuts an N × dim matrix into chunks of at most `chunk` channels; one chunk keeps the
+    /// matrix as it is.
+    pub fn new(features: Vec<f32>, dim: usize, chunk: usize) -> ChunkedFeatures {
+        if chunk >= dim {
+            return ChunkedFeatures {
+                dim,
+                chunks: vec![(features, 0, dim)],
+            };
+        }
         let n = features.len() / dim;
         let chunks = (0..dim)
             .step_by(chunk.max(1))
@@ -62,10 +86,10 @@ impl ChunkedFeatures {
                     .par_chunks_mut(width)
                     .zip(features.par_chunks(dim))
                     .for_each(|(out, row)| out.copy_from_slice(&row[start..start + width]));
-                (values, width)
+                (values, start, width)
             })
             .collect();
-        ChunkedFeatures { chunks }
+        ChunkedFeatures { dim, chunks }
     }
 }
 
@@ -93,31 +117,43 @@ pub fn render_dots(
     Ok(output.channels)
 }
 
-/// ‖φ‖ per pixel (H × W), φ the rendered feature, one chunk of channels at a time.
-pub fn render_norms(
+/// Renders the features chunk by chunk and reduces each pixel's φ to its dot products with
+/// `directions` (H × W × K) and its norm ‖φ‖ (H × W).
+pub fn render_dots_and_norms(
     projection: &Projection,
     camera: &Camera,
     raster: &RasterParams,
     features: &ChunkedFeatures,
-) -> Result<Vec<f32>, StageError> {
+    directions: &[&[f32]],
+) -> Result<(Vec<f32>, Vec<f32>), StageError> {
+    let k = directions.len();
     let mut squares = vec![0.0f32; camera.num_pixels()];
-    for (values, width) in &features.chunks {
+    let mut dots = vec![0.0f32; camera.num_pixels() * k];
+    for (values, start, width) in &features.chunks {
+        let (start, width) = (*start, *width);
         let output = rasterize(
             projection,
             camera,
             raster,
-            Some((values, *width)),
+            Some((values, width)),
             &[],
             false,
         )
         .map_err(raster_error)?;
         squares
             .par_iter_mut()
-            .zip(output.channels.par_chunks(*width))
-            .for_each(|(s, pixel)| *s += pixel.iter().map(|v| v * v).sum::<f32>());
+            .zip(dots.par_chunks_mut(k.max(1)))
+            .zip(output.channels.par_chunks(width))
+            .for_each(|((square, dots), phi)| {
+                *square += phi.iter().map(|v| v * v).sum::<f32>();
+                for (dot, direction) in dots.iter_mut().zip(directions) {
+                    let direction = &direction[start..start + width];
+                    *dot += phi.iter().zip(direction).map(|(a, b)| a * b).sum::<f32>();
+                }
+            });
     }
     squares.par_iter_mut().for_each(|s| *s = s.sqrt());
-    Ok(squares)
+    Ok((dots, squares))
 }
 
 #[cfg(test)]
@@ -181,11 +217,20 @@ mod tests {
             3,
         )
         .unwrap();
-        let norms = render_norms(
+        let (chunk_dots, norms) = render_dots_and_norms(
             &projection,
             &camera,
             &raster,
-            &ChunkedFeatures::new(&features, dim, 4),
+            &ChunkedFeatures::new(features.clone(), dim, 4),
+            &refs,
+        )
+        .unwrap();
+        let (one_pass_dots, one_pass_norms) = render_dots_and_norms(
+            &projection,
+            &camera,
+            &raster,
+            &ChunkedFeatures::new(features.clone(), dim, dim),
+            &refs,
         )
         .unwrap();
         let mut covered = 0;
@@ -193,12 +238,18 @@ mod tests {
             let phi = &full.channels[pixel * dim..(pixel + 1) * dim];
             let norm = phi.iter().map(|v| v * v).sum::<f32>().sqrt();
             assert!((norms[pixel] - norm).abs() < 1e-5);
+            assert!((one_pass_norms[pixel] - norm).abs() < 1e-5);
             covered += usize::from(norm > 0.1);
             for (k, d) in directions.iter().enumerate() {
                 let expected: f32 = phi.iter().zip(d).map(|(a, b)| a * b).sum();
                 assert!((dots[pixel * 3 + k] - expected).abs() < 1e-5);
+                assert!((chunk_dots[pixel * 3 + k] - expected).abs() < 1e-5);
+                assert!((one_pass_dots[pixel * 3 + k] - expected).abs() < 1e-5);
             }
         }
         assert!(covered > 50, "the scene covers the image: {covered}");
+        assert_eq!(feature_chunk_channels(1000, 512), 512);
+        assert_eq!(feature_chunk_channels(986 * 728, 512), 512);
+        assert_eq!(feature_chunk_channels(4000 * 3000, 512), 32);
     }
 }

@@ -1,6 +1,7 @@
 //! The evaluate stage end to end on a constructed scene in a `memory://` store: a plane of
 //! Gaussians with two objects ("apple" on the left, "banana" on the right) on a table, five
-//! training views with LangSplat features, two annotated test views; then its bad inputs.
+//! training views with 512-d LangSplat features, two annotated test views (and one without a
+//! label); then its bad inputs. The CLI's test reuses the fixture.
 
 use super::*;
 use crate::formats::cameras_json::write_cameras_json;
@@ -16,7 +17,7 @@ use nrgs_schemas::artifact::{CacheKey, dataset_file_key};
 use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams};
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
 
-const DIM: usize = 8;
+const DIM: usize = 512;
 const WIDTH: u32 = 96;
 const HEIGHT: u32 = 72;
 const FOCAL: f64 = 90.0;
@@ -26,7 +27,8 @@ fn unit(hot: usize) -> Vec<f32> {
     (0..DIM).map(|d| if d == hot { 1.0 } else { 0.0 }).collect()
 }
 
-fn names() -> (DatasetName, SceneName) {
+/// The fixture's dataset and scene.
+pub(crate) fn names() -> (DatasetName, SceneName) {
     (
         DatasetName::new("toy").unwrap(),
         SceneName::new("s").unwrap(),
@@ -145,7 +147,7 @@ fn test_name(index: usize) -> String {
 }
 
 /// Writes the scene (PLY, cameras, train features, test labels, text embeddings).
-async fn put_scene(store: &Store) {
+pub(crate) async fn put_scene(store: &Store) {
     let (dataset, scene) = names();
     let put = |relative: String, bytes: Vec<u8>| {
         let key = dataset_file_key(&dataset, &scene, &relative);
