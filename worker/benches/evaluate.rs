@@ -4,7 +4,7 @@
 //! 512-d unit features drawn near 12 "object" directions) seen by one 986×728 test view with
 //! 5 queries and the 4 negatives. Prints, per test view (three levels), at 1 and 2 rayon
 //! threads: `pixel_norm` off (K = 9 projection channels), `pixel_norm` on (the 512 channels
-//! reduced per pixel to dots and norm, in one pass or in chunks of 128 or 64 channels), and
+//! reduced per pixel to dots and norm: the stage's chunking, one pass, chunks of 64), and
 //! the relevancy + filters + metrics of the 5 queries.
 
 use std::hint::black_box;
@@ -16,7 +16,8 @@ use nrgs_worker::eval::relevancy::PixelDots;
 use nrgs_worker::gaussians::Gaussians;
 use nrgs_worker::splat::{Camera, project};
 use nrgs_worker::stages::evaluate::{
-    ChunkedFeatures, direction_dots, normalize_rows, render_dots, render_dots_and_norms,
+    ChunkedFeatures, direction_dots, feature_chunk_channels, normalize_rows, render_dots,
+    render_dots_and_norms,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -123,7 +124,8 @@ fn main() {
     }];
     let dots_per_gaussian = direction_dots(&features, DIM, &refs);
     let chunks_64 = ChunkedFeatures::new(features.clone(), DIM, 64);
-    let chunks_128 = ChunkedFeatures::new(features.clone(), DIM, 128);
+    let stage_chunk = feature_chunk_channels((WIDTH * HEIGHT) as usize, DIM);
+    let chunks_stage = ChunkedFeatures::new(features.clone(), DIM, stage_chunk);
     let one_pass = ChunkedFeatures::new(features, DIM, DIM);
 
     println!(
@@ -136,13 +138,19 @@ fn main() {
          {NUM_QUERIES} queries + 4 negatives (K = {k}), {NUM_LEVELS} levels per view",
         projection.num_visible()
     );
+    println!(
+        "the stage renders {stage_chunk} channels per pass here; load average before: {}",
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
+    );
     let constants = ProtocolConstants::default();
     let mut table: Vec<(&str, [f64; 2])> = Vec::new();
     let cases = [
         "project (once per view)",
         "K = 9 projections",
         "512 in 1 pass, dots+norm",
-        "chunks of 128, dots+norm",
+        "stage's chunks, dots+norm",
         "chunks of 64, dots+norm",
         "relevancy + metrics, 5 q",
     ];
@@ -171,7 +179,7 @@ fn main() {
                     );
                 }),
                 "512 in 1 pass, dots+norm" => chunked(&one_pass),
-                "chunks of 128, dots+norm" => chunked(&chunks_128),
+                "stage's chunks, dots+norm" => chunked(&chunks_stage),
                 "chunks of 64, dots+norm" => chunked(&chunks_64),
                 _ => {
                     let dots =
@@ -205,16 +213,24 @@ fn main() {
         let metrics = get("relevancy + metrics, 5 q", slot);
         let project_ms = get("project (once per view)", slot);
         let per_view = |render: &str| project_ms + levels * (get(render, slot) + metrics);
-        let on = per_view("512 in 1 pass, dots+norm");
+        let on = per_view("stage's chunks, dots+norm");
         let off = per_view("K = 9 projections");
         println!(
-            "per test view, {threads} thread(s): pixel_norm on {:.2} s (one pass; chunks of 64: \
-             {:.2} s), pixel_norm off {:.2} s ({:.1}x less); 512-channel rendering {:.2} Mpx/s",
+            "per test view, {threads} thread(s): pixel_norm on {:.2} s (one pass {:.2} s, chunks \
+             of 64 {:.2} s), pixel_norm off {:.2} s ({:.1}x less); 512-channel rendering \
+             {:.2} Mpx/s",
             on / 1e3,
+            per_view("512 in 1 pass, dots+norm") / 1e3,
             per_view("chunks of 64, dots+norm") / 1e3,
             off / 1e3,
             on / off,
-            f64::from(WIDTH * HEIGHT) / get("512 in 1 pass, dots+norm", slot) / 1e3
+            f64::from(WIDTH * HEIGHT) / get("stage's chunks, dots+norm", slot) / 1e3
         );
     }
+    println!(
+        "load average after: {}",
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
+    );
 }

@@ -20,6 +20,7 @@
 
 mod inputs;
 mod render;
+mod results;
 #[cfg(test)]
 pub(crate) mod tests;
 
@@ -31,12 +32,13 @@ pub use render::{
     ChunkedFeatures, FEATURE_RENDER_BUDGET_BYTES, direction_dots, feature_chunk_channels,
     normalize_rows, render_dots, render_dots_and_norms,
 };
+pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};
 
 use super::ingest::load_gaussians;
 use super::{StageContext, StageError};
 use crate::eval::heatmap::{heatmap_rgb, quantize};
 use crate::eval::metrics::{
-    LevelOutcome, ProtocolConstants, SceneFigures, choose, evaluate_level, scene_figures,
+    LevelOutcome, ProtocolConstants, choose, evaluate_level, scene_figures,
 };
 use crate::eval::relevancy::PixelDots;
 use crate::formats::npy::{write_npy_f32, write_npy_u8};
@@ -44,16 +46,11 @@ use crate::formats::png_mask::write_png_rgb8;
 use crate::gaussians::Gaussians;
 use crate::splat::{Camera, Projection, project};
 use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
-use arrow_array::{
-    ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt8Array,
-    UInt32Array,
-};
 use bytes::Bytes;
 use nrgs_schemas::Stage;
 use nrgs_schemas::arrow::metrics_schema;
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, Manifest, keys};
 use nrgs_schemas::stage::{EvaluateParams, LEVELS};
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -62,43 +59,6 @@ use std::time::Instant;
 pub const METRICS_SET: &str = "metrics";
 /// The trial name of the lift-only baseline.
 pub const BASELINE_TRIAL: &str = "baseline";
-
-/// One evaluated (scene, trial, frame, query): a row of `arrow::metrics_schema`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MetricsRow {
-    pub scene: String,
-    pub trial: String,
-    pub frame: String,
-    pub query: String,
-    pub query_index: u32,
-    pub seg_level: u8,
-    pub iou: f64,
-    pub loc_level: u8,
-    pub hit: bool,
-    pub max_relevancy: f32,
-}
-
-/// A scene's evaluation: the figures, how it was made, and the rows. The metrics manifest's
-/// summary is this, as JSON.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SceneEvaluation {
-    pub scene: String,
-    pub trial: String,
-    #[serde(flatten)]
-    pub figures: SceneFigures,
-    /// Whether rendered pixels were L2-normalized before the relevancy.
-    pub pixel_norm: bool,
-    pub include_pruned: bool,
-    pub num_frames: usize,
-    /// Test views skipped because they have no label file.
-    pub num_unlabelled_test_views: usize,
-    /// Frames whose camera was rescaled to the label's size.
-    pub num_rescaled_frames: usize,
-    pub num_gaussians_rendered: usize,
-    pub seconds: f64,
-    pub render_seconds: f64,
-    pub rows: Vec<MetricsRow>,
-}
 
 /// Options that change what the stage writes besides its artifact, not its results.
 #[derive(Debug, Clone, Default)]
@@ -134,7 +94,8 @@ pub fn evaluate_location(
 }
 
 /// Runs the evaluation of one scene and trial; returns the committed metrics manifest (or
-/// the one already there). `features` is `lifted` for the baseline.
+/// the one already there). `features` is `lifted` for the baseline. `trial` is recorded in the
+/// rows and summary but is not part of the cache key: the key already names the features.
 pub async fn run_evaluate(
     ctx: &StageContext,
     gaussians: &Manifest,
@@ -203,47 +164,6 @@ pub async fn run_evaluate_with(
         })
         .await?;
     Ok(outcome.manifest().clone())
-}
-
-/// The scene evaluation recorded in a metrics manifest's summary.
-pub fn scene_evaluation(manifest: &Manifest) -> Result<SceneEvaluation, StageError> {
-    serde_json::from_value(manifest.summary.clone()).map_err(|e| {
-        StageError::bad_input(format!(
-            "{}: summary is not a scene evaluation: {e}",
-            manifest.location.manifest_key()
-        ))
-    })
-}
-
-/// The metrics rows as a record batch of `arrow::metrics_schema`.
-pub fn metrics_batch(rows: &[MetricsRow]) -> RecordBatch {
-    fn strings<'a>(values: impl Iterator<Item = &'a str>) -> ArrayRef {
-        Arc::new(StringArray::from_iter_values(values))
-    }
-    let columns: Vec<ArrayRef> = vec![
-        strings(rows.iter().map(|r| r.scene.as_str())),
-        strings(rows.iter().map(|r| r.trial.as_str())),
-        strings(rows.iter().map(|r| r.frame.as_str())),
-        strings(rows.iter().map(|r| r.query.as_str())),
-        Arc::new(UInt32Array::from_iter_values(
-            rows.iter().map(|r| r.query_index),
-        )),
-        Arc::new(UInt8Array::from_iter_values(
-            rows.iter().map(|r| r.seg_level),
-        )),
-        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.iou))),
-        Arc::new(UInt8Array::from_iter_values(
-            rows.iter().map(|r| r.loc_level),
-        )),
-        Arc::new(BooleanArray::from(
-            rows.iter().map(|r| r.hit).collect::<Vec<_>>(),
-        )),
-        Arc::new(Float32Array::from_iter_values(
-            rows.iter().map(|r| r.max_relevancy),
-        )),
-    ];
-    RecordBatch::try_new(Arc::new(metrics_schema()), columns)
-        .expect("columns match the metrics schema")
 }
 
 fn check_params(params: &EvaluateParams) -> Result<ProtocolConstants, StageError> {

@@ -10,11 +10,12 @@
 //! terms f̂_i·f̂_j). A basis of the features' span would make it exact in fewer channels only
 //! if the span were small, but lifted features are weighted means of distinct CLIP vectors
 //! (rank 512 in practice). So [`render_dots_and_norms`] renders the 512 channels and reduces
-//! each pixel to its K dot products and its norm, in chunks of channels when one pass would
-//! exceed [`FEATURE_RENDER_BUDGET_BYTES`]. Measured: each pass repeats the rasterizer's
-//! per-pixel walk, so chunks cost more time than one pass (at 986×728, 300k Gaussians, one
-//! thread: 13.0 s per level in one pass, 15.3 s in chunks of 128, 22.2 s in chunks of 64):
-//! one pass whenever it fits the budget (1.47 GB at 986×728), chunks only beyond it.
+//! each pixel to its K dot products and its norm, in chunks of channels so that one pass's
+//! output stays within [`FEATURE_RENDER_BUDGET_BYTES`] (one pass of 512 channels at 986×728 is
+//! 1.47 GB). Each pass repeats the rasterizer's per-pixel walk, so small chunks cost time:
+//! measured at 986×728 with 300k Gaussians on a loaded 2-core machine, 13–20 s per level in
+//! one pass, 15–17 s in chunks of 128, 22–28 s in chunks of 64 (benches/evaluate.rs). The
+//! budget of 512 MiB gives three passes (176 + 176 + 160 channels) at that size.
 
 use crate::splat::{Camera, Projection, rasterize};
 use crate::stages::StageError;
@@ -22,7 +23,7 @@ use nrgs_schemas::stage::RasterParams;
 use rayon::prelude::*;
 
 /// Largest output buffer (H × W × channels × 4 bytes) of one feature-render pass.
-pub const FEATURE_RENDER_BUDGET_BYTES: usize = 1536 << 20;
+pub const FEATURE_RENDER_BUDGET_BYTES: usize = 512 << 20;
 
 /// Channels per pass for an image of `num_pixels`: all `dim` when the output fits
 /// [`FEATURE_RENDER_BUDGET_BYTES`], else the largest multiple of 16 that fits (at least 16).
@@ -249,7 +250,7 @@ mod tests {
         }
         assert!(covered > 50, "the scene covers the image: {covered}");
         assert_eq!(feature_chunk_channels(1000, 512), 512);
-        assert_eq!(feature_chunk_channels(986 * 728, 512), 512);
-        assert_eq!(feature_chunk_channels(4000 * 3000, 512), 32);
+        assert_eq!(feature_chunk_channels(986 * 728, 512), 176);
+        assert_eq!(feature_chunk_channels(4000 * 3000, 512), 16);
     }
 }

@@ -12,6 +12,7 @@ use crate::stages::ingest::run_ingest;
 use crate::stages::lift::run_lift;
 use crate::store::Store;
 use crate::store::columns::feature_array;
+use arrow_array::{RecordBatch, UInt8Array, UInt32Array};
 use nrgs_schemas::arrow::regularized_schema;
 use nrgs_schemas::artifact::{CacheKey, dataset_file_key};
 use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams};
