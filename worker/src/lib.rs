@@ -5,6 +5,7 @@ pub mod cli;
 pub mod eval;
 pub mod formats;
 pub mod gaussians;
+pub mod nrgs;
 pub mod splat;
 pub mod stages;
 pub mod store;

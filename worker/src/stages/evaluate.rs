@@ -22,6 +22,8 @@ mod inputs;
 mod render;
 mod results;
 #[cfg(test)]
+mod synth_tests;
+#[cfg(test)]
 pub(crate) mod tests;
 
 pub use inputs::{
