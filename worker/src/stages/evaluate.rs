@@ -16,7 +16,8 @@
 //!   appearance, the order LangSplat iterates); levels are reported as g ∈ {1, 2, 3};
 //!   `max_relevancy` is max r' (the blended map) at the segmentation level.
 //!
-//! Speed: see [`render`]; all queries of a frame share one render per level.
+//! Speed: see `evaluate/render.rs` (projections without `pixel_norm`, 512 channels reduced
+//! per pixel with it); all queries of a frame share one render per level.
 
 mod inputs;
 mod render;
