@@ -3,6 +3,7 @@
 
 pub mod cli;
 pub mod client;
+pub mod eval;
 pub mod formats;
 pub mod gaussians;
 pub mod nrgs;

@@ -1,5 +1,5 @@
-//! `nrgs-worker stage <ingest|lift> --store URL --dataset D --scene S`: runs one stage of one
-//! scene locally, without a coordinator, and prints the manifest's key and summary.
+//! `nrgs-worker stage <ingest|lift|regularize|evaluate> --store URL --dataset D --scene S`: runs
+//! one stage of one scene locally, without a coordinator, and prints the manifest's key and summary.
 
 use crate::stages::{StageContext, ingest, lift, regularize};
 use anyhow::{Context, Result};
@@ -43,6 +43,9 @@ pub enum StageCommand {
         #[command(flatten)]
         params: RegularizeArgs,
     },
+    /// Evaluate a scene's features with the LangSplat protocol (runs ingest and lift first
+    /// when their artifacts are not there yet).
+    Evaluate(crate::cli::evaluate::EvaluateArgs),
 }
 
 /// The regularize params a user sets on the command line; the rest keep their defaults.
@@ -150,6 +153,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
             }
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
+        StageCommand::Evaluate(args) => crate::cli::evaluate::run(args).await?,
     }
     Ok(())
 }

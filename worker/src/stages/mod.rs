@@ -3,6 +3,7 @@
 //! worker loop and tests run the same code.
 
 pub mod dispatch;
+pub mod evaluate;
 pub mod ingest;
 #[cfg(test)]
 mod ingest_tests;
