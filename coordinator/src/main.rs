@@ -24,7 +24,7 @@ enum Command {
     /// Show one run, or list the runs.
     Status(StatusArgs),
     /// Run the demo sweep on the embedded defaults (SQLite and a local store).
-    Demo,
+    Demo(nrgs_coordinator::demo::DemoArgs),
 }
 
 #[derive(clap::Args)]
@@ -200,7 +200,7 @@ async fn main() -> Result<()> {
                 }
             }
         }
-        Command::Demo => println!("{}", nrgs_coordinator::DEMO_PLAN),
+        Command::Demo(args) => nrgs_coordinator::demo::run(args).await?,
     }
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! located for it, and checks the artifact lands where the coordinator expects (so a cache-key
 //! drift between scheduler and stage is an error, not a silent miss). One match arm per stage.
 
-use super::{StageContext, StageError, ingest, lift};
+use super::{StageContext, StageError, evaluate, ingest, lift, regularize};
 use crate::store::artifact::require_manifest;
 use nrgs_schemas::api::{JobSpec, MetricRow, StageParams};
 use nrgs_schemas::artifact::ArtifactLocation;
@@ -10,7 +10,12 @@ use nrgs_schemas::{Manifest, Stage};
 
 /// The stages this build can run; the worker registers with them, and the coordinator only
 /// leases it jobs of these. Add a stage here when its arm below lands.
-pub const SUPPORTED_STAGES: &[Stage] = &[Stage::Ingest, Stage::Lift];
+pub const SUPPORTED_STAGES: &[Stage] = &[
+    Stage::Ingest,
+    Stage::Lift,
+    Stage::Regularize,
+    Stage::Evaluate,
+];
 
 /// What a finished job hands back: its committed manifest and its metric rows.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,23 +68,30 @@ pub async fn run_job(ctx: &StageContext, spec: &JobSpec) -> Result<JobOutput, St
             let gaussians = input(ctx, &spec.inputs.gaussians, "gaussians", spec).await?;
             lift::run_lift(ctx, &gaussians, params).await?
         }
-        // regularize: when `stages::regularize` lands in main, call
-        // `regularize::run_regularize(ctx, &gaussians, &lifted, params)` here (inputs
-        // `gaussians` and `lifted`) and add Stage::Regularize to SUPPORTED_STAGES.
-        StageParams::Regularize(_)
-        // evaluate: call `evaluate::run_evaluate(ctx, &gaussians, &lifted, &features,
-        // spec.trial, params)` (inputs `gaussians`, `lifted`, `features`), return its metric
-        // rows, and add Stage::Evaluate to SUPPORTED_STAGES.
-        // synth: when a `Stage::Synth` (generate a synthetic scene into the store) joins
-        // `StageParams`, its arm goes here, calling `synth::run_synth(ctx, ..)`.
-        | StageParams::Evaluate(_) => {
-            return Err(StageError::bad_input(format!(
-                "this worker build has no {} stage (it runs {:?})",
-                spec.params.stage(),
-                SUPPORTED_STAGES
-            )));
+        StageParams::Regularize(params) => {
+            let gaussians = input(ctx, &spec.inputs.gaussians, "gaussians", spec).await?;
+            let lifted = input(ctx, &spec.inputs.lifted, "lifted", spec).await?;
+            regularize::run_regularize(ctx, &gaussians, &lifted, params).await?
+        }
+        StageParams::Evaluate(params) => {
+            let gaussians = input(ctx, &spec.inputs.gaussians, "gaussians", spec).await?;
+            let lifted = input(ctx, &spec.inputs.lifted, "lifted", spec).await?;
+            let features = input(ctx, &spec.inputs.features, "features", spec).await?;
+            let trial = spec.trial.as_deref().unwrap_or(evaluate::BASELINE_TRIAL);
+            let manifest =
+                evaluate::run_evaluate(ctx, &gaussians, &lifted, &features, trial, params).await?;
+            check_output(spec, &manifest)?;
+            let metrics = evaluation_metrics(&manifest)?;
+            return Ok(JobOutput { manifest, metrics });
         }
     };
+    check_output(spec, &manifest)?;
+    let metrics = summary_metrics(&manifest);
+    Ok(JobOutput { manifest, metrics })
+}
+
+/// The committed artifact must be the one the coordinator scheduled.
+fn check_output(spec: &JobSpec, manifest: &Manifest) -> Result<(), StageError> {
     if manifest.location != spec.output {
         return Err(StageError::bad_input(format!(
             "job {} committed {} but the coordinator expects {}: the stage and the scheduler \
@@ -89,6 +101,37 @@ pub async fn run_job(ctx: &StageContext, spec: &JobSpec) -> Result<JobOutput, St
             spec.output.prefix()
         )));
     }
-    let metrics = summary_metrics(&manifest);
-    Ok(JobOutput { manifest, metrics })
+    Ok(())
+}
+
+/// An evaluation's metric rows: the scene figures (`miou`, `localization_accuracy`,
+/// `num_pairs`) and per (frame, query) `iou` and `hit`.
+pub fn evaluation_metrics(manifest: &Manifest) -> Result<Vec<MetricRow>, StageError> {
+    let evaluation = evaluate::scene_evaluation(manifest)?;
+    let scene = |metric: &str, value: f64| MetricRow {
+        frame: None,
+        query: None,
+        metric: metric.to_string(),
+        value,
+    };
+    let mut rows = vec![
+        scene("miou", evaluation.figures.miou),
+        scene(
+            "localization_accuracy",
+            evaluation.figures.localization_accuracy,
+        ),
+        scene("num_pairs", evaluation.figures.num_pairs as f64),
+        scene("evaluate_seconds", evaluation.seconds),
+    ];
+    for row in &evaluation.rows {
+        for (metric, value) in [("iou", row.iou), ("hit", if row.hit { 1.0 } else { 0.0 })] {
+            rows.push(MetricRow {
+                frame: Some(row.frame.clone()),
+                query: Some(row.query.clone()),
+                metric: metric.to_string(),
+                value,
+            });
+        }
+    }
+    Ok(rows)
 }
