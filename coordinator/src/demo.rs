@@ -39,6 +39,10 @@ pub struct DemoArgs {
     /// Address of the coordinator (port 0: any free port).
     #[arg(long, default_value = "127.0.0.1:0")]
     pub listen: std::net::SocketAddr,
+    /// Training epochs of every trial (default: the regularize default, 30); fewer gives a
+    /// quicker but underfit look.
+    #[arg(long)]
+    pub epochs: Option<u32>,
     /// Keep serving after the run finished (Ctrl-C stops).
     #[arg(long)]
     pub serve: bool,
@@ -145,7 +149,12 @@ pub async fn run(args: DemoArgs) -> Result<()> {
         lambda_cos: args.lambda_cos.clone(),
         variants: vec![Default::default()],
         variance_weighted: vec![true],
-        base: Default::default(),
+        base: nrgs_schemas::stage::RegularizeParams {
+            epochs: args
+                .epochs
+                .unwrap_or(nrgs_schemas::stage::RegularizeParams::default().epochs),
+            ..Default::default()
+        },
     });
     request.baseline = true;
     let created: RunCreated = send(

@@ -295,7 +295,7 @@ mod tests {
     }
     const PINNED_LIFT: &str = "56e721761b277d51bde7395100ecc307dbfea70d6bedde7a3a7a025715f7b567";
     const PINNED_REGULARIZE: &str =
-        "1103e75f1b67c7bd3b6652552bcb0fe324353b0f5164e6f8f76370b47aa99c15";
+        "11f427037dae934466057d5f3c7a54d49140519410723bee06ddc7579d4ad9bf";
 
     #[test]
     fn cache_key_depends_on_what_it_should() {

@@ -189,10 +189,12 @@ impl Variant {
 
 /// Parameters of the regularize stage (PROTOCOL.md §5).
 ///
-/// Architecture and optimizer defaults were set by measured cost, not yet by a quality sweep:
-/// 256 wide × 3 blocks × 20 epochs took 167 s on one `tiny` scene (20k Gaussians, 2 cores,
-/// about 6.5k samples/s); 128 × 2 × 8 epochs at batch 4096 takes about 37 s (11.7k samples/s)
-/// and reaches the same final loss within 6% (0.198 against 0.187).
+/// Defaults measured on one synthetic `tiny` scene (20k Gaussians, default noise, 2 cores):
+/// 128 wide × 2 blocks, batch 4096, 8 epochs reached loss 0.198 and barely told Gaussians
+/// apart (mean cosine 0.84 to their lifted feature, where two random lifted features have
+/// 0.72), giving mIoU 0.04 against the baseline's 0.48. The same MLP with batch 1024, lr 3e-3
+/// and 30 epochs reaches loss 0.058 and mIoU 0.485 / localization 0.484 (baseline 0.485 /
+/// 0.452). 256 wide × 3 blocks cost 4.5× more per sample. A sweep on `small` is still owed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegularizeParams {
@@ -226,9 +228,9 @@ impl Default for RegularizeParams {
             hidden_width: 128,
             num_blocks: 2,
             pe_frequencies: 6,
-            epochs: 8,
-            batch_size: 4096,
-            learning_rate: 2e-3,
+            epochs: 30,
+            batch_size: 1024,
+            learning_rate: 3e-3,
             weight_decay: 0.0,
             precision: FeaturePrecision::F16,
         }
