@@ -72,16 +72,6 @@ fn time_ms(repeats: usize, mut run: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|text| {
-            let line = text.lines().find(|line| line.starts_with("model name"))?;
-            Some(line.split(':').nth(1)?.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".to_string())
-}
-
 fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let gaussians = scene(&mut rng);
@@ -130,7 +120,7 @@ fn main() {
 
     println!(
         "machine: {} ({} hardware threads)",
-        cpu_model(),
+        nrgs_worker::machine::cpu_model(),
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     println!(

@@ -25,23 +25,6 @@ fn env(name: &str, default: usize) -> usize {
         .unwrap_or(default)
 }
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown cpu".into());
-    format!(
-        "{cpu}, {} logical cores",
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    )
-}
-
 /// A camera on a circle of radius 5 at height 1.5, looking at the origin, 60° horizontal FoV.
 fn orbit_camera(index: usize, count: usize, width: u32, height: u32) -> CameraRecord {
     let angle = index as f64 / count as f64 * std::f64::consts::TAU;
@@ -92,7 +75,7 @@ async fn main() {
     let threads = rayon::current_num_threads();
     println!(
         "lift benchmark: {} | rayon threads {threads} | {num_gaussians} Gaussians, {num_views} views at {width}x{height}, 3 levels, 512-d",
-        machine()
+        nrgs_worker::machine::describe()
     );
     let folder = tempfile::tempdir().unwrap();
     let store = Store::open(folder.path().to_str().unwrap()).unwrap();

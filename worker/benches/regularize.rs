@@ -15,23 +15,6 @@ use std::time::Instant;
 const DIM: usize = 512;
 const NUM_GAUSSIANS: usize = 4 * 8192;
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown cpu".into());
-    format!(
-        "{cpu}, {} logical cores",
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    )
-}
-
 fn training_set(encoding: Encoding) -> TrainingSet {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let encoded: Vec<f32> = (0..NUM_GAUSSIANS * encoding.base_dim())
@@ -83,7 +66,7 @@ fn main() {
     let input = encoding.input_dim();
     println!(
         "regularize benchmark: {} | MLP {input} -> {width} x (1 + 2x{blocks} residual) -> {DIM}, batch {batch}, {NUM_GAUSSIANS} Gaussians x 3 levels per epoch",
-        machine()
+        nrgs_worker::machine::describe()
     );
     let set = training_set(encoding);
     let samples: Vec<(u32, u8)> = (0..NUM_GAUSSIANS as u32)

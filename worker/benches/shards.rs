@@ -16,23 +16,6 @@ use std::time::Instant;
 const DIM: usize = 512;
 const BATCH_ROWS: usize = 8192;
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|text| {
-            text.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown cpu".into());
-    format!(
-        "{cpu}, {} logical cores",
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    )
-}
-
 /// Unit-norm features near a few cluster centres, like CLIP features of a scene's masks.
 fn batch(
     rng: &mut rand_chacha::ChaCha8Rng,
@@ -81,7 +64,7 @@ async fn main() {
     let store = Store::open(&url).unwrap();
     println!(
         "storage benchmark: {} | store {url} | {num_rows} rows x {DIM} dims, shards of {DEFAULT_ROWS_PER_SHARD} rows",
-        machine()
+        nrgs_worker::machine::describe()
     );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let centres: Vec<Vec<f32>> = (0..64)

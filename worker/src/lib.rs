@@ -6,6 +6,7 @@ pub mod client;
 pub mod eval;
 pub mod formats;
 pub mod gaussians;
+pub mod machine;
 pub mod nrgs;
 pub mod runner;
 pub mod splat;
