@@ -5,6 +5,7 @@
 //! lift-only baseline, shows progress, and prints the per-scene table.
 
 use crate::config::ServeConfig;
+use crate::rest::send;
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::api::{
     RegisterDataset, ResultRow, RunCreated, RunInfo, RunRequest, SceneSelection, SweepGrid,
@@ -298,17 +299,4 @@ pub fn table(rows: &[ResultRow], info: &RunInfo, metric: &str, title: &str) -> S
         }
     }
     out
-}
-
-async fn send<T: serde::de::DeserializeOwned>(request: reqwest::RequestBuilder) -> Result<T> {
-    let response = request
-        .send()
-        .await
-        .context("the coordinator did not answer")?;
-    let status = response.status();
-    let text = response.text().await?;
-    if !status.is_success() {
-        bail!("the coordinator answered {status}: {text}");
-    }
-    Ok(serde_json::from_str(&text)?)
 }

@@ -6,5 +6,6 @@ pub mod config;
 pub mod db;
 pub mod demo;
 pub mod leases;
+pub mod rest;
 pub mod scheduler;
 pub mod server;

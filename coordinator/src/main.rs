@@ -3,6 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nrgs_coordinator::config::{ServeConfig, TokenArgs};
+use nrgs_coordinator::rest::send;
 use nrgs_schemas::api::{RunCreated, RunInfo, RunRequest, SceneSelection, SweepGrid};
 use nrgs_schemas::{DatasetName, SceneName};
 use std::path::PathBuf;
@@ -106,19 +107,6 @@ fn run_request(args: &SubmitArgs) -> Result<RunRequest> {
     request.seeds = args.seeds.clone();
     request.baseline = !args.no_baseline;
     Ok(request)
-}
-
-async fn send<T: serde::de::DeserializeOwned>(request: reqwest::RequestBuilder) -> Result<T> {
-    let response = request
-        .send()
-        .await
-        .context("the coordinator did not answer")?;
-    let status = response.status();
-    let text = response.text().await?;
-    if !status.is_success() {
-        bail!("the coordinator answered {status}: {text}");
-    }
-    Ok(serde_json::from_str(&text)?)
 }
 
 fn print_run(run: &RunInfo) {
