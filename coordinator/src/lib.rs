@@ -2,10 +2,13 @@
 //! that expands runs into jobs keyed by cache key, leases, and the REST API.
 
 pub mod api;
+pub mod charts;
 pub mod config;
+pub mod dashboard;
 pub mod db;
 pub mod demo;
 pub mod leases;
 pub mod rest;
 pub mod scheduler;
 pub mod server;
+pub mod summary;

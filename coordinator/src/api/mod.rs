@@ -5,6 +5,7 @@
 pub mod auth;
 pub mod datasets;
 pub mod error;
+pub mod export;
 pub mod jobs;
 pub mod leases;
 pub mod metrics;
@@ -99,6 +100,8 @@ fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(leases::release))
         .routes(routes!(results::list))
         .routes(routes!(results::csv))
+        .routes(routes!(export::csv))
+        .routes(routes!(export::parquet))
         .split_for_parts()
 }
 
@@ -116,6 +119,7 @@ pub fn app(state: AppState) -> Router {
     )
     .route("/metrics", axum::routing::get(metrics::metrics))
     .route("/healthz", axum::routing::get(metrics::healthz))
+    .merge(crate::dashboard::routes())
     .fallback(error::not_found)
     .layer(axum::middleware::from_fn_with_state(
         state.clone(),

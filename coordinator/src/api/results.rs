@@ -1,5 +1,6 @@
 //! `/api/results`: result rows filtered by run, trial, scene and metric, as JSON or CSV.
 
+use super::export::csv_field;
 use super::{AppError, AppState};
 use crate::db;
 use axum::Json;
@@ -68,15 +69,6 @@ pub async fn list(
     Query(query): Query<ResultQuery>,
 ) -> Result<Json<Vec<ResultRow>>, AppError> {
     Ok(Json(query_results(&state, &query).await?))
-}
-
-/// Quotes a CSV field when it needs it.
-fn csv_field(text: &str) -> String {
-    if text.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", text.replace('"', "\"\""))
-    } else {
-        text.to_string()
-    }
 }
 
 /// Result rows as CSV (`run_id,trial,scene,job_id,frame,query,metric,value`).

@@ -10,6 +10,7 @@ use nrgs_schemas::Stage;
 use nrgs_schemas::api::{
     ErrorBody, JobCounts, ResultRow, RunCreated, RunInfo, RunRequest, StageCounts,
 };
+use sqlx::SqlitePool;
 
 /// Submits a run; the same request again returns the same run and creates no work.
 #[utoipa::path(post, path = "/api/runs", request_body = RunRequest,
@@ -28,7 +29,7 @@ pub async fn create(
 pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<RunInfo>>, AppError> {
     let mut out = Vec::new();
     for run in db::runs::list(&state.pool, 1_000).await? {
-        out.push(run_info(&state, run).await?);
+        out.push(run_info(&state.pool, run).await?);
     }
     Ok(Json(out))
 }
@@ -41,7 +42,7 @@ pub async fn get(
     Path(id): Path<String>,
 ) -> Result<Json<RunInfo>, AppError> {
     let run = find(&state, &id).await?;
-    Ok(Json(run_info(&state, run).await?))
+    Ok(Json(run_info(&state.pool, run).await?))
 }
 
 async fn find(state: &AppState, id: &str) -> Result<db::runs::RunRow, AppError> {
@@ -62,7 +63,16 @@ pub fn add_count(counts: &mut JobCounts, state: &str, count: u64) {
     }
 }
 
-async fn run_info(state: &AppState, run: db::runs::RunRow) -> Result<RunInfo, AppError> {
+/// A run's info by id; `None` for an unknown run.
+pub async fn run_info_by_id(pool: &SqlitePool, id: &str) -> Result<Option<RunInfo>, DbError> {
+    match db::runs::get(pool, id).await? {
+        Some(run) => Ok(Some(run_info(pool, run).await?)),
+        None => Ok(None),
+    }
+}
+
+/// A run's info: its state and job counts per stage.
+pub async fn run_info(pool: &SqlitePool, run: db::runs::RunRow) -> Result<RunInfo, DbError> {
     let mut total = JobCounts::default();
     let mut stages: Vec<StageCounts> = Stage::ALL
         .iter()
@@ -71,7 +81,7 @@ async fn run_info(state: &AppState, run: db::runs::RunRow) -> Result<RunInfo, Ap
             jobs: JobCounts::default(),
         })
         .collect();
-    for (stage, job_state, count) in db::jobs::counts_for_run(&state.pool, &run.id).await? {
+    for (stage, job_state, count) in db::jobs::counts_for_run(pool, &run.id).await? {
         add_count(&mut total, &job_state, count as u64);
         if let Some(entry) = stages.iter_mut().find(|s| s.stage.as_str() == stage) {
             add_count(&mut entry.jobs, &job_state, count as u64);
@@ -87,13 +97,13 @@ async fn run_info(state: &AppState, run: db::runs::RunRow) -> Result<RunInfo, Ap
     } else {
         "succeeded"
     };
-    let trials = db::runs::trials(&state.pool, &run.id)
+    let trials = db::runs::trials(pool, &run.id)
         .await?
         .into_iter()
         .map(|t| t.name)
         .collect();
     Ok(RunInfo {
-        scenes: db::runs::scenes(&state.pool, &run.id).await?,
+        scenes: db::runs::scenes(pool, &run.id).await?,
         id: run.id,
         dataset: run.dataset,
         state: run_state.to_string(),
@@ -135,7 +145,7 @@ pub async fn cancel(
     .await?;
     tx.commit().await?;
     let run = find(&state, &id).await?;
-    Ok(Json(run_info(&state, run).await?))
+    Ok(Json(run_info(&state.pool, run).await?))
 }
 
 /// The result rows of a run (filter by trial, scene, metric; paged).

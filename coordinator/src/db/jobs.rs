@@ -456,3 +456,63 @@ pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(String, String, i64)>,
         .fetch_all(pool)
         .await
 }
+
+/// When a run's job was leased and completed, from the event log.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct JobTimes {
+    pub id: String,
+    pub stage: String,
+    pub scene: String,
+    pub first_leased_ms: Option<i64>,
+    /// The lease that completed it.
+    pub last_leased_ms: Option<i64>,
+    pub succeeded_ms: Option<i64>,
+}
+
+/// Lease and completion times of a run's jobs (cache hits have none).
+pub async fn run_job_times(pool: &SqlitePool, run_id: &str) -> Result<Vec<JobTimes>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT j.id, j.stage, j.scene, \
+         (SELECT min(at_ms) FROM events e WHERE e.job_id = j.id AND e.kind = 'leased') \
+           AS first_leased_ms, \
+         (SELECT max(at_ms) FROM events e WHERE e.job_id = j.id AND e.kind = 'leased') \
+           AS last_leased_ms, \
+         (SELECT max(at_ms) FROM events e WHERE e.job_id = j.id AND e.kind = 'succeeded') \
+           AS succeeded_ms \
+         FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id WHERE rj.run_id = ?",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}
+
+/// A job with the time its current (or last) lease began.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct JobWithLease {
+    #[sqlx(flatten)]
+    pub job: JobRow,
+    pub leased_at_ms: Option<i64>,
+}
+
+/// Jobs matching a filter, newest first, with their lease start (the jobs page).
+pub async fn list_with_lease(
+    pool: &SqlitePool,
+    filter: &JobFilter,
+) -> Result<Vec<JobWithLease>, sqlx::Error> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        job_columns!(),
+        ", (SELECT max(at_ms) FROM events e WHERE e.job_id = jobs.id AND e.kind = 'leased') \
+         AS leased_at_ms FROM jobs WHERE (?1 IS NULL OR id IN \
+         (SELECT job_id FROM run_jobs WHERE run_id = ?1)) AND (?2 IS NULL OR state = ?2) \
+         AND (?3 IS NULL OR stage = ?3) AND (?4 IS NULL OR scene = ?4) \
+         ORDER BY updated_at_ms DESC, rowid DESC LIMIT ?5"
+    ))
+    .bind(&filter.run_id)
+    .bind(&filter.state)
+    .bind(&filter.stage)
+    .bind(&filter.scene)
+    .bind(filter.limit)
+    .fetch_all(pool)
+    .await
+}

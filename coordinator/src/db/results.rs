@@ -145,3 +145,28 @@ pub async fn grid(pool: &SqlitePool, run_id: &str) -> Result<Vec<GridRecord>, sq
     .fetch_all(pool)
     .await
 }
+
+/// A scene-level figure (a row without frame and query) of a run's trial.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct SceneFigure {
+    pub trial: String,
+    pub scene: String,
+    pub metric: String,
+    pub value: f64,
+}
+
+/// The scene-level figures of a run (served by the partial index `results_scene_level`).
+pub async fn scene_figures(
+    pool: &SqlitePool,
+    run_id: &str,
+) -> Result<Vec<SceneFigure>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT tj.trial, tj.scene, r.metric, r.value FROM trial_jobs tj \
+         JOIN results r ON r.job_id = tj.job_id \
+         WHERE tj.run_id = ? AND r.frame IS NULL AND r.query IS NULL \
+         ORDER BY tj.trial, tj.scene, r.metric",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}

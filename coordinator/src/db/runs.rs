@@ -172,3 +172,18 @@ pub async fn num_trials(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Erro
         .fetch_one(&mut **tx)
         .await
 }
+
+/// The evaluate job that scores a trial on a scene.
+pub async fn trial_job(
+    pool: &SqlitePool,
+    run_id: &str,
+    trial: &str,
+    scene: &str,
+) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT job_id FROM trial_jobs WHERE run_id = ? AND trial = ? AND scene = ?")
+        .bind(run_id)
+        .bind(trial)
+        .bind(scene)
+        .fetch_optional(pool)
+        .await
+}

@@ -1,0 +1,170 @@
+//! The runs list and a run's page (the paper's tables, the ablation, runtimes).
+
+use super::{PageError, PageResult, duration, figure, layout, progress_bar, timestamp};
+use crate::api::AppState;
+use crate::charts::heatmap_svg;
+use crate::db::{self, now_ms};
+use crate::summary::{METRICS, Rank, RunSummary, SceneTable};
+use axum::extract::{Path, State};
+use maud::{Markup, html};
+
+/// How many runs the list shows.
+const RUNS_SHOWN: i64 = 200;
+
+/// Elapsed time and, while active, a linear ETA from the jobs finished so far.
+fn timing(summary: &RunSummary, now: i64) -> (Option<i64>, Option<i64>) {
+    let Some(started) = summary.started_ms else {
+        return (None, None);
+    };
+    let jobs = &summary.info.jobs;
+    let finished = jobs.succeeded + jobs.failed + jobs.cancelled;
+    if summary.info.state != "active" {
+        let end = summary.last_completed_ms.unwrap_or(now).max(started);
+        return (Some(end - started), None);
+    }
+    let elapsed = now - started;
+    let remaining = jobs.total().saturating_sub(finished);
+    let eta = (finished > 0).then(|| elapsed * remaining as i64 / finished as i64);
+    (Some(elapsed), eta)
+}
+
+/// `GET /`: every run with its per-stage progress, start, elapsed time and ETA.
+pub async fn list(State(state): State<AppState>) -> PageResult {
+    let now = now_ms();
+    let mut summaries = Vec::new();
+    for run in db::runs::list(&state.pool, RUNS_SHOWN).await? {
+        if let Some(summary) = RunSummary::load(&state.pool, &run.id).await? {
+            summaries.push(summary);
+        }
+    }
+    let any_active = summaries.iter().any(|s| s.info.state == "active");
+    let body = html! {
+        @if summaries.is_empty() {
+            p class="muted" { "No runs yet. Submit one with " code { "nrgs-coordinator submit" }
+              " or " code { "POST /api/runs" } "." }
+        } @else {
+            table id="runs" {
+                thead { tr { th { "run" } th { "dataset" } th { "state" } th { "progress per stage" }
+                    th { "scenes" } th { "trials" } th { "created (UTC)" } th { "elapsed" } th { "ETA" } } }
+                tbody {
+                    @for s in &summaries {
+                        @let (elapsed, eta) = timing(s, now);
+                        tr data-run=(s.info.id) {
+                            td { a href={"/runs/" (s.info.id)} { (s.info.id) } }
+                            td class="text" { (s.info.dataset) }
+                            td { (super::state_tag(&s.info.state)) }
+                            td { @for stage in &s.info.stages { (progress_bar(stage.stage.as_str(), &stage.jobs)) } }
+                            td { (s.info.scenes.len()) }
+                            td { (s.info.trials.len()) }
+                            td { (timestamp(s.info.created_at_ms)) }
+                            td { (elapsed.map(duration).unwrap_or_else(|| "–".into())) }
+                            td { (eta.map(|e| format!("≈ {}", duration(e))).unwrap_or_else(|| "–".into())) }
+                        }
+                    }
+                }
+            }
+        }
+    };
+    Ok(layout("Runs", any_active.then_some("/api/runs"), body))
+}
+
+/// A table of figures: best of each column bold, second underlined; each cell carries its
+/// trial, column and value as `data-*` attributes.
+pub fn figure_table(table: &SceneTable, id: &str, first_header: &str) -> Markup {
+    html! {
+        table id=(id) class="figures" data-metric=(table.metric) {
+            thead { tr { th { (first_header) } @for column in &table.columns { th { (column) } } } }
+            tbody {
+                @for (r, row) in table.rows.iter().enumerate() {
+                    tr data-trial=(row.trial) {
+                        td class="text" title=(row.trial) { (row.label) }
+                        @for (c, value) in row.values.iter().enumerate() {
+                            @let class = match table.rank(r, c) {
+                                Rank::Best => "best",
+                                Rank::Second => "second",
+                                Rank::Other => "",
+                            };
+                            td class=(class) data-trial=(row.trial) data-column=(table.columns[c])
+                                data-value=[*value] {
+                                @if table.ranked { (figure(*value)) } @else {
+                                    (value.map(|v| format!("{v:.1}")).unwrap_or_else(|| "–".into()))
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `GET /runs/{id}`: the run's progress and its tables in the paper's layout.
+pub async fn page(State(state): State<AppState>, Path(id): Path<String>) -> PageResult {
+    let summary = RunSummary::load(&state.pool, &id)
+        .await?
+        .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
+    let info = &summary.info;
+    let now = now_ms();
+    let (elapsed, eta) = timing(&summary, now);
+    let ablation = summary.ablation();
+    let heatmaps = summary.heatmaps("miou", None);
+    let runtime = summary.runtime_table();
+    let body = html! {
+        p {
+            "Dataset " b { (info.dataset) } " · " (super::state_tag(&info.state))
+            " · created " (timestamp(info.created_at_ms))
+            @if let Some(e) = elapsed { " · elapsed " (duration(e)) }
+            @if let Some(e) = eta { " · ETA ≈ " (duration(e)) }
+        }
+        nav class="pills" {
+            a href={"/runs/" (info.id) "/sweep"} { "sweep heatmaps" }
+            a href={"/runs/" (info.id) "/relevancy"} { "relevancy pictures" }
+            a href={"/jobs?run=" (info.id)} { "jobs" }
+            a href={"/api/runs/" (info.id) "/results.csv"} { "results CSV" }
+            a href={"/api/runs/" (info.id) "/results.parquet"} { "results Parquet" }
+            a href={"/api/runs/" (info.id)} { "JSON" }
+        }
+        h2 { "Progress" }
+        @for stage in &info.stages { (progress_bar(stage.stage.as_str(), &stage.jobs)) }
+        @for (metric, label) in METRICS {
+            h2 { (label) }
+            (figure_table(&summary.scene_table(metric), &format!("table-{metric}"), "trial"))
+        }
+        @if let Some(ablation) = &ablation {
+            h2 { "Ablation (mean over scenes)" }
+            (figure_table(ablation, "table-ablation", "configuration"))
+        }
+        @if let Some(map) = heatmaps.first() {
+            h2 { "Sweep" }
+            (heatmap_svg(map, "mean mIoU"))
+            p { a href={"/runs/" (info.id) "/sweep"} { "all heatmaps, per scene" } }
+        }
+        h2 { "Runtime per stage and scene (seconds, lease to completion)" }
+        @if runtime.rows.is_empty() {
+            p class="muted" { "No job has finished yet (cache hits take no time)." }
+        } @else {
+            (figure_table(&runtime, "table-runtime", "stage"))
+        }
+        h2 { "Trials" }
+        table {
+            thead { tr { th { "trial" } th { "params" } } }
+            tbody {
+                @for trial in &summary.trials {
+                    tr {
+                        td class="text" { (trial.name) }
+                        td class="text" { @match &trial.params {
+                            Some(p) => code { (serde_json::to_string(p).unwrap_or_default()) },
+                            None => "lift only",
+                        } }
+                    }
+                }
+            }
+        }
+    };
+    let poll = format!("/api/runs/{}", info.id);
+    Ok(layout(
+        &format!("Run {}", info.id),
+        (info.state == "active").then_some(poll.as_str()),
+        body,
+    ))
+}
