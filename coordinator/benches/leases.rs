@@ -1,6 +1,6 @@
 //! Benchmark (harness = false): lease → heartbeat → complete cycles per second through REST
-//! with 8 concurrent clients, and the results endpoint's p50/p99 latency with 10k jobs and
-//! 100k result rows. `cargo bench -p nrgs-coordinator --bench leases`.
+//! with 8 concurrent clients, and the p50/p99 latency of the results endpoints and of the
+//! dashboard's pages with 10k jobs and 100k result rows. `cargo bench -p nrgs-coordinator --bench leases`.
 
 use nrgs_coordinator::config::{ServeConfig, Timings};
 use nrgs_coordinator::db;
@@ -196,6 +196,14 @@ async fn results_latency() -> anyhow::Result<()> {
             run.run_id
         ),
         format!("/api/sweeps/{}/grid", run.run_id),
+        // The dashboard's pages over the same database.
+        "/".to_string(),
+        format!("/runs/{}", run.run_id),
+        format!("/runs/{}/sweep", run.run_id),
+        format!("/runs/{}/sweep?scene=s0042", run.run_id),
+        "/jobs".to_string(),
+        format!("/jobs?run={}&stage=evaluate&scene=s0042", run.run_id),
+        "/workers".to_string(),
     ];
     for query in &queries {
         let mut latencies = Vec::new();

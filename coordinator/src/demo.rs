@@ -15,7 +15,6 @@ use nrgs_schemas::{DatasetName, SceneName};
 use nrgs_worker::runner::{RunnerConfig, run_worker};
 use nrgs_worker::store::Store;
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -178,8 +177,9 @@ pub async fn run(args: DemoArgs) -> Result<()> {
         created.num_jobs
     );
 
-    // 5. Progress until the run is finished.
+    // 5. Progress until the run is finished (a bar on a terminal, a line per change otherwise).
     let started = Instant::now();
+    let bar = crate::progress::JobsBar::new();
     let info = loop {
         let info: RunInfo = send(
             client
@@ -187,28 +187,9 @@ pub async fn run(args: DemoArgs) -> Result<()> {
                 .bearer_auth(&token),
         )
         .await?;
-        let jobs = &info.jobs;
-        let total = jobs.total().max(1);
-        let done = jobs.succeeded + jobs.failed + jobs.cancelled;
-        let width = 30usize;
-        let filled = (done as usize * width) / total as usize;
-        let stages: Vec<String> = info
-            .stages
-            .iter()
-            .map(|s| format!("{} {}/{}", s.stage, s.jobs.succeeded, s.jobs.total()))
-            .collect();
-        eprint!(
-            "\r[{}{}] {done}/{total} jobs ({} running, {} failed) {} | {:.0} s   ",
-            "#".repeat(filled),
-            "-".repeat(width - filled),
-            jobs.leased,
-            jobs.failed,
-            stages.join(", "),
-            started.elapsed().as_secs_f64()
-        );
-        let _ = std::io::stderr().flush();
-        if jobs.is_finished() {
-            eprintln!();
+        bar.update(&info);
+        if info.jobs.is_finished() {
+            bar.finish();
             break info;
         }
         tokio::time::sleep(Duration::from_millis(1_000)).await;
@@ -239,10 +220,11 @@ pub async fn run(args: DemoArgs) -> Result<()> {
         )
     );
     println!(
-        "run {} {} in {:.0} s; results: {url}/api/runs/{}/results",
+        "run {} {} in {:.0} s; dashboard: {url}/runs/{}; results: {url}/api/runs/{}/results.csv",
         info.id,
         info.state,
         started.elapsed().as_secs_f64(),
+        info.id,
         info.id
     );
     if info.jobs.failed > 0 {
@@ -252,7 +234,7 @@ pub async fn run(args: DemoArgs) -> Result<()> {
         );
     }
     if args.serve {
-        println!("serving {url} until Ctrl-C (API: {url}/api/openapi.json)");
+        println!("serving {url} until Ctrl-C (dashboard: {url}/, API: {url}/api/openapi.json)");
         server.serve_until_signal().await?;
     } else {
         server.shutdown().await?;

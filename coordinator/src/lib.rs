@@ -8,6 +8,8 @@ pub mod dashboard;
 pub mod db;
 pub mod demo;
 pub mod leases;
+pub mod progress;
+pub mod report;
 pub mod rest;
 pub mod scheduler;
 pub mod server;

@@ -1,4 +1,4 @@
-//! `nrgs-coordinator`: `serve`, `submit`, `status`, `demo`. Thin: everything lives in the lib.
+//! `nrgs-coordinator`: `serve`, `submit`, `status`, `demo`, `report`. Thin: everything lives in the lib.
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -26,6 +26,8 @@ enum Command {
     Status(StatusArgs),
     /// Run the demo sweep on the embedded defaults (SQLite and a local store).
     Demo(nrgs_coordinator::demo::DemoArgs),
+    /// Write the benchmark report (Markdown + SVG) of a run from the stored results.
+    Report(nrgs_coordinator::report::ReportArgs),
 }
 
 #[derive(clap::Args)]
@@ -187,6 +189,11 @@ async fn main() -> Result<()> {
                     runs.iter().for_each(print_run);
                 }
             }
+        }
+        Command::Report(args) => {
+            let pool = nrgs_coordinator::db::open(&args.database).await?;
+            let path = nrgs_coordinator::report::write(&pool, &args).await?;
+            println!("wrote {}", path.display());
         }
         Command::Demo(args) => nrgs_coordinator::demo::run(args).await?,
     }

@@ -210,4 +210,4 @@ pub fn figure(value: Option<f64>) -> String {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

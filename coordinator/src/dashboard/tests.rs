@@ -22,15 +22,15 @@ use tower::ServiceExt;
 const TOKEN: &str = "test-token-123";
 const EVIL: &str = "<script>alert(1)</script>";
 
-struct Fixture {
-    _dir: tempfile::TempDir,
-    state: AppState,
-    run_id: String,
+pub(crate) struct Fixture {
+    pub(crate) _dir: tempfile::TempDir,
+    pub(crate) state: AppState,
+    pub(crate) run_id: String,
 }
 
 /// A run over two scenes: the baseline, a 2 × 2 grid and one equal-weights trial, with
 /// made-up scene figures `value(trial, scene)` and per-pair rows whose query is [`EVIL`].
-async fn fixture() -> Fixture {
+pub(crate) async fn fixture() -> Fixture {
     let (dir, pool) = open_temp().await;
     let store_dir = dir.path().join("store");
     std::fs::create_dir_all(&store_dir).unwrap();
@@ -94,13 +94,13 @@ async fn fixture() -> Fixture {
 }
 
 /// A made-up figure per (trial, scene), distinct across trials.
-fn value(trial: &str, scene: &str) -> f64 {
+pub(crate) fn value(trial: &str, scene: &str) -> f64 {
     let t = trial.bytes().map(u64::from).sum::<u64>() % 97;
     let s = if scene == "scene_a" { 0.0 } else { 0.01 };
     0.3 + t as f64 / 200.0 + s
 }
 
-async fn get(state: &AppState, uri: &str) -> (StatusCode, String, Vec<u8>) {
+pub(crate) async fn get(state: &AppState, uri: &str) -> (StatusCode, String, Vec<u8>) {
     let response = app(state.clone())
         .oneshot(Request::get(uri).body(Body::empty()).unwrap())
         .await

@@ -56,7 +56,8 @@ async fn read_features_manifest(store: &crate::store::Store, key: &str) -> Resul
 pub async fn run(args: EvaluateArgs) -> Result<()> {
     let scene = &args.scene;
     let store = crate::store::Store::open(&scene.store)?;
-    let ctx = StageContext::new(store.clone());
+    let ctx = StageContext::new(store.clone())
+        .with_progress(std::sync::Arc::new(crate::cli::progress::Bars::new()).callback());
     let label = format!("{}/{}", scene.dataset, scene.scene);
     let gaussians =
         ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())

@@ -2,6 +2,7 @@
 
 pub mod evaluate;
 pub mod inspect;
+pub mod progress;
 pub mod render;
 pub mod run;
 pub mod stage;

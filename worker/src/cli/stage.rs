@@ -1,10 +1,12 @@
 //! `nrgs-worker stage <ingest|lift|regularize|evaluate> --store URL --dataset D --scene S`: runs
 //! one stage of one scene locally, without a coordinator, and prints the manifest's key and summary.
 
+use crate::cli::progress::Bars;
 use crate::stages::{StageContext, ingest, lift, regularize};
 use anyhow::{Context, Result};
 use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams, RegularizeParams, Variant};
 use nrgs_schemas::{DatasetName, SceneName};
+use std::sync::Arc;
 
 /// Where a stage reads and writes.
 #[derive(Debug, clap::Args)]
@@ -105,7 +107,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
     match command {
         StageCommand::Ingest { scene } => {
             let store = crate::store::Store::open(&scene.store)?;
-            let ctx = StageContext::new(store);
+            let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
             let manifest =
                 ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
                     .await
@@ -114,7 +116,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
         }
         StageCommand::Lift { scene, f32 } => {
             let store = crate::store::Store::open(&scene.store)?;
-            let ctx = StageContext::new(store);
+            let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
             let gaussians =
                 ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
                     .await
@@ -134,7 +136,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
         }
         StageCommand::Regularize { scene, params } => {
             let store = crate::store::Store::open(&scene.store)?;
-            let ctx = StageContext::new(store);
+            let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
             let name = format!("{}/{}", scene.dataset, scene.scene);
             let gaussians =
                 ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())

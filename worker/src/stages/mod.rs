@@ -66,6 +66,12 @@ impl StageContext {
         }
     }
 
+    /// The same context reporting progress to `progress` instead.
+    pub fn with_progress(mut self, progress: ProgressCallback) -> StageContext {
+        self.progress = progress;
+        self
+    }
+
     pub fn report(&self, stage: Stage, done: u64, total: u64, message: impl Into<String>) {
         (self.progress)(&Progress {
             stage,

@@ -11,7 +11,6 @@ use crate::store::Store;
 use anyhow::Context;
 use nrgs_schemas::synth::{SynthParams, SynthPreset};
 use nrgs_schemas::{DatasetName, SceneName};
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -131,13 +130,9 @@ pub async fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
     let params = args.params()?;
     let store = Store::open(&args.store)?;
     let started = Instant::now();
-    let progress = |done: u64, total: u64, message: &str| {
-        let mut stderr = std::io::stderr().lock();
-        let _ = write!(stderr, "\r[{done:>5}/{total}] {message:<60}");
-        if done == total {
-            let _ = writeln!(stderr);
-        }
-    };
+    let bars = crate::cli::progress::Bars::new();
+    let progress =
+        |done: u64, total: u64, message: &str| bars.report("synth", done, total, message);
     let summary = match (&args.from_ply, &args.labels) {
         (Some(ply), Some(labels)) => {
             let ply_name = ply.display().to_string();

@@ -1,0 +1,405 @@
+//! `nrgs-coordinator report --run ID --out DIR`: the benchmark report as Markdown with its SVG
+//! figures beside it, built from the stored results (nothing is recomputed): the per-scene
+//! mIoU (the paper's Tables 1-2 layout) and localization accuracy (Table 3), the ablation
+//! (Table 4), the sweep heatmaps, the noise study over the runs given with `--noise-run`, the
+//! runtime per stage and scene, and the provenance of every number.
+
+use crate::charts::{BarGroup, bar_chart_svg, heatmap_svg};
+use crate::db::{self, DbError};
+use crate::summary::{METRICS, Rank, RunSummary, SceneTable, TrialInfo, trial_label};
+use anyhow::{Context, Result, bail};
+use nrgs_schemas::stage::RegularizeParams;
+use sqlx::SqlitePool;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// `report`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReportArgs {
+    /// The run whose tables the report shows.
+    #[arg(long)]
+    pub run: String,
+    /// Runs of the same trials on datasets with other noise levels, in increasing noise
+    /// (repeat the flag); with the main run they make the noise study.
+    #[arg(long = "noise-run")]
+    pub noise_runs: Vec<String>,
+    /// The folder to write `report.md` and its SVG figures into (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The coordinator's SQLite database.
+    #[arg(long = "db", env = "NRGS_DB", default_value = crate::config::DEFAULT_DATABASE)]
+    pub database: String,
+}
+
+/// A value for a Markdown table: three decimals, best bold, second underlined.
+fn cell(table: &SceneTable, row: usize, column: usize) -> String {
+    let Some(value) = table.rows[row].values[column] else {
+        return "–".into();
+    };
+    let text = if table.ranked {
+        format!("{value:.3}")
+    } else {
+        format!("{value:.1}")
+    };
+    match table.rank(row, column) {
+        Rank::Best => format!("**{text}**"),
+        Rank::Second => format!("<u>{text}</u>"),
+        Rank::Other => text,
+    }
+}
+
+/// A table as Markdown (pipes in labels escaped).
+pub fn markdown_table(table: &SceneTable, first_header: &str) -> String {
+    let escape = |s: &str| s.replace('|', "\\|");
+    let mut out = format!("| {} |", escape(first_header));
+    for column in &table.columns {
+        let _ = write!(out, " {} |", escape(column));
+    }
+    out.push_str("\n|---|");
+    out.push_str(&"---:|".repeat(table.columns.len()));
+    out.push('\n');
+    for (r, row) in table.rows.iter().enumerate() {
+        let _ = write!(out, "| {} |", escape(&row.label));
+        for c in 0..table.columns.len() {
+            let _ = write!(out, " {} |", cell(table, r, c));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// The trial that stands for the method in the noise study: the default params (γ = 3,
+/// λ_cos = 1, shared, variance-weighted) if the run has them, else the shared weighted trial
+/// with the best mean mIoU.
+pub fn method_trial(summary: &RunSummary) -> Option<&TrialInfo> {
+    let defaults = RegularizeParams::default();
+    let is_default = |t: &&TrialInfo| {
+        t.params.as_ref().is_some_and(|p| {
+            p.gamma == defaults.gamma
+                && p.lambda_cos == defaults.lambda_cos
+                && p.variant == defaults.variant
+                && p.variance_weighted
+        })
+    };
+    summary.trials.iter().find(is_default).or_else(|| {
+        summary
+            .trials
+            .iter()
+            .filter(|t| t.configuration() == Some((true, "shared")))
+            .max_by(|a, b| {
+                let a = summary.mean(&a.name, "miou").unwrap_or(f64::MIN);
+                let b = summary.mean(&b.name, "miou").unwrap_or(f64::MIN);
+                a.total_cmp(&b)
+            })
+    })
+}
+
+/// One line of the noise study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoiseLevel {
+    pub run_id: String,
+    pub dataset: String,
+    pub method_trial: Option<String>,
+    /// `(baseline, method)` means per metric, in [`METRICS`] order.
+    pub means: Vec<(Option<f64>, Option<f64>)>,
+}
+
+impl NoiseLevel {
+    fn of(summary: &RunSummary) -> NoiseLevel {
+        let method = method_trial(summary).map(|t| t.name.clone());
+        let baseline = summary
+            .trials
+            .iter()
+            .find(|t| t.baseline)
+            .map(|t| t.name.clone());
+        let means = METRICS
+            .iter()
+            .map(|(metric, _)| {
+                (
+                    baseline.as_ref().and_then(|b| summary.mean(b, metric)),
+                    method.as_ref().and_then(|m| summary.mean(m, metric)),
+                )
+            })
+            .collect();
+        NoiseLevel {
+            run_id: summary.info.id.clone(),
+            dataset: summary.info.dataset.clone(),
+            method_trial: method,
+            means,
+        }
+    }
+}
+
+/// Everything the report shows, loaded from the database.
+pub struct Report {
+    pub main: RunSummary,
+    pub noise: Vec<RunSummary>,
+    /// `(name, threads)` of the workers that ran the main run's jobs.
+    pub workers: Vec<(String, i64)>,
+}
+
+impl Report {
+    pub async fn load(pool: &SqlitePool, run: &str, noise_runs: &[String]) -> Result<Report> {
+        let load = |id: String| async move {
+            RunSummary::load(pool, &id)
+                .await?
+                .with_context(|| format!("the database has no run {id:?}"))
+        };
+        let main = load(run.to_string()).await?;
+        let mut noise = Vec::new();
+        for id in noise_runs {
+            noise.push(load(id.clone()).await?);
+        }
+        let workers = run_workers(pool, run).await?;
+        Ok(Report {
+            main,
+            noise,
+            workers,
+        })
+    }
+
+    /// The Markdown and the SVG figures `(file name, contents)`.
+    pub fn render(&self) -> (String, Vec<(String, String)>) {
+        let s = &self.main;
+        let info = &s.info;
+        let mut md = String::new();
+        let mut figures = Vec::new();
+        let _ = writeln!(md, "# NRGS benchmark report: run `{}`\n", info.id);
+        let wall = match (s.started_ms, s.last_completed_ms) {
+            (Some(a), Some(b)) => crate::dashboard::duration(b - a),
+            _ => "–".into(),
+        };
+        let _ = writeln!(
+            md,
+            "Dataset **{}**, {} scenes, {} trials, run state **{}**, {} jobs ({} succeeded, {} failed); wall time (first lease to last completion) {wall}.\n",
+            info.dataset,
+            info.scenes.len(),
+            info.trials.len(),
+            info.state,
+            info.jobs.total(),
+            info.jobs.succeeded,
+            info.jobs.failed,
+        );
+        md.push_str(
+            "Best of each column in **bold**, second <u>underlined</u>. Means are over the scenes that have the figure.\n\n",
+        );
+        for (n, (metric, label)) in METRICS.iter().enumerate() {
+            let _ = writeln!(
+                md,
+                "## {} per scene ({})\n",
+                label,
+                if n == 0 {
+                    "the paper's Tables 1-2"
+                } else {
+                    "the paper's Table 3"
+                }
+            );
+            md.push_str(&markdown_table(&s.scene_table(metric), "trial"));
+            md.push('\n');
+        }
+        md.push_str("## Ablation (the paper's Table 4; means over scenes)\n\n");
+        match s.ablation() {
+            Some(table) => md.push_str(&markdown_table(&table, "configuration")),
+            None => md.push_str(
+                "The run has no two (variance-weighted, variant) configurations at one (γ, λ_cos).\n",
+            ),
+        }
+        md.push('\n');
+
+        md.push_str("## Sweep over γ × λ_cos\n\n");
+        let mut any_map = false;
+        for (metric, label) in METRICS {
+            for (i, map) in s.heatmaps(metric, None).iter().enumerate() {
+                any_map = true;
+                let name = format!("heatmap-{metric}-{i}.svg");
+                figures.push((
+                    name.clone(),
+                    heatmap_svg(map, &format!("mean {label}")).into_string(),
+                ));
+                let _ = writeln!(md, "![mean {label}, {}]({name})\n", map.title);
+                let mut grid = format!("| γ \\ λ_cos ({label}, {}) |", map.title);
+                for lambda in &map.lambdas {
+                    let _ = write!(grid, " {lambda} |");
+                }
+                grid.push_str("\n|---|");
+                grid.push_str(&"---:|".repeat(map.lambdas.len()));
+                grid.push('\n');
+                let best = map.best().map(|c| (c.gamma, c.lambda_cos));
+                for gamma in &map.gammas {
+                    let _ = write!(grid, "| {gamma} |");
+                    for lambda in &map.lambdas {
+                        let value = map.cell(*gamma, *lambda).and_then(|c| c.value);
+                        let text = value.map_or("–".to_string(), |v| format!("{v:.3}"));
+                        if best == Some((*gamma, *lambda)) {
+                            let _ = write!(grid, " **{text}** |");
+                        } else {
+                            let _ = write!(grid, " {text} |");
+                        }
+                    }
+                    grid.push('\n');
+                }
+                if let Some(baseline) = map.baseline {
+                    let _ = writeln!(grid, "\nBaseline (lift only): {baseline:.3}.");
+                }
+                md.push_str(&grid);
+                md.push('\n');
+            }
+        }
+        if !any_map {
+            md.push_str("The run has no γ × λ_cos grid.\n\n");
+        }
+
+        md.push_str("## Noise study (gain of NRGS over the lift-only baseline)\n\n");
+        if self.noise.is_empty() {
+            md.push_str("No `--noise-run` was given.\n\n");
+        } else {
+            let mut levels: Vec<NoiseLevel> = Vec::new();
+            // The main run sits where its dataset's noise puts it: the report lists the main
+            // run first, then the noise runs in the order given.
+            levels.push(NoiseLevel::of(s));
+            levels.extend(self.noise.iter().map(NoiseLevel::of));
+            md.push_str("| dataset | run | NRGS trial | baseline mIoU | NRGS mIoU | gain | baseline loc. | NRGS loc. | gain |\n|---|---|---|---:|---:|---:|---:|---:|---:|\n");
+            let f = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.3}"));
+            let gain = |(b, m): (Option<f64>, Option<f64>)| match (b, m) {
+                (Some(b), Some(m)) => format!("{:+.3}", m - b),
+                _ => "–".into(),
+            };
+            for level in &levels {
+                let _ = writeln!(
+                    md,
+                    "| {} | `{}` | {} | {} | {} | {} | {} | {} | {} |",
+                    level.dataset,
+                    level.run_id,
+                    level.method_trial.as_deref().unwrap_or("–"),
+                    f(level.means[0].0),
+                    f(level.means[0].1),
+                    gain(level.means[0]),
+                    f(level.means[1].0),
+                    f(level.means[1].1),
+                    gain(level.means[1]),
+                );
+            }
+            let series = vec!["baseline mIoU".to_string(), "NRGS mIoU".to_string()];
+            let groups: Vec<BarGroup> = levels
+                .iter()
+                .map(|l| BarGroup {
+                    label: l.dataset.clone(),
+                    values: vec![l.means[0].0, l.means[0].1],
+                })
+                .collect();
+            figures.push((
+                "noise-miou.svg".into(),
+                bar_chart_svg("mean mIoU per dataset (noise level)", &series, &groups)
+                    .into_string(),
+            ));
+            md.push_str("\n![mean mIoU per noise level](noise-miou.svg)\n\n");
+        }
+
+        md.push_str("## Runtime per stage and scene (seconds, lease to completion)\n\n");
+        let runtime = s.runtime_table();
+        if runtime.rows.is_empty() {
+            md.push_str("No job ran (every artifact was a cache hit).\n\n");
+        } else {
+            md.push_str(&markdown_table(&runtime, "stage"));
+            md.push('\n');
+        }
+
+        md.push_str("## Provenance\n\n");
+        let _ = writeln!(
+            md,
+            "- Code: nrgs-coordinator {} (commit {}).",
+            env!("CARGO_PKG_VERSION"),
+            option_env!("NRGS_GIT_COMMIT").unwrap_or("unknown")
+        );
+        let _ = writeln!(
+            md,
+            "- Report written {} on {} (the workers' machines may differ).",
+            crate::dashboard::timestamp(db::now_ms()),
+            nrgs_worker::machine::describe()
+        );
+        let workers: Vec<String> = self
+            .workers
+            .iter()
+            .map(|(name, threads)| format!("{name} ({threads} threads)"))
+            .collect();
+        let _ = writeln!(
+            md,
+            "- Workers that ran the jobs: {}.",
+            if workers.is_empty() {
+                "none recorded".to_string()
+            } else {
+                workers.join(", ")
+            }
+        );
+        let _ = writeln!(
+            md,
+            "- Run created {}; noise runs: {}.",
+            crate::dashboard::timestamp(info.created_at_ms),
+            if self.noise.is_empty() {
+                "none".to_string()
+            } else {
+                self.noise
+                    .iter()
+                    .map(|n| format!("`{}` ({})", n.info.id, n.info.dataset))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        );
+        md.push_str("- Trials (the regularize params; seeds are the params' `seed`):\n\n");
+        for trial in &s.trials {
+            let _ = writeln!(
+                md,
+                "  - `{}`: {}{}",
+                trial.name,
+                trial_label(trial),
+                trial
+                    .params
+                    .as_ref()
+                    .map(|p| format!(" — `{}`", serde_json::to_string(p).unwrap_or_default()))
+                    .unwrap_or_default()
+            );
+        }
+        let _ = writeln!(
+            md,
+            "\n- The run request as stored:\n\n```json\n{}\n```",
+            serde_json::to_string_pretty(&info.request).unwrap_or_default()
+        );
+        (md, figures)
+    }
+}
+
+/// The workers that ran a run's jobs, with their thread counts.
+async fn run_workers(pool: &SqlitePool, run_id: &str) -> Result<Vec<(String, i64)>, DbError> {
+    Ok(sqlx::query_as(
+        "SELECT DISTINCT w.name, w.threads FROM run_jobs rj \
+         JOIN events e ON e.job_id = rj.job_id AND e.kind = 'leased' \
+         JOIN workers w ON w.id = e.worker_id WHERE rj.run_id = ? ORDER BY w.name",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await?)
+}
+
+/// Writes the report into `out`; returns the Markdown file's path.
+pub async fn write(pool: &SqlitePool, args: &ReportArgs) -> Result<PathBuf> {
+    let report = Report::load(pool, &args.run, &args.noise_runs).await?;
+    let (markdown, figures) = report.render();
+    write_files(&args.out, &markdown, &figures)
+}
+
+fn write_files(out: &Path, markdown: &str, figures: &[(String, String)]) -> Result<PathBuf> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for (name, svg) in figures {
+        if name.contains('/') {
+            bail!("figure name {name:?} must be a plain file name");
+        }
+        let path = out.join(name);
+        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let path = out.join("report.md");
+    std::fs::write(&path, markdown).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests;
