@@ -4,9 +4,9 @@
 //! the middle of a lift loses its lease to the other worker and its late completion is
 //! refused; a coordinator killed mid-run resumes without running a finished job again.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use nrgs_schemas::api::{JobInfo, RunCreated, RunInfo, WorkerInfo};
-use nrgs_schemas::artifact::ArtifactLocation;
+use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation};
 use nrgs_schemas::{DatasetName, SceneName};
 use nrgs_tests::scene::{SceneSize, write_scene};
 use nrgs_tests::{
@@ -14,6 +14,7 @@ use nrgs_tests::{
 };
 use nrgs_worker::store::Store;
 use nrgs_worker::store::artifact::read_manifest;
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -193,6 +194,146 @@ async fn two_workers_on_an_s3_store() -> Result<()> {
     two_workers_run_every_scene(Some(unique)).await
 }
 
+impl Cluster {
+    /// Waits for the run's job of `stage` to be leased with some progress reported; returns it
+    /// as the REST job list showed it.
+    async fn wait_for_progress(&self, run_id: &str, stage: &str) -> Result<JobInfo> {
+        let path = format!("/api/jobs?run={run_id}&stage={stage}");
+        wait_for(
+            &format!("the {stage} to report progress"),
+            Duration::from_secs(120),
+            || async {
+                let jobs: Vec<JobInfo> = self.api.get(&path).await?;
+                Ok(jobs
+                    .into_iter()
+                    .find(|job| job.state == "leased" && job.progress_done >= 1))
+            },
+        )
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}\n{}", self.logs()))
+    }
+
+    /// SIGKILLs the worker holding `job`'s lease; returns the lease token it held, read from
+    /// the database before the kill (and checked to be that worker's).
+    async fn kill_holder(&mut self, job: &JobInfo) -> Result<String> {
+        let workers: Vec<WorkerInfo> = self.api.get("/api/workers").await?;
+        let holder = workers
+            .iter()
+            .find(|w| Some(&w.id) == job.worker_id.as_ref())
+            .context("the job's worker is registered")?;
+        let index = self
+            .workers
+            .iter()
+            .position(|p| p.name == holder.name)
+            .context("the job's worker is one of ours")?;
+        let pool =
+            sqlx::SqlitePool::connect(&format!("sqlite://{}?mode=ro", self.database.display()))
+                .await?;
+        let (token, worker_id): (String, String) =
+            sqlx::query_as("SELECT lease_token, worker_id FROM jobs WHERE id = ?")
+                .bind(&job.id)
+                .fetch_one(&pool)
+                .await?;
+        pool.close().await;
+        anyhow::ensure!(worker_id == holder.id, "{} changed hands already", job.id);
+        self.workers[index].kill();
+        Ok(token)
+    }
+}
+
+/// Where a job commits its artifact.
+fn output_location(job: &JobInfo) -> Result<ArtifactLocation> {
+    Ok(ArtifactLocation {
+        dataset: DatasetName::new(job.dataset.clone())?,
+        scene: SceneName::new(job.scene.clone())?,
+        kind: ArtifactKind::of_stage(job.stage),
+        cache_key: job
+            .cache_key
+            .clone()
+            .try_into()
+            .map_err(anyhow::Error::msg)?,
+    })
+}
+
+/// The attempts of an artifact that have written anything.
+async fn attempts(store: &Store, location: &ArtifactLocation) -> Result<BTreeSet<String>> {
+    let prefix = format!("{}/attempts/", location.prefix());
+    Ok(store
+        .list(&prefix)
+        .await?
+        .iter()
+        .filter_map(|object| {
+            let key = object.location.as_ref().strip_prefix(&prefix)?;
+            key.split('/').next().map(str::to_string)
+        })
+        .collect())
+}
+
+/// What the store showed of a job's artifact when its worker was killed.
+struct AtKill {
+    location: ArtifactLocation,
+    attempts: BTreeSet<String>,
+}
+
+/// Right after the kill: the killed attempt committed nothing (no manifest, so no reader
+/// trusts any of its objects).
+async fn nothing_committed(cluster: &Cluster, job: &JobInfo) -> Result<AtKill> {
+    let store = Store::open(&cluster.store_url)?;
+    let location = output_location(job)?;
+    assert!(
+        store.head(&location.manifest_key()).await?.is_none(),
+        "a manifest of {} right after the kill",
+        job.id
+    );
+    let attempts = attempts(&store, &location).await?;
+    Ok(AtKill { location, attempts })
+}
+
+/// After the run succeeded: the killed job was leased again and completed once, by the other
+/// worker, whose attempt (not one that existed at the kill) is the committed manifest; a late
+/// completion under the killed worker's token is refused with 409.
+async fn assert_taken_over(
+    cluster: &Cluster,
+    killed: &JobInfo,
+    at_kill: &AtKill,
+    token: &str,
+) -> Result<()> {
+    let after: JobInfo = cluster.api.get(&format!("/api/jobs/{}", killed.id)).await?;
+    assert_eq!(after.state, "succeeded");
+    assert_eq!(after.num_leases, 2, "leased again after the expiry");
+    assert_eq!(after.num_completions, 1);
+    assert_ne!(
+        after.worker_id, killed.worker_id,
+        "the other worker finished it"
+    );
+    assert_eq!(
+        after.manifest_key.as_deref(),
+        Some(at_kill.location.manifest_key().as_str())
+    );
+    let store = Store::open(&cluster.store_url)?;
+    let manifest = read_manifest(&store, &at_kill.location).await?.unwrap();
+    assert_eq!(manifest.producing_job.as_deref(), Some(killed.id.as_str()));
+    assert!(
+        !at_kill.attempts.contains(&manifest.attempt_id),
+        "the committed attempt {} had started before the kill",
+        manifest.attempt_id
+    );
+    let (status, text) = cluster
+        .api
+        .post(
+            &format!("/api/jobs/{}/complete", killed.id),
+            &serde_json::json!({"lease_token": token, "manifest_key": at_kill.location.manifest_key()}),
+        )
+        .await?;
+    assert_eq!(
+        status, 409,
+        "a late completion under the killed worker's token: {text}"
+    );
+    let again: JobInfo = cluster.api.get(&format!("/api/jobs/{}", killed.id)).await?;
+    assert_eq!(again.num_completions, 1, "the late completion counted");
+    Ok(())
+}
+
 /// A lift that takes a few seconds in a debug build, so a kill lands in its middle.
 const SLOW: SceneSize = SceneSize {
     num_gaussians: 20_000,
@@ -205,87 +346,17 @@ const SLOW: SceneSize = SceneSize {
 async fn a_worker_killed_mid_lift_loses_its_lease_to_the_other() -> Result<()> {
     let mut cluster = Cluster::start(None, 1, SLOW, 2, 1_500).await?;
     let run = cluster.submit_lift_run().await?;
-    let api = cluster.api.clone();
-    let lift = wait_for(
-        "the lift to report progress",
-        Duration::from_secs(60),
-        || async {
-            let jobs: Vec<JobInfo> = api.get("/api/jobs?stage=lift").await?;
-            Ok(jobs
-                .first()
-                .filter(|job| job.state == "leased" && job.progress_done >= 1)
-                .cloned())
-        },
-    )
-    .await
-    .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
+    let lift = cluster.wait_for_progress(&run.run_id, "lift").await?;
     assert!(
         lift.progress_done < lift.progress_total,
         "killed in the middle"
     );
-    let workers: Vec<WorkerInfo> = cluster.api.get("/api/workers").await?;
-    let victim = workers
-        .iter()
-        .find(|w| Some(&w.id) == lift.worker_id.as_ref())
-        .unwrap();
-    let index = cluster
-        .workers
-        .iter()
-        .position(|p| p.name == victim.name)
-        .unwrap();
-    cluster.workers[index].kill();
-    // The killed worker's token, read from the database as the worker held it.
-    let pool =
-        sqlx::SqlitePool::connect(&format!("sqlite://{}?mode=ro", cluster.database.display()))
-            .await?;
-    let token: String = sqlx::query_scalar("SELECT lease_token FROM jobs WHERE id = ?")
-        .bind(&lift.id)
-        .fetch_one(&pool)
-        .await?;
-    pool.close().await;
-    // Nothing of the killed attempt is visible: no manifest, so no reader trusts its shards.
-    let store = Store::open(&cluster.store_url)?;
-    let spec_location: ArtifactLocation = {
-        let manifest_key = format!(
-            "artifacts/{DATASET}/scene_00/lifted/{}/manifest.json",
-            lift.cache_key
-        );
-        assert!(store.head(&manifest_key).await?.is_none());
-        ArtifactLocation {
-            dataset: DatasetName::new(DATASET)?,
-            scene: SceneName::new("scene_00")?,
-            kind: nrgs_schemas::ArtifactKind::Lifted,
-            cache_key: lift
-                .cache_key
-                .clone()
-                .try_into()
-                .map_err(anyhow::Error::msg)?,
-        }
-    };
+    let token = cluster.kill_holder(&lift).await?;
+    let at_kill = nothing_committed(&cluster, &lift).await?;
     cluster
         .wait_for_success(&run.run_id, Duration::from_secs(120))
         .await?;
-    let after: JobInfo = cluster.api.get(&format!("/api/jobs/{}", lift.id)).await?;
-    assert_eq!(after.num_leases, 2, "leased again after the expiry");
-    assert_eq!(after.num_completions, 1);
-    assert_ne!(
-        after.worker_id, lift.worker_id,
-        "the other worker finished it"
-    );
-    let manifest = read_manifest(&store, &spec_location).await?.unwrap();
-    assert_eq!(manifest.producing_job.as_deref(), Some(lift.id.as_str()));
-    let (status, text) = cluster
-        .api
-        .post(
-            &format!("/api/jobs/{}/complete", lift.id),
-            &serde_json::json!({"lease_token": token, "manifest_key": spec_location.manifest_key()}),
-        )
-        .await?;
-    assert_eq!(
-        status, 409,
-        "a late completion under the killed worker's token: {text}"
-    );
-    Ok(())
+    assert_taken_over(&cluster, &lift, &at_kill, &token).await
 }
 
 /// Lifts of about a second each, so the run is still going when the coordinator dies.
