@@ -1,17 +1,21 @@
 //! End to end: a real coordinator and real `nrgs-worker run` processes on 127.0.0.1, over a
 //! store in a temporary folder (and over S3 when `NRGS_TEST_S3_URL` is set), running the
-//! ingest and lift of small scenes: every job succeeds once; a worker killed with SIGKILL in
-//! the middle of a lift loses its lease to the other worker and its late completion is
-//! refused; a coordinator killed mid-run resumes without running a finished job again.
+//! ingest and lift of small scenes and every stage of small synthetic ones: every job succeeds
+//! once; a worker killed with SIGKILL in the middle of a lift or of a regularize loses its
+//! lease to the other worker and its late completion is refused, and the regularize's run ends
+//! with the results of a fault-free one; a coordinator killed mid-run resumes without running
+//! a finished job again.
 
 use anyhow::{Context, Result};
-use nrgs_schemas::api::{JobInfo, RunCreated, RunInfo, WorkerInfo};
+use nrgs_schemas::api::{JobInfo, ResultRow, RunCreated, RunInfo, WorkerInfo};
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation};
+use nrgs_schemas::synth::{SynthParams, SynthPreset};
 use nrgs_schemas::{DatasetName, SceneName};
 use nrgs_tests::scene::{SceneSize, write_scene};
 use nrgs_tests::{
     Api, Process, TestTimings, start_coordinator, start_worker, wait_for, wait_until,
 };
+use nrgs_worker::stages::synth::{run_synth, scene_name};
 use nrgs_worker::store::Store;
 use nrgs_worker::store::artifact::read_manifest;
 use std::collections::BTreeSet;
@@ -19,6 +23,54 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 const DATASET: &str = "synth";
+
+/// What a cluster's dataset holds.
+enum Scenes {
+    /// Scenes of the test layout (`nrgs_tests::scene`): no labels, so ingest and lift only.
+    Plain(usize, SceneSize),
+    /// Scenes of the synthetic generator, with labels and text embeddings: every stage runs.
+    Synth(SynthParams),
+}
+
+impl Scenes {
+    /// Writes the scenes into the store; returns their names.
+    async fn write(&self, store: &Store, dataset: &DatasetName) -> Result<Vec<String>> {
+        match self {
+            Scenes::Plain(count, size) => {
+                let names: Vec<String> = (0..*count).map(|i| format!("scene_{i:02}")).collect();
+                for name in &names {
+                    write_scene(store, dataset, &SceneName::new(name.clone())?, *size).await?;
+                }
+                Ok(names)
+            }
+            Scenes::Synth(params) => {
+                run_synth(store, dataset, params, |_, _, _| {})
+                    .await
+                    .map_err(|e| anyhow::anyhow!("synth: {e}"))?;
+                Ok((0..params.num_scenes)
+                    .map(|i| scene_name(i).to_string())
+                    .collect())
+            }
+        }
+    }
+}
+
+/// `num_scenes` scenes of the synthetic `tiny` preset cut down to what a debug build runs
+/// through every stage in seconds: 3 000 Gaussians, 3 objects, 6 training and 2 test views
+/// at 96×72 (512-d features, default noise, seed 0).
+fn synth_scenes(num_scenes: u32) -> Scenes {
+    Scenes::Synth(SynthParams {
+        preset: SynthPreset::Tiny,
+        num_scenes,
+        num_gaussians: Some(3_000),
+        num_train_views: Some(6),
+        num_test_views: Some(2),
+        width: Some(96),
+        height: Some(72),
+        num_objects: Some(3),
+        ..SynthParams::default()
+    })
+}
 
 struct Cluster {
     dir: tempfile::TempDir,
@@ -30,12 +82,11 @@ struct Cluster {
 }
 
 impl Cluster {
-    /// Writes `scenes` scenes of `size`, starts a coordinator and `num_workers` workers, and
-    /// registers the dataset.
+    /// Writes the scenes, starts a coordinator and `num_workers` workers, and registers the
+    /// dataset.
     async fn start(
         store_url: Option<String>,
-        scenes: usize,
-        size: SceneSize,
+        scenes: &Scenes,
         num_workers: usize,
         lease_ms: u64,
     ) -> Result<Cluster> {
@@ -43,11 +94,7 @@ impl Cluster {
         let store_url =
             store_url.unwrap_or_else(|| dir.path().join("store").to_string_lossy().into_owned());
         let store = Store::open(&store_url)?;
-        let dataset = DatasetName::new(DATASET)?;
-        let names: Vec<String> = (0..scenes).map(|i| format!("scene_{i:02}")).collect();
-        for name in &names {
-            write_scene(&store, &dataset, &SceneName::new(name.clone())?, size).await?;
-        }
+        let names = scenes.write(&store, &DatasetName::new(DATASET)?).await?;
         let database = dir.path().join("nrgs.db");
         let (coordinator, url) = start_coordinator(
             &database,
@@ -85,16 +132,33 @@ impl Cluster {
         Ok(())
     }
 
+    async fn submit(&self, request: &serde_json::Value) -> Result<RunCreated> {
+        let (status, text) = self.api.post("/api/runs", request).await?;
+        anyhow::ensure!(status == 200, "submitting: {status} {text}");
+        Ok(serde_json::from_str(&text)?)
+    }
+
     async fn submit_lift_run(&self) -> Result<RunCreated> {
-        let request = serde_json::json!({
+        self.submit(&serde_json::json!({
             "dataset": DATASET,
             "baseline": false,
             "ingest": {"rows_per_shard": 4096},
             "lift": {"feature_dim": 4, "precision": "f32", "rows_per_shard": 4096},
-        });
-        let (status, text) = self.api.post("/api/runs", &request).await?;
-        anyhow::ensure!(status == 200, "submitting: {status} {text}");
-        Ok(serde_json::from_str(&text)?)
+        }))
+        .await
+    }
+
+    /// Every result row of a run, in the coordinator's order, less the wall-clock timings
+    /// (`evaluate_seconds`), which no two runs share.
+    async fn results(&self, run_id: &str) -> Result<Vec<ResultRow>> {
+        let rows: Vec<ResultRow> = self
+            .api
+            .get(&format!("/api/runs/{run_id}/results?limit=100000"))
+            .await?;
+        Ok(rows
+            .into_iter()
+            .filter(|row| !row.metric.ends_with("_seconds"))
+            .collect())
     }
 
     async fn run(&self, id: &str) -> Result<RunInfo> {
@@ -161,7 +225,7 @@ async fn assert_every_job_ran_once(
 }
 
 async fn two_workers_run_every_scene(store_url: Option<String>) -> Result<()> {
-    let cluster = Cluster::start(store_url, 3, SceneSize::SMALL, 2, 3_000).await?;
+    let cluster = Cluster::start(store_url, &Scenes::Plain(3, SceneSize::SMALL), 2, 3_000).await?;
     let run = cluster.submit_lift_run().await?;
     assert_eq!(run.num_jobs, 6);
     cluster
@@ -344,7 +408,7 @@ const SLOW: SceneSize = SceneSize {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_worker_killed_mid_lift_loses_its_lease_to_the_other() -> Result<()> {
-    let mut cluster = Cluster::start(None, 1, SLOW, 2, 1_500).await?;
+    let mut cluster = Cluster::start(None, &Scenes::Plain(1, SLOW), 2, 1_500).await?;
     let run = cluster.submit_lift_run().await?;
     let lift = cluster.wait_for_progress(&run.run_id, "lift").await?;
     assert!(
@@ -359,6 +423,107 @@ async fn a_worker_killed_mid_lift_loses_its_lease_to_the_other() -> Result<()> {
     assert_taken_over(&cluster, &lift, &at_kill, &token).await
 }
 
+/// A sweep of `gamma × lambda_cos` on the synthetic scenes, with small regularize params
+/// (`epochs` epochs of a 64 wide MLP); seed 0.
+fn sweep_request(
+    gamma: &[f64],
+    lambda_cos: &[f64],
+    epochs: u32,
+    baseline: bool,
+) -> serde_json::Value {
+    serde_json::json!({
+        "dataset": DATASET,
+        "baseline": baseline,
+        "grid": {
+            "gamma": gamma,
+            "lambda_cos": lambda_cos,
+            "base": {"epochs": epochs, "hidden_width": 64, "batch_size": 1024},
+        },
+    })
+}
+
+/// Runs `request` to its end on a fresh cluster (new database and store) of `num_workers`
+/// workers; returns the run's result rows. Every job succeeded, each exactly once.
+async fn results_of_a_fault_free_run(
+    scenes: &Scenes,
+    num_workers: usize,
+    request: &serde_json::Value,
+) -> Result<Vec<ResultRow>> {
+    let cluster = Cluster::start(None, scenes, num_workers, 3_000).await?;
+    let run = cluster.submit(request).await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(300))
+        .await?;
+    let jobs = cluster.jobs(&run.run_id).await?;
+    assert_eq!(jobs.len() as u64, run.num_jobs);
+    for job in &jobs {
+        assert_eq!(job.state, "succeeded", "{job:?}");
+        assert_eq!(job.num_leases, 1, "{} ran more than once", job.id);
+        assert_eq!(job.num_completions, 1, "{job:?}");
+    }
+    let info = cluster.run(&run.run_id).await?;
+    let lifts: Vec<&JobInfo> = jobs.iter().filter(|j| j.stage.as_str() == "lift").collect();
+    let lifted_scenes: BTreeSet<&str> = lifts.iter().map(|j| j.scene.as_str()).collect();
+    assert_eq!(lifts.len(), info.scenes.len(), "one lift per scene");
+    assert_eq!(lifted_scenes.len(), info.scenes.len(), "every scene lifted");
+    let workers: Vec<WorkerInfo> = cluster.api.get("/api/workers").await?;
+    assert_eq!(workers.len(), num_workers);
+    cluster.results(&run.run_id).await
+}
+
+/// A regularize trial of about 6 s in a debug build on 2 busy cores (16 epochs of 0.4 s on
+/// 7 500 samples), so that a kill lands in the middle of its training.
+const KILL_EPOCHS: u32 = 16;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_killed_mid_regularize_loses_its_lease_and_the_results_stand() -> Result<()> {
+    let scenes = synth_scenes(1);
+    let request = sweep_request(&[3.0], &[1.0], KILL_EPOCHS, false);
+    let mut cluster = Cluster::start(None, &scenes, 2, 1_500).await?;
+    let run = cluster.submit(&request).await?;
+    assert_eq!(run.num_jobs, 4, "ingest, lift, regularize, evaluate");
+    let regularize = cluster.wait_for_progress(&run.run_id, "regularize").await?;
+    // Progress arrives with heartbeats (lease / 3 apart), so it can lag the worker by one:
+    // killing in the first half leaves it in the middle of its training.
+    assert!(
+        regularize.progress_done * 2 <= regularize.progress_total,
+        "killed in the middle: {}/{}",
+        regularize.progress_done,
+        regularize.progress_total
+    );
+    eprintln!(
+        "killing the regularize at epoch {}/{}",
+        regularize.progress_done, regularize.progress_total
+    );
+    let token = cluster.kill_holder(&regularize).await?;
+    let at_kill = nothing_committed(&cluster, &regularize).await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(180))
+        .await?;
+    assert_taken_over(&cluster, &regularize, &at_kill, &token).await?;
+    let results = cluster.results(&run.run_id).await?;
+    drop(cluster);
+
+    let fault_free = results_of_a_fault_free_run(&scenes, 1, &request).await?;
+    assert!(
+        results
+            .iter()
+            .any(|r| r.metric == "miou" && r.frame.is_none()),
+        "the run has scene results: {results:?}"
+    );
+    assert_same_results(&results, &fault_free, "killed against fault-free");
+    Ok(())
+}
+
+/// Two runs' result rows are equal, value for value (bitwise).
+fn assert_same_results(a: &[ResultRow], b: &[ResultRow], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: numbers of rows");
+    for (a, b) in a.iter().zip(b) {
+        assert_eq!(a, b, "{what}");
+        assert_eq!(a.value.to_bits(), b.value.to_bits(), "{what}: {a:?}");
+    }
+}
+
 /// Lifts of about a second each, so the run is still going when the coordinator dies.
 const MEDIUM: SceneSize = SceneSize {
     num_gaussians: 8_000,
@@ -369,7 +534,7 @@ const MEDIUM: SceneSize = SceneSize {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Result<()> {
-    let mut cluster = Cluster::start(None, 4, MEDIUM, 2, 3_000).await?;
+    let mut cluster = Cluster::start(None, &Scenes::Plain(4, MEDIUM), 2, 3_000).await?;
     let run = cluster.submit_lift_run().await?;
     let finished = wait_for(
         "a first lift to finish",
