@@ -4,7 +4,7 @@
 //! once; a worker killed with SIGKILL in the middle of a lift or of a regularize loses its
 //! lease to the other worker and its late completion is refused, and the regularize's run ends
 //! with the results of a fault-free one; a coordinator killed mid-run resumes without running
-//! a finished job again.
+//! a finished job again; a sweep gives the same results with two workers as with one.
 
 use anyhow::{Context, Result};
 use nrgs_schemas::api::{JobInfo, ResultRow, RunCreated, RunInfo, WorkerInfo};
@@ -468,6 +468,8 @@ async fn results_of_a_fault_free_run(
     assert_eq!(lifted_scenes.len(), info.scenes.len(), "every scene lifted");
     let workers: Vec<WorkerInfo> = cluster.api.get("/api/workers").await?;
     assert_eq!(workers.len(), num_workers);
+    let busy: BTreeSet<&str> = jobs.iter().filter_map(|j| j.worker_id.as_deref()).collect();
+    assert_eq!(busy.len(), num_workers, "every worker ran jobs");
     cluster.results(&run.run_id).await
 }
 
@@ -522,6 +524,27 @@ fn assert_same_results(a: &[ResultRow], b: &[ResultRow], what: &str) {
         assert_eq!(a, b, "{what}");
         assert_eq!(a.value.to_bits(), b.value.to_bits(), "{what}: {a:?}");
     }
+}
+
+/// Two synthetic scenes, a two-cell grid (gamma 0 and 3, lambda_cos 1, 3 epochs) and the
+/// baseline, on a fresh cluster of two workers and then on one of a single worker (each with
+/// one compute thread, so training is bitwise deterministic): the same result rows.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_gives_the_same_results_with_two_workers_as_with_one() -> Result<()> {
+    let scenes = synth_scenes(2);
+    let request = sweep_request(&[0.0, 3.0], &[1.0], 3, true);
+    let two = results_of_a_fault_free_run(&scenes, 2, &request).await?;
+    let one = results_of_a_fault_free_run(&scenes, 1, &request).await?;
+    let trials: BTreeSet<&str> = two.iter().map(|r| r.trial.as_str()).collect();
+    let scenes_scored: BTreeSet<&str> = two.iter().map(|r| r.scene.as_str()).collect();
+    assert_eq!(
+        trials.len(),
+        3,
+        "two grid cells and the baseline: {trials:?}"
+    );
+    assert_eq!(scenes_scored.len(), 2);
+    assert_same_results(&two, &one, "two workers against one");
+    Ok(())
 }
 
 /// Lifts of about a second each, so the run is still going when the coordinator dies.
