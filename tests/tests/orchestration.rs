@@ -366,9 +366,10 @@ async fn assert_taken_over(
     assert_eq!(after.state, "succeeded");
     assert_eq!(after.num_leases, 2, "leased again after the expiry");
     assert_eq!(after.num_completions, 1);
-    assert_ne!(
-        after.worker_id, killed.worker_id,
-        "the other worker finished it"
+    assert!(
+        after.worker_id.is_some() && after.worker_id != killed.worker_id,
+        "the other worker finished it: {:?}",
+        after.worker_id
     );
     assert_eq!(
         after.manifest_key.as_deref(),
