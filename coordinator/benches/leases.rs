@@ -185,6 +185,23 @@ async fn results_latency() -> anyhow::Result<()> {
         "results: {num_jobs} jobs, {num_rows} result rows, run {}",
         run.run_id
     );
+    // Where a run page's time goes: loading its summary from the database, then rendering.
+    for _ in 0..2 {
+        let started = Instant::now();
+        let summary = nrgs_coordinator::summary::RunSummary::load(pool, &run.run_id)
+            .await?
+            .expect("the run");
+        let loaded = started.elapsed().as_secs_f64() * 1e3;
+        let tables: usize = ["miou", "localization_accuracy"]
+            .iter()
+            .map(|m| summary.scene_table(m).rows.len())
+            .sum();
+        let built = started.elapsed().as_secs_f64() * 1e3;
+        println!(
+            "run summary: load {loaded:.1} ms, tables ({tables} rows) {:.1} ms",
+            built - loaded
+        );
+    }
     let queries = [
         format!("/api/results?run={}&limit=1000", run.run_id),
         format!(

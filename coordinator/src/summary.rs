@@ -11,7 +11,8 @@ use nrgs_schemas::Stage;
 use nrgs_schemas::api::RunInfo;
 use nrgs_schemas::stage::RegularizeParams;
 use sqlx::SqlitePool;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex};
 
 /// The trial name of the lift-only baseline.
 pub use nrgs_schemas::api::BASELINE_TRIAL;
@@ -89,29 +90,18 @@ impl RunSummary {
             .into_iter()
             .map(|r| ((r.trial, r.scene, r.metric), r.value))
             .collect();
-        let mut runtimes: BTreeMap<(String, String), StageRuntime> = BTreeMap::new();
-        let mut started_ms: Option<i64> = None;
-        let mut last_completed_ms: Option<i64> = None;
-        for job in db::jobs::run_job_times(pool, run_id).await? {
-            if let Some(leased) = job.first_leased_ms {
-                started_ms = Some(started_ms.map_or(leased, |s| s.min(leased)));
-            }
-            let (Some(leased), Some(done)) = (job.last_leased_ms, job.succeeded_ms) else {
-                continue;
-            };
-            last_completed_ms = Some(last_completed_ms.map_or(done, |l| l.max(done)));
-            let entry = runtimes
-                .entry((job.stage.clone(), job.scene.clone()))
-                .or_insert_with(|| StageRuntime {
-                    stage: job.stage.clone(),
-                    scene: job.scene.clone(),
-                    jobs: 0,
-                    seconds: 0.0,
-                });
-            entry.jobs += 1;
-            entry.seconds += (done - leased).max(0) as f64 / 1000.0;
-        }
-        let mut runtimes: Vec<StageRuntime> = runtimes.into_values().collect();
+        let times = db::jobs::run_stage_times(pool, run_id).await?;
+        let started_ms = times.iter().map(|t| t.first_leased_ms).min();
+        let last_completed_ms = times.iter().map(|t| t.last_succeeded_ms).max();
+        let mut runtimes: Vec<StageRuntime> = times
+            .into_iter()
+            .map(|t| StageRuntime {
+                stage: t.stage,
+                scene: t.scene,
+                jobs: t.jobs as u64,
+                seconds: t.total_ms.max(0) as f64 / 1000.0,
+            })
+            .collect();
         let stage_order = |name: &str| Stage::ALL.iter().position(|s| s.as_str() == name);
         runtimes.sort_by(|a, b| {
             stage_order(&a.stage)
@@ -342,7 +332,49 @@ impl RunSummary {
             columns,
             rows,
             ranked: false,
+            leaders: Vec::new(),
         }
+    }
+}
+
+/// Loaded summaries, reused while the database's [change stamp](db::events::change_stamp)
+/// stays the same: a finished run's pages then cost two index lookups and the rendering.
+#[derive(Debug, Default)]
+pub struct SummaryCache {
+    entries: Mutex<HashMap<String, CacheEntry>>,
+}
+
+/// A cached summary with the change stamp it was loaded under.
+type CacheEntry = ((i64, i64), Arc<RunSummary>);
+
+/// How many runs' summaries the cache keeps (it is emptied when full).
+const CACHED_RUNS: usize = 256;
+
+impl SummaryCache {
+    /// The summary of a run, from the cache when nothing changed since it was loaded.
+    pub async fn get(
+        &self,
+        pool: &SqlitePool,
+        run_id: &str,
+    ) -> Result<Option<Arc<RunSummary>>, DbError> {
+        // The stamp is read before loading: a change committed during the load leaves the
+        // entry with the older stamp, so the next request loads again.
+        let stamp = db::events::change_stamp(pool).await?;
+        if let Some((cached, summary)) = self.entries.lock().expect("not poisoned").get(run_id)
+            && *cached == stamp
+        {
+            return Ok(Some(summary.clone()));
+        }
+        let Some(summary) = RunSummary::load(pool, run_id).await? else {
+            return Ok(None);
+        };
+        let summary = Arc::new(summary);
+        let mut entries = self.entries.lock().expect("not poisoned");
+        if entries.len() >= CACHED_RUNS {
+            entries.clear();
+        }
+        entries.insert(run_id.to_string(), (stamp, summary.clone()));
+        Ok(Some(summary))
     }
 }
 
@@ -396,11 +428,14 @@ pub struct SceneTable {
     pub rows: Vec<TableRow>,
     /// Whether higher is better and best/second are marked.
     pub ranked: bool,
+    /// Per column, the best and second values (see [`SceneTable::rank`]).
+    leaders: Vec<(Option<f64>, Option<f64>)>,
 }
 
 impl SceneTable {
     fn new(metric: &str, columns: Vec<String>, rows: Vec<TableRow>) -> SceneTable {
         SceneTable {
+            leaders: leaders(columns.len(), &rows),
             metric: metric.to_string(),
             columns,
             rows,
@@ -418,20 +453,34 @@ impl SceneTable {
         if !self.ranked {
             return Rank::Other;
         }
-        let mut distinct: Vec<f64> = self.rows.iter().filter_map(|r| r.values[column]).collect();
-        if distinct.len() < 2 {
-            return Rank::Other;
-        }
-        distinct.sort_by(|a, b| b.total_cmp(a));
-        distinct.dedup();
-        if value == distinct[0] {
-            Rank::Best
-        } else if distinct.len() > 1 && value == distinct[1] {
-            Rank::Second
-        } else {
-            Rank::Other
+        match self.leaders.get(column) {
+            Some((Some(best), _)) if value == *best => Rank::Best,
+            Some((_, Some(second))) if value == *second => Rank::Second,
+            _ => Rank::Other,
         }
     }
+}
+
+/// The best and second-best distinct values of each column (`None` where a column has fewer
+/// than two values, or only one distinct value for the second).
+fn leaders(columns: usize, rows: &[TableRow]) -> Vec<(Option<f64>, Option<f64>)> {
+    (0..columns)
+        .map(|c| {
+            let values: Vec<f64> = rows.iter().filter_map(|r| r.values[c]).collect();
+            if values.len() < 2 {
+                return (None, None);
+            }
+            let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let second = values
+                .iter()
+                .copied()
+                .filter(|v| *v < best)
+                .fold(None, |acc: Option<f64>, v| {
+                    Some(acc.map_or(v, |a| a.max(v)))
+                });
+            (Some(best), second)
+        })
+        .collect()
 }
 
 /// One cell of a heatmap.

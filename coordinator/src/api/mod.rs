@@ -52,6 +52,8 @@ pub struct AppState {
     /// Wakes waiting lease requests when work may have become runnable.
     pub work_available: Arc<Notify>,
     pub counters: Arc<Counters>,
+    /// Run summaries the dashboard reuses while nothing changed.
+    pub summaries: Arc<crate::summary::SummaryCache>,
 }
 
 impl AppState {
@@ -66,6 +68,7 @@ impl AppState {
             max_body_bytes: crate::config::DEFAULT_MAX_BODY_BYTES,
             work_available: Arc::new(Notify::new()),
             counters: Arc::new(Counters::default()),
+            summaries: Arc::default(),
         }
     }
 }

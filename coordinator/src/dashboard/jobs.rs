@@ -52,9 +52,9 @@ pub async fn jobs(State(state): State<AppState>, Query(query): Query<JobsQuery>)
             STATES.join(", ")
         )));
     }
-    let rows = db::jobs::list_with_lease(&state.pool, &filter).await?;
+    let rows = db::jobs::list_page(&state.pool, &filter).await?;
     let now = now_ms();
-    let any_running = rows.iter().any(|r| r.job.state == "leased");
+    let any_running = rows.iter().any(|r| r.state == "leased");
     let selected = |field: &Option<String>, value: &str| field.as_deref() == Some(value);
     let body = html! {
         form class="filters" method="get" action="/jobs" {
@@ -76,7 +76,7 @@ pub async fn jobs(State(state): State<AppState>, Query(query): Query<JobsQuery>)
                 th { "worker" } th { "lease age" } th { "lease left" } th { "progress" } th { "last error" } } }
             tbody {
                 @for row in &rows {
-                    @let job = &row.job;
+                    @let job = row;
                     @let leased = job.state == "leased";
                     tr data-job=(job.id) data-state=(job.state) {
                         td class="text" { a href={"/api/jobs/" (job.id)} { (job.id) } }
@@ -110,7 +110,7 @@ pub async fn jobs(State(state): State<AppState>, Query(query): Query<JobsQuery>)
 /// `GET /workers`: registered workers, when they were last seen and what they run now.
 pub async fn workers(State(state): State<AppState>) -> PageResult {
     let workers = db::workers::list(&state.pool).await?;
-    let running = db::jobs::list_with_lease(
+    let running = db::jobs::list_page(
         &state.pool,
         &db::jobs::JobFilter {
             state: Some("leased".into()),
@@ -134,9 +134,9 @@ pub async fn workers(State(state): State<AppState>) -> PageResult {
                         td { (timestamp(w.registered_at_ms)) }
                         td { (duration(now - w.last_seen_at_ms)) " ago" }
                         td class="text" {
-                            @for job in running.iter().filter(|r| r.job.worker_id.as_deref() == Some(w.id.as_str())) {
-                                a href={"/jobs?run=&state=leased&scene=" (job.job.scene)} { (job.job.id) }
-                                " (" (job.job.progress_done) "/" (job.job.progress_total) ") "
+                            @for job in running.iter().filter(|r| r.worker_id.as_deref() == Some(w.id.as_str())) {
+                                a href={"/jobs?state=leased&scene=" (job.scene)} { (job.id) }
+                                " (" (job.progress_done) "/" (job.progress_total) ") "
                             }
                         }
                     }

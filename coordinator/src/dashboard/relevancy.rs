@@ -5,7 +5,7 @@
 use super::{PageError, PageResult, figure, layout};
 use crate::api::AppState;
 use crate::db;
-use crate::summary::{BASELINE_TRIAL, RunSummary};
+use crate::summary::BASELINE_TRIAL;
 use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
@@ -57,7 +57,9 @@ pub async fn page(
     Path(id): Path<String>,
     Query(query): Query<RelevancyQuery>,
 ) -> PageResult {
-    let summary = RunSummary::load(&state.pool, &id)
+    let summary = state
+        .summaries
+        .get(&state.pool, &id)
         .await?
         .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
     let info = &summary.info;

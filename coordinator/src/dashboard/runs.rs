@@ -13,12 +13,17 @@ const RUNS_SHOWN: i64 = 200;
 
 /// Elapsed time and, while active, a linear ETA from the jobs finished so far.
 fn timing(summary: &RunSummary, now: i64) -> (Option<i64>, Option<i64>) {
-    let Some(started) = summary.started_ms else {
+    let active = summary.info.state == "active";
+    // A run with nothing finished yet counts from its creation.
+    let Some(started) = summary
+        .started_ms
+        .or(active.then_some(summary.info.created_at_ms))
+    else {
         return (None, None);
     };
     let jobs = &summary.info.jobs;
     let finished = jobs.succeeded + jobs.failed + jobs.cancelled;
-    if summary.info.state != "active" {
+    if !active {
         let end = summary.last_completed_ms.unwrap_or(now).max(started);
         return (Some(end - started), None);
     }
@@ -33,7 +38,7 @@ pub async fn list(State(state): State<AppState>) -> PageResult {
     let now = now_ms();
     let mut summaries = Vec::new();
     for run in db::runs::list(&state.pool, RUNS_SHOWN).await? {
-        if let Some(summary) = RunSummary::load(&state.pool, &run.id).await? {
+        if let Some(summary) = state.summaries.get(&state.pool, &run.id).await? {
             summaries.push(summary);
         }
     }
@@ -100,7 +105,9 @@ pub fn figure_table(table: &SceneTable, id: &str, first_header: &str) -> Markup 
 
 /// `GET /runs/{id}`: the run's progress and its tables in the paper's layout.
 pub async fn page(State(state): State<AppState>, Path(id): Path<String>) -> PageResult {
-    let summary = RunSummary::load(&state.pool, &id)
+    let summary = state
+        .summaries
+        .get(&state.pool, &id)
         .await?
         .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
     let info = &summary.info;

@@ -4,7 +4,7 @@
 use super::{PageError, PageResult, layout};
 use crate::api::AppState;
 use crate::charts::heatmap_svg;
-use crate::summary::{METRICS, RunSummary};
+use crate::summary::METRICS;
 use axum::extract::{Path, Query, State};
 use maud::html;
 use serde::Deserialize;
@@ -22,7 +22,9 @@ pub async fn page(
     Path(id): Path<String>,
     Query(query): Query<SweepQuery>,
 ) -> PageResult {
-    let summary = RunSummary::load(&state.pool, &id)
+    let summary = state
+        .summaries
+        .get(&state.pool, &id)
         .await?
         .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
     let scene = query.scene.as_deref().filter(|s| !s.is_empty());

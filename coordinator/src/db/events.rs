@@ -42,3 +42,15 @@ pub async fn count_for_job(
         .fetch_one(pool)
         .await
 }
+
+/// A stamp that changes whenever a job changes state or a result is stored (every
+/// transition writes an event; results come with their job's completion): the newest event
+/// and result ids. Both are `INTEGER PRIMARY KEY` maxima, so this costs two index lookups.
+pub async fn change_stamp(pool: &SqlitePool) -> Result<(i64, i64), sqlx::Error> {
+    sqlx::query_as(
+        "SELECT (SELECT coalesce(max(id), 0) FROM events), \
+         (SELECT coalesce(max(id), 0) FROM results)",
+    )
+    .fetch_one(pool)
+    .await
+}

@@ -457,62 +457,90 @@ pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(String, String, i64)>,
         .await
 }
 
-/// When a run's job was leased and completed, from the event log.
+/// Per (stage, scene) of a run: how many jobs ran to success and their summed lease →
+/// completion time, with the first lease and the last completion (from the event log).
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
-pub struct JobTimes {
-    pub id: String,
+pub struct StageTimes {
     pub stage: String,
     pub scene: String,
-    pub first_leased_ms: Option<i64>,
-    /// The lease that completed it.
-    pub last_leased_ms: Option<i64>,
-    pub succeeded_ms: Option<i64>,
+    pub jobs: i64,
+    pub total_ms: i64,
+    pub first_leased_ms: i64,
+    pub last_succeeded_ms: i64,
 }
 
-/// Lease and completion times of a run's jobs (cache hits have none).
-pub async fn run_job_times(pool: &SqlitePool, run_id: &str) -> Result<Vec<JobTimes>, sqlx::Error> {
+/// Runtimes of a run's jobs that ran (cache hits have no events and are left out), aggregated
+/// in SQL so that a run of 10k jobs returns a few rows.
+pub async fn run_stage_times(
+    pool: &SqlitePool,
+    run_id: &str,
+) -> Result<Vec<StageTimes>, sqlx::Error> {
     sqlx::query_as(
-        "SELECT j.id, j.stage, j.scene, \
-         (SELECT min(at_ms) FROM events e WHERE e.job_id = j.id AND e.kind = 'leased') \
-           AS first_leased_ms, \
-         (SELECT max(at_ms) FROM events e WHERE e.job_id = j.id AND e.kind = 'leased') \
-           AS last_leased_ms, \
-         (SELECT max(at_ms) FROM events e WHERE e.job_id = j.id AND e.kind = 'succeeded') \
-           AS succeeded_ms \
-         FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id WHERE rj.run_id = ?",
+        "SELECT stage, scene, count(*) AS jobs, sum(done - leased) AS total_ms, \
+         min(first_leased) AS first_leased_ms, max(done) AS last_succeeded_ms FROM ( \
+           SELECT j.stage, j.scene, \
+             min(CASE WHEN e.kind = 'leased' THEN e.at_ms END) AS first_leased, \
+             max(CASE WHEN e.kind = 'leased' THEN e.at_ms END) AS leased, \
+             max(CASE WHEN e.kind = 'succeeded' THEN e.at_ms END) AS done \
+           FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
+           JOIN events e ON e.job_id = rj.job_id AND e.kind IN ('leased', 'succeeded') \
+           WHERE rj.run_id = ? GROUP BY j.id) \
+         WHERE leased IS NOT NULL AND done IS NOT NULL GROUP BY stage, scene",
     )
     .bind(run_id)
     .fetch_all(pool)
     .await
 }
 
-/// A job with the time its current (or last) lease began.
+/// What the jobs page shows of a job (no spec), with the time its last lease began.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
-pub struct JobWithLease {
-    #[sqlx(flatten)]
-    pub job: JobRow,
+pub struct JobPageRow {
+    pub id: String,
+    pub stage: String,
+    pub scene: String,
+    pub state: String,
+    pub attempt: i64,
+    pub max_attempts: i64,
+    pub worker_id: Option<String>,
+    pub lease_expires_at_ms: Option<i64>,
+    pub progress_done: i64,
+    pub progress_total: i64,
+    pub progress_message: String,
+    pub error: Option<String>,
+    pub updated_at_ms: i64,
     pub leased_at_ms: Option<i64>,
 }
 
-/// Jobs matching a filter, newest first, with their lease start (the jobs page).
-pub async fn list_with_lease(
+/// Jobs matching a filter, most recently changed first (the jobs page). Only the filters
+/// given become conditions, so SQLite can use `jobs_updated` (no filter), `jobs_scene` or
+/// the run's `run_jobs` rows.
+pub async fn list_page(
     pool: &SqlitePool,
     filter: &JobFilter,
-) -> Result<Vec<JobWithLease>, sqlx::Error> {
-    sqlx::query_as(concat!(
-        "SELECT ",
-        job_columns!(),
-        ", (SELECT max(at_ms) FROM events e WHERE e.job_id = jobs.id AND e.kind = 'leased') \
-         AS leased_at_ms FROM jobs WHERE (?1 IS NULL OR id IN \
-         (SELECT job_id FROM run_jobs WHERE run_id = ?1)) AND (?2 IS NULL OR state = ?2) \
-         AND (?3 IS NULL OR stage = ?3) AND (?4 IS NULL OR scene = ?4) \
-         ORDER BY updated_at_ms DESC, rowid DESC LIMIT ?5"
-    ))
-    .bind(&filter.run_id)
-    .bind(&filter.state)
-    .bind(&filter.stage)
-    .bind(&filter.scene)
-    .bind(filter.limit)
-    .fetch_all(pool)
-    .await
+) -> Result<Vec<JobPageRow>, sqlx::Error> {
+    let mut query = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+        "SELECT id, stage, scene, state, attempt, max_attempts, worker_id, lease_expires_at_ms, \
+         progress_done, progress_total, progress_message, error, updated_at_ms, \
+         (SELECT max(at_ms) FROM events e WHERE e.job_id = jobs.id AND e.kind = 'leased') \
+         AS leased_at_ms FROM jobs WHERE 1",
+    );
+    if let Some(run_id) = &filter.run_id {
+        query
+            .push(" AND id IN (SELECT job_id FROM run_jobs WHERE run_id = ")
+            .push_bind(run_id)
+            .push(")");
+    }
+    for (column, value) in [
+        ("state", &filter.state),
+        ("stage", &filter.stage),
+        ("scene", &filter.scene),
+    ] {
+        if let Some(value) = value {
+            query.push(format!(" AND {column} = ")).push_bind(value);
+        }
+    }
+    query
+        .push(" ORDER BY updated_at_ms DESC LIMIT ")
+        .push_bind(filter.limit);
+    query.build_query_as().fetch_all(pool).await
 }

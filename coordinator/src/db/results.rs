@@ -163,8 +163,7 @@ pub async fn scene_figures(
     sqlx::query_as(
         "SELECT tj.trial, tj.scene, r.metric, r.value FROM trial_jobs tj \
          JOIN results r ON r.job_id = tj.job_id \
-         WHERE tj.run_id = ? AND r.frame IS NULL AND r.query IS NULL \
-         ORDER BY tj.trial, tj.scene, r.metric",
+         WHERE tj.run_id = ? AND r.frame IS NULL AND r.query IS NULL",
     )
     .bind(run_id)
     .fetch_all(pool)
