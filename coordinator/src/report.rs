@@ -41,10 +41,15 @@ fn cell(table: &SceneTable, row: usize, column: usize) -> String {
     } else {
         format!("{value:.1}")
     };
-    match table.rank(row, column) {
+    let text = match table.rank(row, column) {
         Rank::Best => format!("**{text}**"),
         Rank::Second => format!("<u>{text}</u>"),
         Rank::Other => text,
+    };
+    if table.is_partial_mean(row, column) {
+        format!("{text}\\*")
+    } else {
+        text
     }
 }
 
@@ -194,7 +199,13 @@ impl Report {
                     "the paper's Table 3"
                 }
             );
-            md.push_str(&markdown_table(&s.scene_table(metric), "trial"));
+            let table = s.scene_table(metric);
+            md.push_str(&markdown_table(&table, "trial"));
+            if (0..table.rows.len()).any(|r| table.is_partial_mean(r, table.columns.len() - 1)) {
+                md.push_str(
+                    "\n\\* mean over the scenes finished so far (the run is not complete).\n",
+                );
+            }
             md.push('\n');
         }
         md.push_str("## Ablation (the paper's Table 4; means over scenes)\n\n");

@@ -461,6 +461,18 @@ impl SceneTable {
     }
 }
 
+impl SceneTable {
+    /// Whether the value at (row, column) is a mean over only some of the scenes (the
+    /// `mean` column of a row that lacks a scene's figure): a run still in progress.
+    pub fn is_partial_mean(&self, row: usize, column: usize) -> bool {
+        let values = &self.rows[row].values;
+        column + 1 == self.columns.len()
+            && self.columns[column] == "mean"
+            && values[column].is_some()
+            && values[..column].iter().any(Option::is_none)
+    }
+}
+
 /// The best and second-best distinct values of each column (`None` where a column has fewer
 /// than two values, or only one distinct value for the second).
 fn leaders(columns: usize, rows: &[TableRow]) -> Vec<(Option<f64>, Option<f64>)> {

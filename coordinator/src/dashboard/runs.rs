@@ -89,11 +89,14 @@ pub fn figure_table(table: &SceneTable, id: &str, first_header: &str) -> Markup 
                                 Rank::Second => "second",
                                 Rank::Other => "",
                             };
+                            @let partial = table.is_partial_mean(r, c);
                             td class=(class) data-trial=(row.trial) data-column=(table.columns[c])
-                                data-value=[*value] {
+                                data-value=[*value]
+                                title=[partial.then_some("mean over the scenes finished so far")] {
                                 @if table.ranked { (figure(*value)) } @else {
                                     (value.map(|v| format!("{v:.1}")).unwrap_or_else(|| "–".into()))
                                 }
+                                @if partial { "*" }
                             }
                         }
                     }
