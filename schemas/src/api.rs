@@ -4,6 +4,7 @@
 use crate::artifact::ArtifactLocation;
 use crate::ids::{DatasetName, SceneName};
 use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage, Variant};
+use crate::synth::{SynthParams, SynthTask};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -18,6 +19,36 @@ pub struct RegisterDataset {
     pub name: DatasetName,
     #[schema(value_type = Vec<String>)]
     pub scenes: Vec<SceneName>,
+}
+
+/// `POST /api/datasets/synth`: generate a synthetic dataset as coordinator jobs. Registers the
+/// dataset with its scenes (`scene_000`, …) and enqueues one synth job per scene plus one for
+/// the text embeddings. The same request twice creates nothing new.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SynthDatasetRequest {
+    #[schema(value_type = String)]
+    pub name: DatasetName,
+    /// Generator params (`SynthParams`); their `num_scenes` is replaced by `scenes`.
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub params: SynthParams,
+    /// Number of scenes, 1..=1000.
+    pub scenes: u32,
+    /// Higher runs first.
+    #[serde(default)]
+    pub priority: i64,
+}
+
+/// The reply to a synth request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SynthDatasetCreated {
+    pub dataset: String,
+    pub scenes: Vec<String>,
+    /// The synth jobs: one per scene, in scene order, then the text-embeddings job.
+    pub jobs: Vec<String>,
+    /// False when the same request had been submitted before.
+    pub created: bool,
 }
 
 /// A dataset and its scenes.
@@ -183,6 +214,7 @@ pub struct StageCounts {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "stage", content = "params")]
 pub enum StageParams {
+    Synth(SynthTask),
     Ingest(IngestParams),
     Lift(LiftParams),
     Regularize(RegularizeParams),
@@ -192,6 +224,7 @@ pub enum StageParams {
 impl StageParams {
     pub fn stage(&self) -> Stage {
         match self {
+            StageParams::Synth(_) => Stage::Synth,
             StageParams::Ingest(_) => Stage::Ingest,
             StageParams::Lift(_) => Stage::Lift,
             StageParams::Regularize(_) => Stage::Regularize,

@@ -21,6 +21,9 @@ pub const MANIFEST_SCHEMA_VERSION: u32 = 1;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ArtifactKind {
+    /// What a synth job wrote into `datasets/` (the files stay there; the manifest records
+    /// the scene's summary) (synth).
+    Synth,
     /// Per-Gaussian raw and activated attributes, plus the scene's cameras (ingest).
     Gaussians,
     /// Per Gaussian and level: lifted feature, variance norm, S0, view count, pruned (lift).
@@ -34,6 +37,7 @@ pub enum ArtifactKind {
 impl ArtifactKind {
     pub fn as_str(self) -> &'static str {
         match self {
+            ArtifactKind::Synth => "synth",
             ArtifactKind::Gaussians => "gaussians",
             ArtifactKind::Lifted => "lifted",
             ArtifactKind::Regularized => "regularized",
@@ -44,6 +48,7 @@ impl ArtifactKind {
     /// The artifact kind a stage writes.
     pub fn of_stage(stage: Stage) -> ArtifactKind {
         match stage {
+            Stage::Synth => ArtifactKind::Synth,
             Stage::Ingest => ArtifactKind::Gaussians,
             Stage::Lift => ArtifactKind::Lifted,
             Stage::Regularize => ArtifactKind::Regularized,
@@ -374,6 +379,18 @@ pub mod keys {
     use super::{CacheKey, cache_key};
     use crate::ids::{DatasetName, SceneName};
     use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage};
+    use crate::synth::SynthTask;
+
+    /// A synth job writes one scene's files (or the dataset's text embeddings): its scope is
+    /// the dataset and scene names, its params the whole task.
+    pub fn synth(dataset: &DatasetName, scene: &SceneName, task: &SynthTask) -> CacheKey {
+        cache_key(
+            Stage::Synth,
+            &[dataset.as_str(), scene.as_str()],
+            task,
+            &[],
+        )
+    }
 
     /// Ingest reads the scene's files: its scope is the dataset and scene names.
     pub fn ingest(dataset: &DatasetName, scene: &SceneName, params: &IngestParams) -> CacheKey {

@@ -10,6 +10,9 @@ use std::fmt;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
+    /// Generate one scene of a synthetic dataset (or the dataset's text embeddings) into the
+    /// store, in the layout of a real one.
+    Synth,
     /// Read a scene's PLY and cameras into gaussians shards and a cameras artifact.
     Ingest,
     /// Training-free multi-granularity lifting with variance (paper Eq. 4-5).
@@ -21,7 +24,8 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 4] = [
+    pub const ALL: [Stage; 5] = [
+        Stage::Synth,
         Stage::Ingest,
         Stage::Lift,
         Stage::Regularize,
@@ -31,6 +35,7 @@ impl Stage {
     /// The name used in keys, the database and the API.
     pub fn as_str(self) -> &'static str {
         match self {
+            Stage::Synth => "synth",
             Stage::Ingest => "ingest",
             Stage::Lift => "lift",
             Stage::Regularize => "regularize",
@@ -42,6 +47,7 @@ impl Stage {
     /// it is part of every cache key, so old artifacts stop matching.
     pub fn code_version(self) -> u32 {
         match self {
+            Stage::Synth => 1,
             Stage::Ingest => 1,
             Stage::Lift => 1,
             Stage::Regularize => 1,
@@ -63,7 +69,7 @@ impl std::str::FromStr for Stage {
             .into_iter()
             .find(|stage| stage.as_str() == text)
             .ok_or_else(|| {
-                format!("unknown stage {text:?}: expected ingest, lift, regularize or evaluate")
+                format!("unknown stage {text:?}: expected synth, ingest, lift, regularize or evaluate")
             })
     }
 }

@@ -369,6 +369,26 @@ impl SynthParams {
     }
 }
 
+/// What one synth job writes (a dataset is `num_scenes` scene jobs plus one text-embeddings
+/// job; none reads another's output, so they all run in parallel).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "part", content = "index")]
+pub enum SynthTarget {
+    /// The files of scene `index` (`scene_{index:03}`).
+    Scene(u32),
+    /// The dataset's `text_embeddings.parquet`: the queries annotated in every scene, which
+    /// this job finds again by rendering each scene's test views.
+    TextEmbeddings,
+}
+
+/// The params of a synth job: the dataset's generator params and the part this job writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthTask {
+    pub params: SynthParams,
+    pub target: SynthTarget,
+}
+
 /// What the 2D noise model did, counted over a scene's training views and levels.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct NoiseCounts {
@@ -458,6 +478,19 @@ mod tests {
         assert!(serde_json::from_str::<SynthParams>(r#"{"sed": 1}"#).is_err());
         assert!(serde_json::from_str::<SynthParams>(r#"{"noise": {"miss": 1}}"#).is_err());
         assert!(params.validate().is_ok());
+    }
+
+    #[test]
+    fn synth_task_json() {
+        let task = SynthTask {
+            params: SynthParams::default(),
+            target: SynthTarget::Scene(3),
+        };
+        let text = serde_json::to_string(&task).unwrap();
+        assert!(text.contains(r#""target":{"part":"scene","index":3}"#), "{text}");
+        assert_eq!(serde_json::from_str::<SynthTask>(&text).unwrap(), task);
+        let embeddings = serde_json::to_value(SynthTarget::TextEmbeddings).unwrap();
+        assert_eq!(embeddings, serde_json::json!({"part": "text_embeddings"}));
     }
 
     #[test]
