@@ -2,7 +2,7 @@
 //! located for it, and checks the artifact lands where the coordinator expects (so a cache-key
 //! drift between scheduler and stage is an error, not a silent miss). One match arm per stage.
 
-use super::{StageContext, StageError, evaluate, ingest, lift, regularize};
+use super::{StageContext, StageError, evaluate, ingest, lift, regularize, synth};
 use crate::store::artifact::require_manifest;
 use nrgs_schemas::api::{JobSpec, MetricRow, StageParams};
 use nrgs_schemas::artifact::ArtifactLocation;
@@ -11,6 +11,7 @@ use nrgs_schemas::{Manifest, Stage};
 /// The stages this build can run; the worker registers with them, and the coordinator only
 /// leases it jobs of these. Add a stage here when its arm below lands.
 pub const SUPPORTED_STAGES: &[Stage] = &[
+    Stage::Synth,
     Stage::Ingest,
     Stage::Lift,
     Stage::Regularize,
@@ -61,6 +62,9 @@ pub fn summary_metrics(manifest: &Manifest) -> Vec<MetricRow> {
 /// Runs one job's stage.
 pub async fn run_job(ctx: &StageContext, spec: &JobSpec) -> Result<JobOutput, StageError> {
     let manifest = match &spec.params {
+        StageParams::Synth(task) => {
+            synth::job::run_synth_job(ctx, &spec.dataset, &spec.scene, task).await?
+        }
         StageParams::Ingest(params) => {
             ingest::run_ingest(ctx, &spec.dataset, &spec.scene, params).await?
         }

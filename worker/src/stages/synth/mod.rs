@@ -22,6 +22,7 @@ pub mod cameras;
 pub mod cli;
 pub mod embedding;
 pub mod geometry;
+pub mod job;
 pub mod labelled;
 pub mod labels;
 pub mod masks;
@@ -124,11 +125,7 @@ pub async fn run_synth(
             &report,
         )
         .await?;
-        for query in scene_queries {
-            if !queries.iter().any(|(text, _)| *text == query.0) {
-                queries.push(query);
-            }
-        }
+        merge_queries(&mut queries, scene_queries);
         scenes.push(summary);
     }
     write_embeddings(&mut output, dataset, &space, queries.clone()).await?;
@@ -144,12 +141,186 @@ pub async fn run_synth(
     })
 }
 
-async fn write_embeddings(
-    output: &mut Output<'_>,
+/// Adds a test view's categories to a scene's annotated names, first seen first.
+fn add_categories(annotated: &mut Vec<String>, categories: &[String]) {
+    for category in categories {
+        if !annotated.contains(category) {
+            annotated.push(category.clone());
+        }
+    }
+}
+
+/// The (query, text embedding) pairs of a scene's annotated names.
+fn annotated_queries(
+    scene: &Scene,
+    texts: &[Vec<f64>],
+    annotated: &[String],
+) -> Vec<(String, Vec<f32>)> {
+    annotated
+        .iter()
+        .map(|name| {
+            let node = scene
+                .nodes
+                .iter()
+                .position(|n| &n.name == name)
+                .unwrap_or(0);
+            (name.clone(), embedding::to_f32(&texts[node]))
+        })
+        .collect()
+}
+
+/// Appends a scene's queries to the dataset's, keeping the first of each text.
+fn merge_queries(queries: &mut Vec<(String, Vec<f32>)>, scene_queries: Vec<(String, Vec<f32>)>) {
+    for query in scene_queries {
+        if !queries.iter().any(|(text, _)| *text == query.0) {
+            queries.push(query);
+        }
+    }
+}
+
+/// Scene `index` of a synthetic dataset and its cameras.
+fn scene_and_cameras(params: &SynthParams, index: u32) -> (Scene, Vec<CameraRecord>) {
+    let sizes = params.sizes();
+    let scene = scene::synthetic_scene(params, &sizes, u64::from(index));
+    let cameras = cameras::scene_cameras(&scene.layout, &sizes, params.seed, u64::from(index));
+    (scene, cameras)
+}
+
+fn check_params(params: &SynthParams) -> Result<(), StageError> {
+    params
+        .validate()
+        .map_err(|problem| StageError::bad_input(format!("synth params: {problem}")))
+}
+
+/// What one synth scene job wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneOutput {
+    pub summary: SynthSceneSummary,
+    pub num_files: u64,
+    pub num_bytes: u64,
+}
+
+/// Generates scene `index` of the dataset `params` describe, exactly the files
+/// [`run_synth`] writes for it, but not the dataset's text embeddings (see
+/// [`run_synth_text_embeddings`]). `progress(done, total, message)` is called after each step.
+pub async fn run_synth_scene(
+    store: &Store,
     dataset: &DatasetName,
+    params: &SynthParams,
+    index: u32,
+    progress: impl Fn(u64, u64, &str),
+) -> Result<SceneOutput, StageError> {
+    check_params(params)?;
+    if index >= params.num_scenes {
+        return Err(StageError::bad_input(format!(
+            "synth: scene index {index} is outside the dataset's {} scenes",
+            params.num_scenes
+        )));
+    }
+    let sizes = params.sizes();
+    let space = EmbeddingSpace::new(params.seed, &params.embedding);
+    let mut output = Output {
+        store,
+        num_files: 0,
+        num_bytes: 0,
+    };
+    let total = u64::from(sizes.num_train_views + sizes.num_test_views) + 1;
+    let name = scene_name(index);
+    let (scene, cameras) = scene_and_cameras(params, index);
+    let report = |step: u64, message: &str| progress(step, total, message);
+    let (summary, _) = write_scene(
+        &mut output,
+        (dataset, &name, u64::from(index)),
+        &scene,
+        &cameras,
+        &space,
+        params,
+        &report,
+    )
+    .await?;
+    Ok(SceneOutput {
+        summary,
+        num_files: output.num_files,
+        num_bytes: output.num_bytes,
+    })
+}
+
+/// The annotated names of a scene's test views, as [`write_scene`] finds them (renders the
+/// test views only; writes nothing).
+fn scene_annotations(params: &SynthParams, index: u32) -> Result<Vec<(String, Vec<f32>)>, StageError> {
+    let (scene, cameras) = scene_and_cameras(params, index);
+    let space = EmbeddingSpace::new(params.seed, &params.embedding);
+    let texts = space.node_texts(&scene.nodes);
+    let renderer = GroundTruthRenderer::new(&scene, params.min_alpha);
+    let queried: Vec<usize> = (0..scene.nodes.len())
+        .filter(|&n| scene.nodes[n].queried)
+        .collect();
+    let test: Vec<&CameraRecord> = cameras.iter().filter(|c| c.split == Split::Test).collect();
+    let categories: Vec<Result<Vec<String>, StageError>> = test
+        .par_iter()
+        .map(|record| {
+            let truth = renderer.view(record, true).map_err(splat_error)?;
+            let labels = labels::test_labels(
+                &record.name,
+                &truth,
+                &scene.nodes,
+                &queried,
+                params.min_label_fraction,
+            );
+            Ok(labels.categories)
+        })
+        .collect();
+    let mut annotated = Vec::new();
+    for view in categories {
+        add_categories(&mut annotated, &view?);
+    }
+    Ok(annotated_queries(&scene, &texts, &annotated))
+}
+
+/// Writes the dataset's `text_embeddings.parquet`, byte for byte the one [`run_synth`]
+/// writes: it finds every scene's annotated queries again (rendering the test views, the
+/// only part of a scene they depend on), so it needs none of the scene jobs' output and runs
+/// beside them. The file is written only if absent; one already there must hold the same
+/// bytes (else the dataset was generated with other params, an error). Returns the number of
+/// queries.
+pub async fn run_synth_text_embeddings(
+    store: &Store,
+    dataset: &DatasetName,
+    params: &SynthParams,
+    progress: impl Fn(u64, u64, &str),
+) -> Result<u32, StageError> {
+    check_params(params)?;
+    let total = u64::from(params.num_scenes) + 1;
+    let mut queries: Vec<(String, Vec<f32>)> = Vec::new();
+    for index in 0..params.num_scenes {
+        let scene_queries = super::run_cpu(|| scene_annotations(params, index))?;
+        merge_queries(&mut queries, scene_queries);
+        progress(
+            u64::from(index) + 1,
+            total,
+            &format!("{}: test views annotated", scene_name(index)),
+        );
+    }
+    let space = EmbeddingSpace::new(params.seed, &params.embedding);
+    let num_queries = queries.len() as u32;
+    let bytes = Bytes::from(embeddings_bytes(&space, queries)?);
+    let key = text_embeddings_key(dataset);
+    if !store.put_if_absent(&key, bytes.clone()).await? {
+        let existing = store.get(&key).await?;
+        if existing != bytes {
+            return Err(StageError::bad_input(format!(
+                "{key} exists with other contents: the dataset was generated with other params"
+            )));
+        }
+    }
+    progress(total, total, "text embeddings written");
+    Ok(num_queries)
+}
+
+fn embeddings_bytes(
     space: &EmbeddingSpace,
     queries: Vec<(String, Vec<f32>)>,
-) -> Result<(), StageError> {
+) -> Result<Vec<u8>, StageError> {
     let embeddings = TextEmbeddings {
         dim: space.dim(),
         queries,
@@ -158,9 +329,18 @@ async fn write_embeddings(
             .map(|name| (name.to_string(), space.negative(name)))
             .collect(),
     };
-    let bytes = write_text_embeddings(&embeddings).map_err(|error| {
+    write_text_embeddings(&embeddings).map_err(|error| {
         StageError::bad_input(format!("text_embeddings.parquet: cannot encode: {error}"))
-    })?;
+    })
+}
+
+async fn write_embeddings(
+    output: &mut Output<'_>,
+    dataset: &DatasetName,
+    space: &EmbeddingSpace,
+    queries: Vec<(String, Vec<f32>)>,
+) -> Result<(), StageError> {
+    let bytes = embeddings_bytes(space, queries)?;
     output.put(text_embeddings_key(dataset), bytes).await
 }
 
@@ -306,11 +486,7 @@ async fn write_scene(
     let mut annotated: Vec<String> = Vec::new();
     for result in labelled {
         let (stem, labels, rgb, painted) = result?;
-        for category in &labels.categories {
-            if !annotated.contains(category) {
-                annotated.push(category.clone());
-            }
-        }
+        add_categories(&mut annotated, &labels.categories);
         output
             .put(key(&format!("label/{stem}.json")), labels.json)
             .await?;
@@ -323,17 +499,7 @@ async fn write_scene(
         done += 1;
         report(done, &format!("{scene_name}: test labels"));
     }
-    let queries = annotated
-        .iter()
-        .map(|name| {
-            let node = scene
-                .nodes
-                .iter()
-                .position(|n| &n.name == name)
-                .unwrap_or(0);
-            (name.clone(), embedding::to_f32(&texts[node]))
-        })
-        .collect();
+    let queries = annotated_queries(scene, &texts, &annotated);
     let summary = SynthSceneSummary {
         scene: scene_name.to_string(),
         num_gaussians: scene.cloud.len() as u64,

@@ -4,6 +4,7 @@
 mod labelled_mode;
 mod noise_rates;
 mod round_trip;
+mod stage_job;
 
 use super::embedding::EmbeddingSpace;
 use super::render::render_channels;

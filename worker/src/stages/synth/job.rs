@@ -1,0 +1,74 @@
+//! The synth stage: a coordinator job that generates one scene of a synthetic dataset (or the
+//! dataset's text embeddings) into `datasets/`, then commits a manifest-only artifact that
+//! records what it wrote. The scene's files are exactly those `nrgs-worker synth` writes.
+
+use super::{run_synth_scene, run_synth_text_embeddings, scene_name};
+use crate::stages::{StageContext, StageError};
+use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
+use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, keys};
+use nrgs_schemas::synth::{SynthTarget, SynthTask};
+use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
+
+/// Where the synth job of `task` for `scene` commits its manifest.
+pub fn synth_location(dataset: &DatasetName, scene: &SceneName, task: &SynthTask) -> ArtifactLocation {
+    ArtifactLocation {
+        dataset: dataset.clone(),
+        scene: scene.clone(),
+        kind: ArtifactKind::Synth,
+        cache_key: keys::synth(dataset, scene, task),
+    }
+}
+
+/// Runs one synth job. A scene job must name its own scene (`scene_{index:03}`); the
+/// text-embeddings job may name any scene of the dataset (the coordinator uses the first).
+pub async fn run_synth_job(
+    ctx: &StageContext,
+    dataset: &DatasetName,
+    scene: &SceneName,
+    task: &SynthTask,
+) -> Result<Manifest, StageError> {
+    let location = synth_location(dataset, scene, task);
+    if let Some(manifest) = read_manifest(&ctx.store, &location).await? {
+        ctx.report(Stage::Synth, 1, 1, "already committed (cache hit)");
+        return Ok(manifest);
+    }
+    let progress = |done: u64, total: u64, message: &str| {
+        ctx.report(Stage::Synth, done, total, message);
+    };
+    ctx.check_cancelled()?;
+    let summary = match task.target {
+        SynthTarget::Scene(index) => {
+            let expected = scene_name(index);
+            if *scene != expected {
+                return Err(StageError::bad_input(format!(
+                    "synth job for scene index {index} names scene {scene}, expected {expected}"
+                )));
+            }
+            let output =
+                run_synth_scene(&ctx.store, dataset, &task.params, index, progress).await?;
+            let mut summary = serde_json::to_value(&output.summary).expect("summary serializes");
+            summary["num_files"] = output.num_files.into();
+            summary["num_bytes"] = output.num_bytes.into();
+            summary
+        }
+        SynthTarget::TextEmbeddings => {
+            let num_queries =
+                run_synth_text_embeddings(&ctx.store, dataset, &task.params, progress).await?;
+            serde_json::json!({
+                "text_embeddings": super::text_embeddings_key(dataset),
+                "num_queries": num_queries,
+            })
+        }
+    };
+    ctx.check_cancelled()?;
+    let outcome = ArtifactWriter::begin(&ctx.store, location)
+        .commit(CommitDetails {
+            stage: Stage::Synth,
+            params: serde_json::to_value(task).expect("params serialize"),
+            inputs: vec![],
+            producing_job: ctx.producing_job.clone(),
+            summary,
+        })
+        .await?;
+    Ok(outcome.manifest().clone())
+}
