@@ -14,3 +14,4 @@ pub mod rest;
 pub mod scheduler;
 pub mod server;
 pub mod summary;
+pub mod synth;

@@ -23,6 +23,9 @@ pub enum ScheduleError {
     Invalid(String),
     #[error("unknown dataset {0:?}: register it first with POST /api/datasets")]
     UnknownDataset(String),
+    /// The request contradicts what exists; the message says what.
+    #[error("{0}")]
+    Conflict(String),
     #[error(transparent)]
     Db(#[from] DbError),
 }
@@ -303,7 +306,15 @@ async fn expand(
         now,
     };
     let dataset = &request.dataset;
+    // A synthetic dataset's scenes exist once their synth jobs succeed (crate::synth).
+    let synth = crate::synth::synth_jobs(tx, dataset.as_str()).await?;
     for scene in &plan.scenes {
+        let synth_scene: Vec<&str> = synth
+            .scenes
+            .get(scene.as_str())
+            .map(String::as_str)
+            .into_iter()
+            .collect();
         let location = |kind, cache_key: CacheKey| ArtifactLocation {
             dataset: dataset.clone(),
             scene: scene.clone(),
@@ -334,7 +345,7 @@ async fn expand(
                     None,
                 ),
                 depth: 0,
-                depends_on: &[],
+                depends_on: &synth_scene,
             },
         )
         .await?;
@@ -396,6 +407,8 @@ async fn expand(
                 &features.cache_key,
                 &request.evaluate,
             );
+            let mut evaluate_needs = vec![ingest_job.as_str(), lift_job.as_str(), features_job.as_str()];
+            evaluate_needs.extend(synth.text_embeddings.as_deref());
             let evaluate_job = ensure_job(
                 tx,
                 &context,
@@ -412,7 +425,7 @@ async fn expand(
                         Some(trial.name.clone()),
                     ),
                     depth: 3,
-                    depends_on: &[&ingest_job, &lift_job, &features_job],
+                    depends_on: &evaluate_needs,
                 },
             )
             .await?;

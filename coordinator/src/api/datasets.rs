@@ -1,11 +1,29 @@
-//! `/api/datasets`: register a dataset and its scenes, list them.
+//! `/api/datasets`: register a dataset and its scenes, list them, or generate a synthetic one.
 
 use super::{ApiJson, AppError, AppState};
 use crate::db::{self, now_ms};
 use axum::Json;
 use axum::extract::{Path, State};
 use nrgs_schemas::DatasetName;
-use nrgs_schemas::api::{DatasetInfo, RegisterDataset};
+use nrgs_schemas::api::{DatasetInfo, RegisterDataset, SynthDatasetCreated, SynthDatasetRequest};
+
+/// Generates a synthetic dataset as coordinator jobs: registers it with its scenes
+/// (`scene_000`, …) and enqueues one synth job per scene plus one for the text embeddings.
+/// Runs on the dataset may be submitted at once: their ingest and evaluate jobs wait for the
+/// synth jobs. The same request again creates nothing (`created: false`); another request for
+/// an existing dataset is refused (409).
+#[utoipa::path(post, path = "/api/datasets/synth", request_body = SynthDatasetRequest,
+    responses((status = 200, body = SynthDatasetCreated),
+        (status = 400, body = nrgs_schemas::api::ErrorBody),
+        (status = 409, body = nrgs_schemas::api::ErrorBody)))]
+pub async fn synth(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<SynthDatasetRequest>,
+) -> Result<Json<SynthDatasetCreated>, AppError> {
+    Ok(Json(
+        crate::synth::submit_synth(&state.pool, &body, state.timings.max_attempts).await?,
+    ))
+}
 
 /// Registers a dataset (idempotent; scenes are added).
 #[utoipa::path(post, path = "/api/datasets", request_body = RegisterDataset,

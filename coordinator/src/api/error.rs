@@ -76,6 +76,7 @@ impl From<ScheduleError> for AppError {
         match error {
             ScheduleError::Invalid(message) => AppError::BadRequest(message),
             ScheduleError::UnknownDataset(_) => AppError::NotFound(error.to_string()),
+            ScheduleError::Conflict(message) => AppError::Conflict(message),
             ScheduleError::Db(error) => error.into(),
         }
     }

@@ -82,6 +82,7 @@ fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(datasets::register, datasets::list))
         .routes(routes!(datasets::scenes))
+        .routes(routes!(datasets::synth))
         .routes(routes!(runs::create, runs::list))
         .routes(routes!(runs::get))
         .routes(routes!(runs::cancel))

@@ -332,3 +332,173 @@ async fn a_run_over_rest_from_submission_to_lease_and_results() {
     assert_eq!(status, StatusCode::OK, "{text}");
     assert!(text.contains(r#""state":"cancelled""#));
 }
+
+async fn synth_jobs_of(state: &AppState, dataset: &str) -> Vec<(String, String, String)> {
+    sqlx::query_as(
+        "SELECT id, scene, state FROM jobs WHERE stage = 'synth' AND dataset = ? ORDER BY rowid",
+    )
+    .bind(dataset)
+    .fetch_all(&state.pool)
+    .await
+    .unwrap()
+}
+
+async fn dependencies_of(state: &AppState, job: &str) -> Vec<String> {
+    sqlx::query_scalar("SELECT depends_on FROM job_dependencies WHERE job_id = ? ORDER BY 1")
+        .bind(job)
+        .fetch_all(&state.pool)
+        .await
+        .unwrap()
+}
+
+#[tokio::test]
+async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
+    let (_dir, state) = state().await;
+    let body = r#"{"name": "gen", "scenes": 3, "params": {"seed": 4, "noise": {"missing_rate": 0.1}}}"#;
+    let (status, text) = post(&state, "/api/datasets/synth", body).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let created: nrgs_schemas::api::SynthDatasetCreated = serde_json::from_str(&text).unwrap();
+    assert!(created.created);
+    assert_eq!(created.scenes, ["scene_000", "scene_001", "scene_002"]);
+    assert_eq!(created.jobs.len(), 4, "three scenes and the text embeddings");
+    let jobs = synth_jobs_of(&state, "gen").await;
+    assert_eq!(
+        jobs.iter().map(|j| j.0.clone()).collect::<Vec<_>>(),
+        created.jobs
+    );
+    assert!(jobs.iter().all(|(_, _, state)| state == "queued"));
+    let scenes: Vec<&str> = jobs.iter().map(|j| j.1.as_str()).collect();
+    assert_eq!(scenes, ["scene_000", "scene_001", "scene_002", "scene_000"]);
+    let row = crate::db::jobs::get(&state.pool, &created.jobs[1]).await.unwrap().unwrap();
+    let spec: nrgs_schemas::api::JobSpec = serde_json::from_str(&row.spec_json).unwrap();
+    let nrgs_schemas::api::StageParams::Synth(task) = &spec.params else {
+        panic!("{spec:?}");
+    };
+    assert_eq!(task.target, nrgs_schemas::synth::SynthTarget::Scene(1));
+    assert_eq!((task.params.seed, task.params.num_scenes), (4, 3));
+    assert_eq!(task.params.noise.missing_rate, 0.1);
+    assert_eq!(spec.output.kind, nrgs_schemas::artifact::ArtifactKind::Synth);
+    let (status, text) = call(&state, "GET", "/api/datasets/gen/scenes", Some(TOKEN), "").await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(text, r#"["scene_000","scene_001","scene_002"]"#);
+
+    // The same request again: the same jobs, nothing new.
+    let counts = row_counts(&state).await;
+    let (status, text) = post(&state, "/api/datasets/synth", body).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let again: nrgs_schemas::api::SynthDatasetCreated = serde_json::from_str(&text).unwrap();
+    assert!(!again.created);
+    assert_eq!(again.jobs, created.jobs);
+    assert_eq!(row_counts(&state).await, counts);
+
+    // A run submitted before generation finished waits for it: each ingest on its scene's
+    // synth job, each evaluate also on the text-embeddings job.
+    let (status, text) = post(&state, "/api/runs", r#"{"dataset": "gen"}"#).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let ingests: Vec<(String, String, String)> = sqlx::query_as(
+        "SELECT id, scene, state FROM jobs WHERE stage = 'ingest' ORDER BY scene",
+    )
+    .fetch_all(&state.pool)
+    .await
+    .unwrap();
+    assert_eq!(ingests.len(), 3);
+    for (index, (id, scene, job_state)) in ingests.iter().enumerate() {
+        assert_eq!(job_state, "blocked", "{id}");
+        assert_eq!(scene, &format!("scene_{index:03}"));
+        assert_eq!(dependencies_of(&state, id).await, [created.jobs[index].clone()]);
+    }
+    let evaluates: Vec<String> =
+        sqlx::query_scalar("SELECT id FROM jobs WHERE stage = 'evaluate'")
+            .fetch_all(&state.pool)
+            .await
+            .unwrap();
+    assert_eq!(evaluates.len(), 3);
+    for id in &evaluates {
+        assert!(dependencies_of(&state, id).await.contains(&created.jobs[3]), "{id}");
+    }
+
+    // Scene 1's synth job succeeds: only its ingest is promoted.
+    let now = crate::db::now_ms();
+    let mut tx = state.pool.begin().await.unwrap();
+    sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = ?")
+        .bind(&created.jobs[1])
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+    let promoted = crate::db::jobs::promote_dependents(&mut tx, &created.jobs[1], now)
+        .await
+        .unwrap();
+    tx.commit().await.unwrap();
+    assert_eq!(promoted, 1);
+    let states: Vec<String> =
+        sqlx::query_scalar("SELECT state FROM jobs WHERE stage = 'ingest' ORDER BY scene")
+            .fetch_all(&state.pool)
+            .await
+            .unwrap();
+    assert_eq!(states, ["blocked", "queued", "blocked"]);
+}
+
+#[tokio::test]
+async fn bad_synth_requests_get_400_or_409_and_write_nothing() {
+    let (_dir, state) = state().await;
+    let (status, _) = post(&state, "/api/datasets", r#"{"name": "real", "scenes": ["a"]}"#).await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = post(&state, "/api/datasets/synth", r#"{"name": "gen", "scenes": 1}"#).await;
+    assert_eq!(status, StatusCode::OK);
+    let before = row_counts(&state).await;
+    let cases: &[(&str, StatusCode, &str)] = &[
+        (
+            r#"{"name": "x", "scenes": 2, "params": {"noise": {"missing_rate": 1.5}}}"#,
+            StatusCode::BAD_REQUEST,
+            "noise.missing_rate must be in [0, 1], got 1.5",
+        ),
+        (
+            r#"{"name": "x", "scenes": 2, "params": {"floater_fraction": 2}}"#,
+            StatusCode::BAD_REQUEST,
+            "floater_fraction must be in [0, 1]",
+        ),
+        (
+            r#"{"name": "x", "scenes": 0}"#,
+            StatusCode::BAD_REQUEST,
+            "num_scenes must be in 1..=1000, got 0",
+        ),
+        (
+            r#"{"name": "x", "scenes": 1001}"#,
+            StatusCode::BAD_REQUEST,
+            "num_scenes must be in 1..=1000",
+        ),
+        (
+            r#"{"name": "../x", "scenes": 1}"#,
+            StatusCode::BAD_REQUEST,
+            "dataset name",
+        ),
+        (
+            r#"{"name": "x y", "scenes": 1}"#,
+            StatusCode::BAD_REQUEST,
+            "dataset name",
+        ),
+        (
+            r#"{"name": "x", "scenes": 1, "params": {"sed": 1}}"#,
+            StatusCode::BAD_REQUEST,
+            "unknown field",
+        ),
+        (r#"{"name": "x"}"#, StatusCode::BAD_REQUEST, "scenes"),
+        (
+            r#"{"name": "real", "scenes": 1}"#,
+            StatusCode::CONFLICT,
+            "not generated by synth",
+        ),
+        (
+            r#"{"name": "gen", "scenes": 2}"#,
+            StatusCode::CONFLICT,
+            "other synth params",
+        ),
+    ];
+    for (body, expected, needle) in cases {
+        let (status, text) = post(&state, "/api/datasets/synth", body).await;
+        assert_eq!(status, *expected, "{body}: {text}");
+        let error: nrgs_schemas::api::ErrorBody = serde_json::from_str(&text).unwrap();
+        assert!(error.message.contains(needle), "{body}: {}", error.message);
+        assert_eq!(row_counts(&state).await, before, "{body} wrote rows");
+    }
+}

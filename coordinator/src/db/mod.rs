@@ -87,3 +87,6 @@ pub async fn open_temp() -> (tempfile::TempDir, SqlitePool) {
     let pool = open(path.to_str().unwrap()).await.unwrap();
     (folder, pool)
 }
+
+#[cfg(test)]
+mod migration_tests;
