@@ -407,7 +407,11 @@ async fn expand(
                 &features.cache_key,
                 &request.evaluate,
             );
-            let mut evaluate_needs = vec![ingest_job.as_str(), lift_job.as_str(), features_job.as_str()];
+            let mut evaluate_needs = vec![
+                ingest_job.as_str(),
+                lift_job.as_str(),
+                features_job.as_str(),
+            ];
             evaluate_needs.extend(synth.text_embeddings.as_deref());
             let evaluate_job = ensure_job(
                 tx,

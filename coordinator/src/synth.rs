@@ -13,7 +13,9 @@
 
 use crate::db::{self, DbError, Tx, events, jobs, now_ms, results};
 use crate::scheduler::{ScheduleError, job_id};
-use nrgs_schemas::api::{JobInputs, JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest};
+use nrgs_schemas::api::{
+    JobInputs, JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest,
+};
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, keys};
 use nrgs_schemas::synth::{SynthParams, SynthTarget, SynthTask};
 use nrgs_schemas::{DatasetName, SceneName, Stage};

@@ -384,12 +384,7 @@ pub mod keys {
     /// A synth job writes one scene's files (or the dataset's text embeddings): its scope is
     /// the dataset and scene names, its params the whole task.
     pub fn synth(dataset: &DatasetName, scene: &SceneName, task: &SynthTask) -> CacheKey {
-        cache_key(
-            Stage::Synth,
-            &[dataset.as_str(), scene.as_str()],
-            task,
-            &[],
-        )
+        cache_key(Stage::Synth, &[dataset.as_str(), scene.as_str()], task, &[])
     }
 
     /// Ingest reads the scene's files: its scope is the dataset and scene names.

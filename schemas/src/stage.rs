@@ -69,7 +69,9 @@ impl std::str::FromStr for Stage {
             .into_iter()
             .find(|stage| stage.as_str() == text)
             .ok_or_else(|| {
-                format!("unknown stage {text:?}: expected synth, ingest, lift, regularize or evaluate")
+                format!(
+                    "unknown stage {text:?}: expected synth, ingest, lift, regularize or evaluate"
+                )
             })
     }
 }

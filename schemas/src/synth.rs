@@ -487,7 +487,10 @@ mod tests {
             target: SynthTarget::Scene(3),
         };
         let text = serde_json::to_string(&task).unwrap();
-        assert!(text.contains(r#""target":{"part":"scene","index":3}"#), "{text}");
+        assert!(
+            text.contains(r#""target":{"part":"scene","index":3}"#),
+            "{text}"
+        );
         assert_eq!(serde_json::from_str::<SynthTask>(&text).unwrap(), task);
         let embeddings = serde_json::to_value(SynthTarget::TextEmbeddings).unwrap();
         assert_eq!(embeddings, serde_json::json!({"part": "text_embeddings"}));

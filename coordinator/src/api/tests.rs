@@ -354,13 +354,18 @@ async fn dependencies_of(state: &AppState, job: &str) -> Vec<String> {
 #[tokio::test]
 async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
     let (_dir, state) = state().await;
-    let body = r#"{"name": "gen", "scenes": 3, "params": {"seed": 4, "noise": {"missing_rate": 0.1}}}"#;
+    let body =
+        r#"{"name": "gen", "scenes": 3, "params": {"seed": 4, "noise": {"missing_rate": 0.1}}}"#;
     let (status, text) = post(&state, "/api/datasets/synth", body).await;
     assert_eq!(status, StatusCode::OK, "{text}");
     let created: nrgs_schemas::api::SynthDatasetCreated = serde_json::from_str(&text).unwrap();
     assert!(created.created);
     assert_eq!(created.scenes, ["scene_000", "scene_001", "scene_002"]);
-    assert_eq!(created.jobs.len(), 4, "three scenes and the text embeddings");
+    assert_eq!(
+        created.jobs.len(),
+        4,
+        "three scenes and the text embeddings"
+    );
     let jobs = synth_jobs_of(&state, "gen").await;
     assert_eq!(
         jobs.iter().map(|j| j.0.clone()).collect::<Vec<_>>(),
@@ -369,7 +374,10 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
     assert!(jobs.iter().all(|(_, _, state)| state == "queued"));
     let scenes: Vec<&str> = jobs.iter().map(|j| j.1.as_str()).collect();
     assert_eq!(scenes, ["scene_000", "scene_001", "scene_002", "scene_000"]);
-    let row = crate::db::jobs::get(&state.pool, &created.jobs[1]).await.unwrap().unwrap();
+    let row = crate::db::jobs::get(&state.pool, &created.jobs[1])
+        .await
+        .unwrap()
+        .unwrap();
     let spec: nrgs_schemas::api::JobSpec = serde_json::from_str(&row.spec_json).unwrap();
     let nrgs_schemas::api::StageParams::Synth(task) = &spec.params else {
         panic!("{spec:?}");
@@ -377,7 +385,10 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
     assert_eq!(task.target, nrgs_schemas::synth::SynthTarget::Scene(1));
     assert_eq!((task.params.seed, task.params.num_scenes), (4, 3));
     assert_eq!(task.params.noise.missing_rate, 0.1);
-    assert_eq!(spec.output.kind, nrgs_schemas::artifact::ArtifactKind::Synth);
+    assert_eq!(
+        spec.output.kind,
+        nrgs_schemas::artifact::ArtifactKind::Synth
+    );
     let (status, text) = call(&state, "GET", "/api/datasets/gen/scenes", Some(TOKEN), "").await;
     assert_eq!(status, StatusCode::OK);
     assert_eq!(text, r#"["scene_000","scene_001","scene_002"]"#);
@@ -395,26 +406,30 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
     // synth job, each evaluate also on the text-embeddings job.
     let (status, text) = post(&state, "/api/runs", r#"{"dataset": "gen"}"#).await;
     assert_eq!(status, StatusCode::OK, "{text}");
-    let ingests: Vec<(String, String, String)> = sqlx::query_as(
-        "SELECT id, scene, state FROM jobs WHERE stage = 'ingest' ORDER BY scene",
-    )
-    .fetch_all(&state.pool)
-    .await
-    .unwrap();
+    let ingests: Vec<(String, String, String)> =
+        sqlx::query_as("SELECT id, scene, state FROM jobs WHERE stage = 'ingest' ORDER BY scene")
+            .fetch_all(&state.pool)
+            .await
+            .unwrap();
     assert_eq!(ingests.len(), 3);
     for (index, (id, scene, job_state)) in ingests.iter().enumerate() {
         assert_eq!(job_state, "blocked", "{id}");
         assert_eq!(scene, &format!("scene_{index:03}"));
-        assert_eq!(dependencies_of(&state, id).await, [created.jobs[index].clone()]);
+        assert_eq!(
+            dependencies_of(&state, id).await,
+            [created.jobs[index].clone()]
+        );
     }
-    let evaluates: Vec<String> =
-        sqlx::query_scalar("SELECT id FROM jobs WHERE stage = 'evaluate'")
-            .fetch_all(&state.pool)
-            .await
-            .unwrap();
+    let evaluates: Vec<String> = sqlx::query_scalar("SELECT id FROM jobs WHERE stage = 'evaluate'")
+        .fetch_all(&state.pool)
+        .await
+        .unwrap();
     assert_eq!(evaluates.len(), 3);
     for id in &evaluates {
-        assert!(dependencies_of(&state, id).await.contains(&created.jobs[3]), "{id}");
+        assert!(
+            dependencies_of(&state, id).await.contains(&created.jobs[3]),
+            "{id}"
+        );
     }
 
     // Scene 1's synth job succeeds: only its ingest is promoted.
@@ -441,9 +456,19 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
 #[tokio::test]
 async fn bad_synth_requests_get_400_or_409_and_write_nothing() {
     let (_dir, state) = state().await;
-    let (status, _) = post(&state, "/api/datasets", r#"{"name": "real", "scenes": ["a"]}"#).await;
+    let (status, _) = post(
+        &state,
+        "/api/datasets",
+        r#"{"name": "real", "scenes": ["a"]}"#,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
-    let (status, _) = post(&state, "/api/datasets/synth", r#"{"name": "gen", "scenes": 1}"#).await;
+    let (status, _) = post(
+        &state,
+        "/api/datasets/synth",
+        r#"{"name": "gen", "scenes": 1}"#,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     let before = row_counts(&state).await;
     let cases: &[(&str, StatusCode, &str)] = &[

@@ -116,7 +116,11 @@ async fn migration_0003_keeps_every_row_index_and_reference() {
         .fetch_all(&pool)
         .await
         .unwrap();
-    assert!(violations.is_empty(), "{} foreign key violations", violations.len());
+    assert!(
+        violations.is_empty(),
+        "{} foreign key violations",
+        violations.len()
+    );
     sqlx::query(SYNTH_JOB).execute(&pool).await.unwrap();
     assert!(
         sqlx::query("INSERT INTO job_dependencies (job_id, depends_on) VALUES ('synth-1', 'nope')")
@@ -131,9 +135,9 @@ async fn migration_0003_keeps_every_row_index_and_reference() {
              max_attempts, created_at_ms, updated_at_ms) \
              VALUES ('x', 'k8', 'train', 0, 'd', 's', '{}', 'queued', 3, 20, 20)"
         )
-            .execute(&pool)
-            .await
-            .is_err(),
+        .execute(&pool)
+        .await
+        .is_err(),
         "other stages are still refused"
     );
     let foreign_keys: i64 = sqlx::query_scalar("PRAGMA foreign_keys")

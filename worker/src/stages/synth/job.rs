@@ -10,7 +10,11 @@ use nrgs_schemas::synth::{SynthTarget, SynthTask};
 use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
 
 /// Where the synth job of `task` for `scene` commits its manifest.
-pub fn synth_location(dataset: &DatasetName, scene: &SceneName, task: &SynthTask) -> ArtifactLocation {
+pub fn synth_location(
+    dataset: &DatasetName,
+    scene: &SceneName,
+    task: &SynthTask,
+) -> ArtifactLocation {
     ArtifactLocation {
         dataset: dataset.clone(),
         scene: scene.clone(),

@@ -247,7 +247,10 @@ pub async fn run_synth_scene(
 
 /// The annotated names of a scene's test views, as [`write_scene`] finds them (renders the
 /// test views only; writes nothing).
-fn scene_annotations(params: &SynthParams, index: u32) -> Result<Vec<(String, Vec<f32>)>, StageError> {
+fn scene_annotations(
+    params: &SynthParams,
+    index: u32,
+) -> Result<Vec<(String, Vec<f32>)>, StageError> {
     let (scene, cameras) = scene_and_cameras(params, index);
     let space = EmbeddingSpace::new(params.seed, &params.embedding);
     let texts = space.node_texts(&scene.nodes);

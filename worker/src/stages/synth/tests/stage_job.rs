@@ -132,8 +132,14 @@ fn a_dispatched_synth_job_writes_a_scene_ingest_reads() {
         let key = format!("datasets/synth-test/scene_000/{file}");
         assert!(keys.contains(&key), "{key}");
     }
-    assert!(keys.iter().any(|k| k.contains("/language_features/") && k.ends_with("_f.npy")));
-    assert!(keys.iter().any(|k| k.contains("/label/") && k.ends_with(".json")));
+    assert!(
+        keys.iter()
+            .any(|k| k.contains("/language_features/") && k.ends_with("_f.npy"))
+    );
+    assert!(
+        keys.iter()
+            .any(|k| k.contains("/label/") && k.ends_with(".json"))
+    );
     let gaussians = block_on(crate::stages::ingest::run_ingest(
         &ctx,
         &dataset,
