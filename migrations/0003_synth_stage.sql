@@ -48,6 +48,8 @@ DROP TABLE jobs;
 ALTER TABLE jobs_new RENAME TO jobs;
 CREATE INDEX jobs_claim ON jobs (state, priority DESC, depth DESC, created_at_ms);
 CREATE INDEX jobs_lease ON jobs (state, lease_expires_at_ms);
+CREATE INDEX jobs_updated ON jobs (updated_at_ms);
+CREATE INDEX jobs_scene ON jobs (scene, updated_at_ms);
 PRAGMA foreign_key_check;
 COMMIT;
 PRAGMA foreign_keys = ON;

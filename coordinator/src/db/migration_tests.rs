@@ -99,19 +99,26 @@ async fn migration_0003_keeps_every_row_index_and_reference() {
     );
     let (jobs_before, others_before) = (jobs(&pool).await, other_tables(&pool).await);
     assert_eq!(jobs_before.len(), 3);
+    let job_indexes = |pool: SqlitePool| async move {
+        sqlx::query_scalar::<_, String>(
+            "SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = 'jobs' \
+             AND name NOT LIKE 'sqlite_autoindex%' ORDER BY name",
+        )
+        .fetch_all(&pool)
+        .await
+        .unwrap()
+    };
+    let indexes_before = job_indexes(pool.clone()).await;
+    assert_eq!(
+        indexes_before,
+        ["jobs_claim", "jobs_lease", "jobs_scene", "jobs_updated"]
+    );
 
     migrator.run(&pool).await.unwrap();
 
     assert_eq!(jobs(&pool).await, jobs_before);
     assert_eq!(other_tables(&pool).await, others_before);
-    let indexes: Vec<String> = sqlx::query_scalar(
-        "SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = 'jobs' \
-         AND name NOT LIKE 'sqlite_autoindex%' ORDER BY name",
-    )
-    .fetch_all(&pool)
-    .await
-    .unwrap();
-    assert_eq!(indexes, ["jobs_claim", "jobs_lease"]);
+    assert_eq!(job_indexes(pool.clone()).await, indexes_before);
     let violations = sqlx::query("PRAGMA foreign_key_check")
         .fetch_all(&pool)
         .await
