@@ -110,7 +110,9 @@ pub struct NoiseLevel {
 }
 
 impl NoiseLevel {
-    fn of(summary: &RunSummary) -> NoiseLevel {
+    /// The level of one run, with means over `scenes` only (the scenes every run of the
+    /// study has, so that the levels compare the same scenes).
+    fn of(summary: &RunSummary, scenes: &[String]) -> NoiseLevel {
         let method = method_trial(summary).map(|t| t.name.clone());
         let baseline = summary
             .trials
@@ -120,9 +122,16 @@ impl NoiseLevel {
         let means = METRICS
             .iter()
             .map(|(metric, _)| {
+                let over = |trial: &String| {
+                    crate::summary::mean(
+                        scenes
+                            .iter()
+                            .filter_map(|scene| summary.value(trial, scene, metric)),
+                    )
+                };
                 (
-                    baseline.as_ref().and_then(|b| summary.mean(b, metric)),
-                    method.as_ref().and_then(|m| summary.mean(m, metric)),
+                    baseline.as_ref().and_then(over),
+                    method.as_ref().and_then(over),
                 )
             })
             .collect();
@@ -267,8 +276,21 @@ impl Report {
             let mut levels: Vec<NoiseLevel> = Vec::new();
             // The main run sits where its dataset's noise puts it: the report lists the main
             // run first, then the noise runs in the order given.
-            levels.push(NoiseLevel::of(s));
-            levels.extend(self.noise.iter().map(NoiseLevel::of));
+            let common: Vec<String> = s
+                .info
+                .scenes
+                .iter()
+                .filter(|scene| self.noise.iter().all(|n| n.info.scenes.contains(scene)))
+                .cloned()
+                .collect();
+            let _ = writeln!(
+                md,
+                "Means over the {} scenes every run of the study has: {}.\n",
+                common.len(),
+                common.join(", ")
+            );
+            levels.push(NoiseLevel::of(s, &common));
+            levels.extend(self.noise.iter().map(|n| NoiseLevel::of(n, &common)));
             md.push_str("| dataset | run | NRGS trial | baseline mIoU | NRGS mIoU | gain | baseline loc. | NRGS loc. | gain |\n|---|---|---|---:|---:|---:|---:|---:|---:|\n");
             let f = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.3}"));
             let gain = |(b, m): (Option<f64>, Option<f64>)| match (b, m) {

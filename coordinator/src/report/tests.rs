@@ -111,6 +111,7 @@ async fn the_reports_numbers_equal_the_rest_results() {
             .collect();
         v.iter().sum::<f64>() / v.len() as f64
     };
+    assert!(md.contains("Means over the 2 scenes every run of the study has: scene_a, scene_b."));
     let study = markdown_rows(&md, "## Noise study");
     assert_eq!(study.len(), 1 + 2, "header + the main run + one noise run");
     assert_eq!(study[1][2], method);
