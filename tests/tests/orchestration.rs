@@ -4,7 +4,8 @@
 //! once; a worker killed with SIGKILL in the middle of a lift or of a regularize loses its
 //! lease to the other worker and its late completion is refused, and the regularize's run ends
 //! with the results of a fault-free one; a coordinator killed mid-run resumes without running
-//! a finished job again; a sweep gives the same results with two workers as with one.
+//! a finished job again; a sweep gives the same results with two workers as with one;
+//! cancelling a run stops a worker's running lift at its next heartbeat.
 
 use anyhow::{Context, Result};
 use nrgs_schemas::api::{JobInfo, ResultRow, RunCreated, RunInfo, WorkerInfo};
@@ -617,5 +618,64 @@ async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Re
     // A worker stops on SIGTERM.
     let status = cluster.workers[0].terminate(Duration::from_secs(20))?;
     assert!(status.success(), "worker exit status {status}");
+    Ok(())
+}
+
+/// A lift of many seconds, so that a cancellation surely lands before it could commit.
+const SLOWER: SceneSize = SceneSize {
+    num_gaussians: 100_000,
+    ..SLOW
+};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancelling_a_run_stops_the_running_lift_within_seconds() -> Result<()> {
+    let cluster = Cluster::start(None, &Scenes::Plain(1, SLOWER), 1, 1_500).await?;
+    let run = cluster.submit_lift_run().await?;
+    let api = cluster.api.clone();
+    let lift = wait_for(
+        "the lift to report progress",
+        Duration::from_secs(60),
+        || async {
+            let jobs: Vec<JobInfo> = api.get("/api/jobs?stage=lift").await?;
+            Ok(jobs
+                .first()
+                .filter(|job| job.state == "leased" && job.progress_done >= 1)
+                .cloned())
+        },
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
+    let (status, text) = cluster
+        .api
+        .post(
+            &format!("/api/runs/{}/cancel", run.run_id),
+            &serde_json::json!({}),
+        )
+        .await?;
+    assert_eq!(status, 200, "{text}");
+    let log = cluster.dir.path().join("w0.log");
+    wait_until(
+        "the worker to stop the lift",
+        Duration::from_secs(5),
+        || async { Ok(std::fs::read_to_string(&log)?.contains("cancelled by the coordinator")) },
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
+    let after: JobInfo = cluster.api.get(&format!("/api/jobs/{}", lift.id)).await?;
+    assert_eq!(
+        (after.state.as_str(), after.num_completions),
+        ("cancelled", 0)
+    );
+    let store = Store::open(&cluster.store_url)?;
+    let manifest_key = format!(
+        "artifacts/{DATASET}/scene_00/lifted/{}/manifest.json",
+        lift.cache_key
+    );
+    assert!(
+        store.head(&manifest_key).await?.is_none(),
+        "the cancelled lift committed nothing"
+    );
+    let info = cluster.run(&run.run_id).await?;
+    assert_eq!(info.state, "cancelled");
     Ok(())
 }
