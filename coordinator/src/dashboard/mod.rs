@@ -72,6 +72,18 @@ impl IntoResponse for PageError {
 /// A page's result.
 pub type PageResult = Result<Markup, PageError>;
 
+/// The (cached) summary of the run a page is about; an unknown run is a 404 page.
+async fn run_summary(
+    state: &AppState,
+    id: &str,
+) -> Result<std::sync::Arc<crate::summary::RunSummary>, PageError> {
+    state
+        .summaries
+        .get(&state.pool, id)
+        .await?
+        .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))
+}
+
 const STYLE: &str = r#"
 body { font-family: system-ui, sans-serif; margin: 0; color: #1d2330; background: #fafbfc; }
 header { background: #1d2330; color: #fff; padding: 10px 24px; display: flex; gap: 24px; align-items: baseline; }

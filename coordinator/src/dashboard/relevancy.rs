@@ -57,11 +57,7 @@ pub async fn page(
     Path(id): Path<String>,
     Query(query): Query<RelevancyQuery>,
 ) -> PageResult {
-    let summary = state
-        .summaries
-        .get(&state.pool, &id)
-        .await?
-        .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
+    let summary = super::run_summary(&state, &id).await?;
     let info = &summary.info;
     let scene = match query.scene.filter(|s| !s.is_empty()) {
         Some(scene) => scene,

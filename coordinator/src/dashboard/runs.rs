@@ -1,6 +1,6 @@
 //! The runs list and a run's page (the paper's tables, the ablation, runtimes).
 
-use super::{PageError, PageResult, duration, figure, layout, progress_bar, timestamp};
+use super::{PageResult, duration, figure, layout, progress_bar, timestamp};
 use crate::api::AppState;
 use crate::charts::heatmap_svg;
 use crate::db::{self, now_ms};
@@ -108,11 +108,7 @@ pub fn figure_table(table: &SceneTable, id: &str, first_header: &str) -> Markup 
 
 /// `GET /runs/{id}`: the run's progress and its tables in the paper's layout.
 pub async fn page(State(state): State<AppState>, Path(id): Path<String>) -> PageResult {
-    let summary = state
-        .summaries
-        .get(&state.pool, &id)
-        .await?
-        .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
+    let summary = super::run_summary(&state, &id).await?;
     let info = &summary.info;
     let now = now_ms();
     let (elapsed, eta) = timing(&summary, now);

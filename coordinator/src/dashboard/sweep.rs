@@ -22,11 +22,7 @@ pub async fn page(
     Path(id): Path<String>,
     Query(query): Query<SweepQuery>,
 ) -> PageResult {
-    let summary = state
-        .summaries
-        .get(&state.pool, &id)
-        .await?
-        .ok_or_else(|| PageError::NotFound(format!("unknown run {id:?}")))?;
+    let summary = super::run_summary(&state, &id).await?;
     let scene = query.scene.as_deref().filter(|s| !s.is_empty());
     if let Some(scene) = scene
         && !summary.info.scenes.iter().any(|s| s == scene)
