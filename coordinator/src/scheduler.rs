@@ -60,21 +60,6 @@ impl Plan {
     }
 }
 
-/// The name of a trial made from its params.
-pub fn trial_name(params: &RegularizeParams) -> String {
-    let mut name = format!(
-        "g{}_l{}_{}",
-        params.gamma,
-        params.lambda_cos,
-        params.variant.as_str()
-    );
-    if !params.variance_weighted {
-        name.push_str("_unweighted");
-    }
-    name.push_str(&format!("_s{}", params.seed));
-    name
-}
-
 /// Expands trials and grid over the seeds, resolves the scenes and validates everything.
 pub fn normalize(
     request: &RunRequest,
@@ -155,7 +140,7 @@ pub fn normalize(
             let name = match &name {
                 Some(name) if request.seeds.len() > 1 => format!("{name}_s{seed}"),
                 Some(name) => name.clone(),
-                None => trial_name(&params),
+                None => params.trial_name(),
             };
             validate_segment("trial name", &name)
                 .map_err(|e| ScheduleError::Invalid(e.to_string()))?;

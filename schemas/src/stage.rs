@@ -271,6 +271,71 @@ impl RegularizeParams {
         }
         Ok(())
     }
+
+    /// The name the coordinator gives a trial of these params when the request names none:
+    /// `g{gamma}_l{lambda_cos}_{variant}[_unweighted]_s{seed}`, e.g. `g3_l1_shared_s0`.
+    pub fn trial_name(&self) -> String {
+        let mut name = format!(
+            "g{}_l{}_{}",
+            self.gamma,
+            self.lambda_cos,
+            self.variant.as_str()
+        );
+        if !self.variance_weighted {
+            name.push_str("_unweighted");
+        }
+        name.push_str(&format!("_s{}", self.seed));
+        name
+    }
+
+    /// Reads a name written by [`RegularizeParams::trial_name`] back into params: γ, λ_cos,
+    /// the variant, the weighting and the seed (optional, `base`'s when absent) come from the
+    /// name, every other field from `base`.
+    pub fn from_trial_name(name: &str, base: &RegularizeParams) -> Result<Self, String> {
+        let expected = || {
+            format!(
+                "trial name {name:?}: expected g<gamma>_l<lambda_cos>_<shared|independent>\
+                 [_unweighted][_s<seed>], e.g. g3_l1_shared_s0"
+            )
+        };
+        let mut parts = name.split('_');
+        let mut number = |prefix: char| -> Result<f64, String> {
+            parts
+                .next()
+                .and_then(|part| part.strip_prefix(prefix))
+                .and_then(|value| value.parse::<f64>().ok())
+                .ok_or_else(expected)
+        };
+        let gamma = number('g')?;
+        let lambda_cos = number('l')?;
+        let variant = match parts.next() {
+            Some("shared") => Variant::Shared,
+            Some("independent") => Variant::Independent,
+            _ => return Err(expected()),
+        };
+        let mut params = RegularizeParams {
+            gamma,
+            lambda_cos,
+            variant,
+            ..base.clone()
+        };
+        let mut rest = parts.peekable();
+        params.variance_weighted = rest.next_if_eq(&"unweighted").is_none();
+        match (rest.next(), rest.next()) {
+            (None, _) => {}
+            (Some(seed), None) => {
+                params.seed = seed
+                    .strip_prefix('s')
+                    .and_then(|value| value.parse().ok())
+                    .ok_or_else(expected)?;
+            }
+            _ => return Err(expected()),
+        }
+        params
+            .validate()
+            .map_err(|message| format!("trial name {name:?}: {message}"))?;
+        Ok(params)
+    }
 }
 
 /// Which features the evaluate stage renders.
@@ -329,6 +394,54 @@ pub const LEVELS: [u8; 3] = [1, 2, 3];
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn trial_names_round_trip_and_bad_names_say_what_was_expected() {
+        let base = RegularizeParams {
+            epochs: 7,
+            ..Default::default()
+        };
+        for (gamma, lambda_cos, variant, weighted, seed) in [
+            (3.0, 1.0, Variant::Shared, true, 0),
+            (0.0, 0.5, Variant::Independent, false, 12),
+            (1.25, 0.0, Variant::Shared, false, 3),
+        ] {
+            let params = RegularizeParams {
+                gamma,
+                lambda_cos,
+                variant,
+                variance_weighted: weighted,
+                seed,
+                ..base.clone()
+            };
+            let name = params.trial_name();
+            assert_eq!(
+                RegularizeParams::from_trial_name(&name, &base).unwrap(),
+                params
+            );
+        }
+        assert_eq!(RegularizeParams::default().trial_name(), "g3_l1_shared_s0");
+        let unseeded = RegularizeParams::from_trial_name("g0_l2_shared", &base).unwrap();
+        assert_eq!(
+            (unseeded.gamma, unseeded.lambda_cos, unseeded.seed),
+            (0.0, 2.0, 0)
+        );
+        assert!(unseeded.variance_weighted);
+        assert_eq!(unseeded.epochs, 7);
+        for bad in [
+            "lifted",
+            "g3_l1",
+            "g3_l1_mixed",
+            "gx_l1_shared",
+            "g3_l1_shared_s",
+            "g3_l1_shared_s1_x",
+        ] {
+            let error = RegularizeParams::from_trial_name(bad, &base).unwrap_err();
+            assert!(error.contains("expected g<gamma>"), "{bad}: {error}");
+        }
+        let error = RegularizeParams::from_trial_name("g-1_l1_shared", &base).unwrap_err();
+        assert!(error.contains("gamma must be"), "{error}");
+    }
 
     #[test]
     fn stage_names_round_trip() {

@@ -1,15 +1,16 @@
-//! `nrgs-worker stage evaluate --store URL --dataset D --scene S --features lifted [--json]
-//! [--dump-relevancy DIR]`: evaluates one scene's features with the LangSplat protocol
-//! (running ingest and lift first when their artifacts are missing) and prints the figures.
+//! `nrgs-worker stage evaluate --store URL --dataset D --scene S --features lifted|<trial>
+//! [--json] [--dump-relevancy DIR]`: evaluates one scene's features with the LangSplat protocol
+//! (running ingest, lift and, for a trial, regularize first when their artifacts are missing)
+//! and prints the figures.
 
-use crate::cli::stage::SceneArgs;
+use crate::cli::stage::{RegularizeArgs, SceneArgs};
 use crate::stages::evaluate::{
     BASELINE_TRIAL, EvaluateOptions, run_evaluate_with, scene_evaluation,
 };
-use crate::stages::{StageContext, ingest, lift};
+use crate::stages::{StageContext, ingest, lift, regularize};
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::Manifest;
-use nrgs_schemas::stage::{EvaluateParams, IngestParams, LiftParams};
+use nrgs_schemas::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams};
 use std::path::PathBuf;
 
 /// Arguments of `stage evaluate`.
@@ -17,14 +18,26 @@ use std::path::PathBuf;
 pub struct EvaluateArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
-    /// `lifted` (the lift-only baseline) or the name of a trial whose regularized artifact
-    /// `--features-manifest` names.
+    /// `lifted` (the lift-only baseline) or a trial name as the coordinator writes them,
+    /// `g<gamma>_l<lambda_cos>_<shared|independent>[_unweighted][_s<seed>]` (e.g.
+    /// `g3_l1_shared_s0`): its regularized artifact is read, or trained first when missing,
+    /// with the other regularize params from the flags below. With `--features-manifest` the
+    /// name is only the label of the results.
     #[arg(long, default_value = "lifted")]
     pub features: String,
-    /// Store key of the manifest of a regularized artifact to evaluate (with `--features
-    /// <trial>`).
+    /// Store key of the manifest of a regularized artifact to evaluate instead of the one the
+    /// trial name gives.
     #[arg(long)]
     pub features_manifest: Option<String>,
+    /// The regularize params a trial name does not carry (epochs, width, ...).
+    #[command(flatten)]
+    pub regularize: RegularizeArgs,
+    /// Edge of the mean filter in pixels (the reference protocol: 30).
+    #[arg(long)]
+    pub box_filter_size: Option<u32>,
+    /// Edge of the majority filter in pixels (the reference protocol: 7).
+    #[arg(long)]
+    pub majority_filter_size: Option<u32>,
     /// Do not L2-normalize rendered pixels (OccamLGS's own evaluation).
     #[arg(long)]
     pub no_pixel_norm: bool,
@@ -52,6 +65,25 @@ async fn read_features_manifest(store: &crate::store::Store, key: &str) -> Resul
         .with_context(|| format!("{key}: not a committed manifest"))
 }
 
+/// The regularize params of a trial name; the flags give the fields the name does not carry
+/// and may not repeat the ones it does.
+fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<RegularizeParams> {
+    if flags.gamma.is_some()
+        || flags.lambda_cos.is_some()
+        || flags.variant.is_some()
+        || flags.no_variance_weighting
+        || flags.seed.is_some()
+    {
+        bail!(
+            "--features {trial}: the trial name sets gamma, lambda_cos, the variant, the \
+             weighting and the seed; drop --gamma, --lambda-cos, --variant, \
+             --no-variance-weighting and --seed"
+        );
+    }
+    RegularizeParams::from_trial_name(trial, &flags.params())
+        .map_err(|message| anyhow::anyhow!("--features {trial}: {message}, or `lifted`"))
+}
+
 /// Runs `stage evaluate`.
 pub async fn run(args: EvaluateArgs) -> Result<()> {
     let scene = &args.scene;
@@ -73,14 +105,23 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
             read_features_manifest(&store, key).await?,
             trial.to_string(),
         ),
-        (trial, None) => bail!(
-            "--features {trial}: expected --features-manifest KEY naming its regularized artifact"
-        ),
+        (trial, None) => {
+            let params = trial_params(trial, &args.regularize)?;
+            let manifest = regularize::run_regularize(&ctx, &gaussians, &lifted, &params)
+                .await
+                .with_context(|| format!("regularize {label} for trial {trial}"))?;
+            (manifest, trial.to_string())
+        }
     };
+    let defaults = EvaluateParams::default();
     let params = EvaluateParams {
         pixel_norm: !args.no_pixel_norm,
         include_pruned: args.include_pruned,
-        ..Default::default()
+        box_filter_size: args.box_filter_size.unwrap_or(defaults.box_filter_size),
+        majority_filter_size: args
+            .majority_filter_size
+            .unwrap_or(defaults.majority_filter_size),
+        ..defaults
     };
     let options = EvaluateOptions {
         dump_dir: args.dump_relevancy.clone(),
@@ -136,6 +177,9 @@ mod tests {
             },
             features: features.to_string(),
             features_manifest: None,
+            regularize: RegularizeArgs::default(),
+            box_filter_size: None,
+            majority_filter_size: None,
             no_pixel_norm: false,
             include_pruned: false,
             json: true,
@@ -159,10 +203,56 @@ mod tests {
         for name in ["relevancy_frame_00101_1_2.npy", "gt_frame_00101_0.npy"] {
             assert!(dump.join(name).exists(), "{name}");
         }
-        let error = run(args(&url, "g3_l1", None))
-            .await
-            .unwrap_err()
-            .to_string();
-        assert!(error.contains("--features-manifest"), "{error}");
+        let error = format!("{:#}", run(args(&url, "g3_l1", None)).await.unwrap_err());
+        assert!(error.contains("expected g<gamma>_l<lambda_cos>"), "{error}");
+        let mut repeated = args(&url, "g3_l1_shared_s0", None);
+        repeated.regularize.gamma = Some(1.0);
+        let error = format!("{:#}", run(repeated).await.unwrap_err());
+        assert!(error.contains("drop --gamma"), "{error}");
+    }
+
+    #[tokio::test]
+    async fn a_trial_name_trains_its_regularized_features_once_then_reads_them() {
+        let folder = tempfile::tempdir().unwrap();
+        let url = folder.path().display().to_string();
+        let store = crate::store::Store::open(&url).unwrap();
+        put_scene(&store).await;
+        let mut trial = args(&url, "g0_l1_independent_unweighted_s4", None);
+        trial.regularize.epochs = Some(2);
+        trial.box_filter_size = Some(3);
+        run(trial).await.unwrap();
+        let keys = async || -> Vec<String> {
+            let objects = store.list("artifacts").await.unwrap();
+            objects
+                .iter()
+                .map(|meta| meta.location.to_string())
+                .collect()
+        };
+        let evaluations = keys().await;
+        let regularized: Vec<_> = evaluations
+            .iter()
+            .filter(|key| key.contains("/regularized/") && key.ends_with("/manifest.json"))
+            .collect();
+        assert_eq!(regularized.len(), 1, "{evaluations:?}");
+        let manifest: Manifest =
+            serde_json::from_slice(&store.get(regularized[0]).await.unwrap()).unwrap();
+        let params: RegularizeParams = serde_json::from_value(manifest.params.clone()).unwrap();
+        assert_eq!(
+            (
+                params.gamma,
+                params.lambda_cos,
+                params.variant,
+                params.variance_weighted
+            ),
+            (0.0, 1.0, nrgs_schemas::stage::Variant::Independent, false)
+        );
+        assert_eq!((params.seed, params.epochs), (4, 2));
+        // The second evaluation of the same trial finds the artifact instead of training again.
+        let mut again = args(&url, "g0_l1_independent_unweighted_s4", None);
+        again.regularize.epochs = Some(2);
+        run(again).await.unwrap();
+        let after = keys().await;
+        let count = |keys: &[String]| keys.iter().filter(|k| k.contains("/regularized/")).count();
+        assert_eq!(count(&after), count(&evaluations));
     }
 }

@@ -51,7 +51,7 @@ pub enum StageCommand {
 }
 
 /// The regularize params a user sets on the command line; the rest keep their defaults.
-#[derive(Debug, clap::Args)]
+#[derive(Debug, Default, clap::Args)]
 pub struct RegularizeArgs {
     /// Temperature of the variance weight p = exp(−γ ṽ); 0 weights all Gaussians equally.
     #[arg(long)]

@@ -1,12 +1,23 @@
 //! The whole chain synth → ingest → lift → evaluate on the synthetic `tiny` preset with every
-//! 2D noise rate at zero (seed 0). Measured: mIoU 0.511 and localization accuracy 0.532 over
-//! 62 (frame, query) pairs with the reference constants: whole objects reach IoU 0.8–0.98 and
-//! are localized, small parts and subparts (lamp pole, mug handle, teapot spout) are blurred
-//! away by the 30 px filter at 160×120; with a 5 px filter localization reaches 0.968.
+//! 2D noise rate at zero (seed 0), with the figures split by the granularity of the query.
+//!
+//! Measured (reference constants, 160×120): mIoU 0.511, localization 0.532 over 62 pairs in
+//! all; the 16 pairs of whole objects alone reach mIoU 0.921 and localization 0.875, the 35 of
+//! parts 0.407 / 0.429, the 11 of subparts 0.245 / 0.364. Parts and subparts score low for two
+//! reasons that are the protocol's, not the chain's:
+//! - The 30 px mean filter is LangSplat's for ~1000 px images and blurs a 3 px lamp pole away at
+//!   160×120. With a 5 px filter localization reaches 0.97 here; on `small` (320×240) a 10 px
+//!   filter localizes 0.99 of the pairs, and with the filters off 0.98.
+//! - The segmentation threshold keeps every pixel above 70 % of the map's range. In the
+//!   generator's embedding space (the synth params' doc) a part's siblings have text cosine
+//!   ≈ 0.67 to it and the canonical negatives ≈ 0.41, so a sibling's relevancy normalizes to
+//!   ≈ 0.78 and enters the mask: the "lamp pole" mask is the whole lamp. With the filters off
+//!   the clean `small` scene still has mIoU 0.51, so resolution does not explain it.
 
 use super::*;
 use crate::stages::ingest::run_ingest;
 use crate::stages::lift::run_lift;
+use crate::stages::synth::scene::synthetic_scene;
 use crate::stages::synth::{run_synth, scene_name};
 use crate::store::Store;
 use nrgs_schemas::DatasetName;
@@ -61,6 +72,35 @@ async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
         "{:?}",
         evaluation.figures
     );
+    // By granularity: the level of each query's node in the generated scene.
+    let scene_truth = synthetic_scene(&params, &params.sizes(), 0);
+    let level_of = |query: &str| {
+        scene_truth
+            .nodes
+            .iter()
+            .find(|node| node.name == query)
+            .map(|node| node.level)
+            .unwrap_or_else(|| panic!("query {query:?} is no node of the scene"))
+    };
+    let mut by_level = [(0.0f64, 0usize, 0usize); 3];
+    for row in &evaluation.rows {
+        let entry = &mut by_level[usize::from(level_of(&row.query)) - 1];
+        entry.0 += row.iou;
+        entry.1 += usize::from(row.hit);
+        entry.2 += 1;
+    }
+    for (level, (iou, hits, pairs)) in by_level.iter().enumerate().rev() {
+        eprintln!(
+            "  queries of granularity {}: mIoU {:.4}, localization {:.4} over {pairs} pairs",
+            level + 1,
+            iou / *pairs.max(&1) as f64,
+            *hits as f64 / *pairs.max(&1) as f64
+        );
+    }
+    let (whole_iou, whole_hits, whole_pairs) = by_level[2];
+    assert!(whole_pairs >= 10, "{by_level:?}");
+    assert!(whole_iou / whole_pairs as f64 > 0.85, "{by_level:?}");
+    assert!(whole_hits as f64 / whole_pairs as f64 > 0.8, "{by_level:?}");
     // The 30 px mean filter is LangSplat's for ~1000 px images; at 160×120 it blurs the small
     // parts away. With a 5 px filter the same features localize nearly every query, which
     // shows the chain itself is sound.
