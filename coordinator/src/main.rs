@@ -129,15 +129,34 @@ fn print_run(run: &RunInfo) {
     );
 }
 
-#[tokio::main]
-async fn main() -> Result<()> {
+/// The demo's in-process workers have one compute thread each; candle's pool for element-wise
+/// ops is sized apart from rayon's (`CANDLE_NUM_THREADS`, by default one per physical core) and
+/// would spin a second thread beside each. A value the user set is kept.
+#[allow(unsafe_code)]
+fn size_candle_pool_for_demo() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: called at the start of main, before the tokio runtime starts a thread: no
+        // other thread can read or write the environment concurrently.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
+}
+
+fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    if matches!(cli.command, Command::Demo(_)) {
+        size_candle_pool_for_demo();
+    }
+    tokio::runtime::Runtime::new()?.block_on(run(cli))
+}
+
+async fn run(cli: Cli) -> Result<()> {
+    match cli.command {
         Command::Serve(config) => {
             let token = config.token.resolve()?;
             let server = nrgs_coordinator::server::start(&config, &token).await?;

@@ -39,83 +39,99 @@ fn training_set(encoding: Encoding) -> TrainingSet {
     }
 }
 
-/// GFLOP/s of candle's matmul for an (m × k) @ (k × n) product.
-fn matmul_gflops(m: usize, k: usize, n: usize) -> f64 {
-    let a = Tensor::randn(0f32, 1.0, (m, k), &Device::Cpu).unwrap();
-    let b = Tensor::randn(0f32, 1.0, (k, n), &Device::Cpu).unwrap();
-    let _ = a.matmul(&b).unwrap();
+/// Seconds of the matmuls alone of one training step through candle: per layer (in → out)
+/// the forward x·Wᵀ, the input gradient dY·W and the weight gradient dYᵀ·x, same shapes as
+/// the MLP at `batch`.
+fn matmul_step_seconds(batch: usize, layers: &[(usize, usize)]) -> f64 {
+    let device = Device::Cpu;
+    let operands: Vec<[Tensor; 3]> = layers
+        .iter()
+        .map(|&(inputs, outputs)| {
+            let x = Tensor::randn(0f32, 1.0, (batch, inputs), &device).unwrap();
+            let w = Tensor::randn(0f32, 1.0, (outputs, inputs), &device).unwrap();
+            let dy = Tensor::randn(0f32, 1.0, (batch, outputs), &device).unwrap();
+            [x, w, dy]
+        })
+        .collect();
+    let step = || {
+        for [x, w, dy] in &operands {
+            let _ = x.matmul(&w.t().unwrap()).unwrap();
+            let _ = dy.matmul(w).unwrap();
+            let _ = dy.t().unwrap().matmul(x).unwrap();
+        }
+    };
+    step();
     let repeats = 10;
     let started = Instant::now();
     for _ in 0..repeats {
-        let _ = a.matmul(&b).unwrap();
+        step();
     }
-    (2 * m * k * n * repeats) as f64 / started.elapsed().as_secs_f64() / 1e9
+    started.elapsed().as_secs_f64() / repeats as f64
 }
 
 fn main() {
     let params = RegularizeParams::default();
-    let (width, blocks, batch) = (
-        params.hidden_width as usize,
-        params.num_blocks as usize,
-        params.batch_size as usize,
-    );
+    let (width, blocks) = (params.hidden_width as usize, params.num_blocks as usize);
     let encoding = Encoding {
         pe_frequencies: params.pe_frequencies as usize,
         with_level: true,
     };
     let input = encoding.input_dim();
     println!(
-        "regularize benchmark: {} | MLP {input} -> {width} x (1 + 2x{blocks} residual) -> {DIM}, batch {batch}, {NUM_GAUSSIANS} Gaussians x 3 levels per epoch",
+        "regularize benchmark: {} | MLP {input} -> {width} x (1 + 2x{blocks} residual) -> {DIM}, {NUM_GAUSSIANS} Gaussians x 3 levels per epoch",
         nrgs_worker::machine::describe()
     );
     let set = training_set(encoding);
     let samples: Vec<(u32, u8)> = (0..NUM_GAUSSIANS as u32)
         .flat_map(|g| [(g, 1u8), (g, 2), (g, 3)])
         .collect();
-    // Matmul FLOPs per sample: forward 2·(in·W + 2·blocks·W² + W·512); backward twice that.
-    let forward_flops = 2 * (input * width + 2 * blocks * width * width + width * DIM);
-    let train_flops = 3 * forward_flops;
-    for threads in [1usize, 2] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
-            let config = TrainConfig {
-                hidden_width: width,
-                num_blocks: blocks,
-                epochs: 1,
-                batch_size: batch,
-                learning_rate: 1e-3,
-                weight_decay: 0.0,
-                lambda_cos: 1.0,
-                seed: 0,
-            };
-            // Warm-up (allocations, gemm's thread pool), then one timed epoch.
-            let warm: Vec<(u32, u8)> = samples[..batch].to_vec();
-            train_model(&set, &warm, &config, |_| Ok::<(), candle_core::Error>(())).unwrap();
-            let started = Instant::now();
-            let (_, log) = train_model(&set, &samples, &config, |_| Ok::<(), candle_core::Error>(())).unwrap();
-            let seconds = started.elapsed().as_secs_f64();
-            let samples_per_second = samples.len() as f64 / seconds;
-            let achieved = samples_per_second * train_flops as f64 / 1e9;
-            let peak = [
-                matmul_gflops(batch, input, width),
-                matmul_gflops(batch, width, width),
-                matmul_gflops(batch, width, DIM),
-            ];
-            let peak_mean = peak.iter().sum::<f64>() / peak.len() as f64;
-            println!(
-                "threads {threads}: {samples_per_second:.0} samples/s ({:.1} steps/s, loss {:.4}); matmul-equivalent {achieved:.1} GFLOP/s; \
-                 candle matmul alone for these shapes {:.1}/{:.1}/{:.1} GFLOP/s (mean {peak_mean:.1}); fraction of matmul peak {:.2}",
-                samples_per_second / batch as f64,
-                log[0].loss,
-                peak[0],
-                peak[1],
-                peak[2],
-                achieved / peak_mean
-            );
-        });
+    let mut layers = vec![(input, width)];
+    layers.extend(std::iter::repeat_n((width, width), 2 * blocks));
+    layers.push((width, DIM));
+    // Matmul FLOPs per sample: forward 2·Σ in·out; backward twice that.
+    let train_flops: usize = layers.iter().map(|(i, o)| 6 * i * o).sum();
+    for batch in [8192usize, params.batch_size as usize] {
+        for threads in [1usize, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let config = TrainConfig {
+                    hidden_width: width,
+                    num_blocks: blocks,
+                    epochs: 1,
+                    batch_size: batch,
+                    learning_rate: 1e-3,
+                    weight_decay: 0.0,
+                    lambda_cos: 1.0,
+                    seed: 0,
+                };
+                // Warm-up (allocations, gemm's thread pool), then one timed epoch.
+                let warm: Vec<(u32, u8)> = samples[..batch].to_vec();
+                train_model(&set, &warm, &config, |_| Ok::<(), candle_core::Error>(())).unwrap();
+                let started = Instant::now();
+                let (_, log) =
+                    train_model(&set, &samples, &config, |_| Ok::<(), candle_core::Error>(()))
+                        .unwrap();
+                let seconds = started.elapsed().as_secs_f64();
+                let samples_per_second = samples.len() as f64 / seconds;
+                let step_seconds = batch as f64 / samples_per_second;
+                let matmul_seconds = matmul_step_seconds(batch, &layers);
+                println!(
+                    "batch {batch}, threads {threads}: {samples_per_second:.0} samples/s ({:.1} steps/s, loss {:.4}), \
+                     matmul-equivalent {:.1} GFLOP/s; the same step's matmuls alone in candle: {:.1} ms of the step's {:.1} ms \
+                     ({:.1} GFLOP/s); training reaches {:.2} of candle's matmul throughput",
+                    1.0 / step_seconds,
+                    log[0].loss,
+                    samples_per_second * train_flops as f64 / 1e9,
+                    matmul_seconds * 1e3,
+                    step_seconds * 1e3,
+                    (batch * train_flops) as f64 / matmul_seconds / 1e9,
+                    matmul_seconds / step_seconds
+                );
+            });
+        }
     }
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/regularize_torch.py");
     match std::process::Command::new("python3")
@@ -124,7 +140,7 @@ fn main() {
             &input.to_string(),
             &width.to_string(),
             &blocks.to_string(),
-            &batch.to_string(),
+            "8192",
         ])
         .output()
     {

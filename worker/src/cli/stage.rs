@@ -75,6 +75,9 @@ pub struct RegularizeArgs {
     pub hidden_width: Option<u32>,
     #[arg(long)]
     pub num_blocks: Option<u32>,
+    /// Fourier frequencies of the positional encoding (0: the normalized position only).
+    #[arg(long)]
+    pub pe_frequencies: Option<u32>,
     #[arg(long)]
     pub learning_rate: Option<f64>,
 }
@@ -96,6 +99,7 @@ impl RegularizeArgs {
             batch_size: self.batch_size.unwrap_or(defaults.batch_size),
             hidden_width: self.hidden_width.unwrap_or(defaults.hidden_width),
             num_blocks: self.num_blocks.unwrap_or(defaults.num_blocks),
+            pe_frequencies: self.pe_frequencies.unwrap_or(defaults.pe_frequencies),
             learning_rate: self.learning_rate.unwrap_or(defaults.learning_rate),
             ..defaults
         }

@@ -2,7 +2,7 @@
 //! p_i = exp(−γ ṽ_i), ṽ_i = (v_i − min v) / (max v − min v + ε) over the scene's level;
 //! L = (1/N) Σ p_i · [‖f_i − f̂_i‖² + λ_cos · (1 − cos(f_i, f̂_i))].
 
-use candle_core::{D, Tensor};
+use candle_core::Tensor;
 
 /// ε of the variance normalization.
 pub const VARIANCE_EPSILON: f64 = 1e-8;
@@ -28,29 +28,205 @@ pub fn variance_weights(variance_norms: &[f32], gamma: f64) -> Vec<f32> {
 }
 
 /// The loss of a batch (Eq. 8): `predicted` and `target` are B × D, `weights` is B.
+///
+/// The per-sample term ‖f − f̂‖² + λ_cos (1 − cos) and its gradient are one fused operation
+/// ([`SampleTerms`]): composed from candle's element-wise ops they took about 20 passes over
+/// B × 512 values per step, more time than the MLP's matmuls at batch 1024.
 pub fn weighted_loss(
     predicted: &Tensor,
     target: &Tensor,
     weights: &Tensor,
     lambda_cos: f64,
 ) -> candle_core::Result<Tensor> {
-    let squared_error = (predicted - target)?.sqr()?.sum(D::Minus1)?;
-    let per_sample = if lambda_cos == 0.0 {
-        squared_error
-    } else {
-        let dot = (predicted * target)?.sum(D::Minus1)?;
-        let norms =
-            (predicted.sqr()?.sum(D::Minus1)?.sqrt()? * target.sqr()?.sum(D::Minus1)?.sqrt()?)?;
-        let cosine = (dot / norms.clamp(COSINE_EPSILON, f64::INFINITY)?)?;
-        (squared_error + ((1.0 - cosine)? * lambda_cos)?)?
-    };
+    let per_sample = predicted.apply_op2(
+        &target.detach(),
+        SampleTerms {
+            lambda_cos: lambda_cos as f32,
+        },
+    )?;
     (per_sample * weights)?.mean_all()
+}
+
+/// Per row i of f̂ (arg 1) and f (arg 2), both B × D f32: ℓ_i = ‖f̂_i − f_i‖² + λ_cos ·
+/// (1 − f̂_i·f_i / max(‖f̂_i‖ ‖f_i‖, ε)), ε = [`COSINE_EPSILON`]. Backward gives ∂ℓ_i/∂f̂_i =
+/// 2 (f̂_i − f_i) − λ_cos ∂cos/∂f̂_i with ∂cos/∂f̂ = f/n − cos f̂/‖f̂‖² where n = ‖f̂‖ ‖f‖ > ε,
+/// and f/ε where the norm product is clamped; the target gets no gradient.
+#[derive(Debug, Clone, Copy)]
+struct SampleTerms {
+    lambda_cos: f32,
+}
+
+/// Lane count of the row sums (the compiler keeps each lane in a SIMD register).
+const LANES: usize = 8;
+
+/// (f̂·f̂, f·f, f̂·f, ‖f̂ − f‖²) of one row, summed in [`LANES`] interleaved partial sums.
+fn row_sums(predicted: &[f32], target: &[f32]) -> [f32; 4] {
+    let mut sums = [[0f32; LANES]; 4];
+    let (p_chunks, t_chunks) = (predicted.chunks_exact(LANES), target.chunks_exact(LANES));
+    let (p_rest, t_rest) = (p_chunks.remainder(), t_chunks.remainder());
+    for (p, t) in p_chunks.zip(t_chunks) {
+        for lane in 0..LANES {
+            let (a, b) = (p[lane], t[lane]);
+            let d = a - b;
+            sums[0][lane] += a * a;
+            sums[1][lane] += b * b;
+            sums[2][lane] += a * b;
+            sums[3][lane] += d * d;
+        }
+    }
+    for (lane, (&a, &b)) in p_rest.iter().zip(t_rest).enumerate() {
+        let d = a - b;
+        sums[0][lane] += a * a;
+        sums[1][lane] += b * b;
+        sums[2][lane] += a * b;
+        sums[3][lane] += d * d;
+    }
+    sums.map(|lanes| lanes.iter().sum())
+}
+
+/// The cosine of a row from its sums, and the norm product it was divided by (clamped at ε).
+fn cosine(sums: &[f32; 4]) -> (f32, f32) {
+    let norms = (sums[0].sqrt() * sums[1].sqrt()).max(COSINE_EPSILON as f32);
+    (sums[2] / norms, norms)
+}
+
+fn contiguous_rows<'a>(
+    storage: &'a candle_core::CpuStorage,
+    layout: &candle_core::Layout,
+    what: &str,
+) -> candle_core::Result<(&'a [f32], usize, usize)> {
+    let values = storage.as_slice::<f32>()?;
+    let (start, end) = layout.contiguous_offsets().ok_or_else(|| {
+        candle_core::Error::Msg(format!("sample loss: {what} must be contiguous"))
+    })?;
+    let (rows, dim) = layout.shape().dims2()?;
+    Ok((&values[start..end], rows, dim))
+}
+
+fn same_shape(a: &candle_core::Layout, b: &candle_core::Layout) -> candle_core::Result<()> {
+    if a.shape() != b.shape() {
+        return Err(candle_core::Error::Msg(format!(
+            "sample loss: prediction {:?} and target {:?} differ in shape",
+            a.shape(),
+            b.shape()
+        )));
+    }
+    Ok(())
+}
+
+impl candle_core::CustomOp2 for SampleTerms {
+    fn name(&self) -> &'static str {
+        "nrgs-sample-terms"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        use rayon::prelude::*;
+        same_shape(l1, l2)?;
+        let (predicted, rows, dim) = contiguous_rows(s1, l1, "the prediction")?;
+        let (target, _, _) = contiguous_rows(s2, l2, "the target")?;
+        let lambda = self.lambda_cos;
+        let terms: Vec<f32> = predicted
+            .par_chunks(dim.max(1))
+            .zip(target.par_chunks(dim.max(1)))
+            .map(|(p, t)| {
+                let sums = row_sums(p, t);
+                if lambda == 0.0 {
+                    sums[3]
+                } else {
+                    sums[3] + lambda * (1.0 - cosine(&sums).0)
+                }
+            })
+            .collect();
+        debug_assert_eq!(terms.len(), rows);
+        Ok((candle_core::CpuStorage::F32(terms), rows.into()))
+    }
+
+    fn bwd(
+        &self,
+        predicted: &Tensor,
+        target: &Tensor,
+        _terms: &Tensor,
+        grad_terms: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = predicted.apply_op3_no_bwd(target, grad_terms, &SampleTermsGradient(*self))?;
+        Ok((Some(grad), None))
+    }
+}
+
+/// ∂L/∂f̂ of [`SampleTerms`] given ∂L/∂ℓ (B values): B × D.
+struct SampleTermsGradient(SampleTerms);
+
+impl candle_core::CustomOp3 for SampleTermsGradient {
+    fn name(&self) -> &'static str {
+        "nrgs-sample-terms-gradient"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+        s3: &candle_core::CpuStorage,
+        l3: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        use rayon::prelude::*;
+        same_shape(l1, l2)?;
+        let (predicted, rows, dim) = contiguous_rows(s1, l1, "the prediction")?;
+        let (target, _, _) = contiguous_rows(s2, l2, "the target")?;
+        let upstream = s3.as_slice::<f32>()?;
+        let (start, end) = l3.contiguous_offsets().ok_or_else(|| {
+            candle_core::Error::Msg("sample loss: the upstream gradient must be contiguous".into())
+        })?;
+        let upstream = &upstream[start..end];
+        if upstream.len() != rows {
+            return Err(candle_core::Error::Msg(format!(
+                "sample loss: {} upstream gradients for {rows} rows",
+                upstream.len()
+            )));
+        }
+        let lambda = self.0.lambda_cos;
+        let mut grad = vec![0f32; rows * dim];
+        grad.par_chunks_mut(dim.max(1))
+            .zip(predicted.par_chunks(dim.max(1)))
+            .zip(target.par_chunks(dim.max(1)))
+            .zip(upstream.par_iter())
+            .for_each(|(((out, p), t), &g)| {
+                if lambda == 0.0 {
+                    for ((o, &a), &b) in out.iter_mut().zip(p).zip(t) {
+                        *o = g * 2.0 * (a - b);
+                    }
+                    return;
+                }
+                let sums = row_sums(p, t);
+                let (cos, norms) = cosine(&sums);
+                let clamped = norms <= COSINE_EPSILON as f32;
+                // ∂cos/∂f̂ = t_coef · f − p_coef · f̂.
+                let t_coef = 1.0 / norms;
+                let p_coef = if clamped || sums[0] == 0.0 {
+                    0.0
+                } else {
+                    cos / sums[0]
+                };
+                for ((o, &a), &b) in out.iter_mut().zip(p).zip(t) {
+                    let dcos = t_coef * b - p_coef * a;
+                    *o = g * (2.0 * (a - b) - lambda * dcos);
+                }
+            });
+        Ok((candle_core::CpuStorage::F32(grad), (rows, dim).into()))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use candle_core::{D, Device};
 
     fn tensor(rows: &[[f32; 2]]) -> Tensor {
         Tensor::from_vec(rows.concat(), (rows.len(), 2), &Device::Cpu).unwrap()
@@ -75,6 +251,101 @@ mod tests {
             .to_scalar()
             .unwrap();
         assert!((loss - 0.5).abs() < 1e-6, "{loss}");
+    }
+
+    /// The loss composed from candle's own ops, as it was before the fused operation.
+    fn composed_loss(
+        predicted: &Tensor,
+        target: &Tensor,
+        weights: &Tensor,
+        lambda_cos: f64,
+    ) -> Tensor {
+        let squared_error = (predicted - target)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum(D::Minus1)
+            .unwrap();
+        let dot = (predicted * target).unwrap().sum(D::Minus1).unwrap();
+        let norms = (predicted
+            .sqr()
+            .unwrap()
+            .sum(D::Minus1)
+            .unwrap()
+            .sqrt()
+            .unwrap()
+            * target
+                .sqr()
+                .unwrap()
+                .sum(D::Minus1)
+                .unwrap()
+                .sqrt()
+                .unwrap())
+        .unwrap();
+        let cosine = (dot / norms.clamp(COSINE_EPSILON, f64::INFINITY).unwrap()).unwrap();
+        let per_sample = (squared_error + ((1.0 - cosine).unwrap() * lambda_cos).unwrap()).unwrap();
+        (per_sample * weights).unwrap().mean_all().unwrap()
+    }
+
+    /// The fused loss and its gradient equal candle's autograd through the composed ops, on
+    /// random rows and a row equal to its target; at an all-zero prediction (clamped cosine) the
+    /// composed ops give NaN and the fused one a finite gradient.
+    #[test]
+    fn fused_loss_and_gradient_equal_the_composed_ops() {
+        use candle_core::Var;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (rows, dim) = (9, 21);
+        let mut predicted: Vec<f32> = (0..rows * dim)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let target: Vec<f32> = (0..rows * dim)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        predicted[..dim].copy_from_slice(&target[..dim]);
+        predicted[dim..2 * dim].iter_mut().for_each(|v| *v = 0.0);
+        let weights: Vec<f32> = (0..rows).map(|_| rng.random_range(0.1..1.0)).collect();
+        let device = Device::Cpu;
+        let target = Tensor::from_vec(target, (rows, dim), &device).unwrap();
+        let weights = Tensor::from_vec(weights, rows, &device).unwrap();
+        for lambda in [0.0, 0.5, 2.0] {
+            let gradient_of = |fused: bool| -> (f32, Vec<f32>) {
+                let var = Var::from_tensor(
+                    &Tensor::from_vec(predicted.clone(), (rows, dim), &device).unwrap(),
+                )
+                .unwrap();
+                let loss = if fused {
+                    weighted_loss(var.as_tensor(), &target, &weights, lambda).unwrap()
+                } else {
+                    composed_loss(var.as_tensor(), &target, &weights, lambda)
+                };
+                let grads = loss.backward().unwrap();
+                let grad = grads.get(var.as_tensor()).unwrap();
+                (
+                    loss.to_scalar().unwrap(),
+                    grad.flatten_all().unwrap().to_vec1().unwrap(),
+                )
+            };
+            let (fused_loss, fused_grad) = gradient_of(true);
+            let (loss, grad) = gradient_of(false);
+            assert!(
+                (fused_loss - loss).abs() < 1e-5 * loss.abs().max(1.0),
+                "λ {lambda}: {fused_loss} vs {loss}"
+            );
+            for (i, (a, b)) in fused_grad.iter().zip(&grad).enumerate() {
+                if (dim..2 * dim).contains(&i) && lambda != 0.0 {
+                    // At f̂ = 0 candle's sqrt backward gives NaN; the fused gradient is the
+                    // clamped formula's, finite.
+                    assert!(
+                        b.is_nan() && a.is_finite(),
+                        "λ {lambda}, value {i}: {a} vs {b}"
+                    );
+                    continue;
+                }
+                assert!((a - b).abs() < 1e-5, "λ {lambda}, value {i}: {a} vs {b}");
+            }
+            assert!(grad.iter().any(|g| g.abs() > 1e-3));
+        }
     }
 
     #[test]
