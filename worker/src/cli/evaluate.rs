@@ -125,6 +125,7 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
     };
     let options = EvaluateOptions {
         dump_dir: args.dump_relevancy.clone(),
+        ..Default::default()
     };
     let manifest = run_evaluate_with(
         &ctx, &gaussians, &lifted, &features, &trial, &params, &options,

@@ -17,11 +17,14 @@
 //!   `max_relevancy` is max r' (the blended map) at the segmentation level.
 //!
 //! Speed: see `evaluate/render.rs` (projections without `pixel_norm`, 512 channels reduced
-//! per pixel with it); all queries of a frame share one render per level.
+//! per pixel with it) and `evaluate/subspace.rs` (with `pixel_norm`, features that span few
+//! dimensions, as regularized ones do, render their coordinates in that span instead of 512
+//! channels); all queries of a frame share one render per level.
 
 mod inputs;
 mod render;
 mod results;
+mod subspace;
 #[cfg(test)]
 mod synth_tests;
 #[cfg(test)]
@@ -36,6 +39,7 @@ pub use render::{
     normalize_rows, render_dots, render_dots_and_norms,
 };
 pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};
+pub use subspace::{SUBSPACE_TOLERANCE, Subspace, feature_subspace};
 
 use super::ingest::load_gaussians;
 use super::{StageContext, StageError};
@@ -70,6 +74,9 @@ pub struct EvaluateOptions {
     /// filter), `gt_<frame>_<query index>.npy` (H × W u8) and `results.json` here; the scene
     /// is evaluated even when its artifact is committed already.
     pub dump_dir: Option<PathBuf>,
+    /// Render all feature channels with `pixel_norm` even where the features span few
+    /// dimensions (for checks and the benchmark's before/after ratio; the figures agree).
+    pub full_render: bool,
 }
 
 /// Where the evaluation of `features` (the lifted artifact itself for the baseline, or a
@@ -208,18 +215,30 @@ fn dump(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), StageError> {
         })
 }
 
-type Heatmaps = Vec<(String, Vec<u8>)>;
+/// The heatmap PNGs of an evaluation: (file name in the artifact, bytes).
+pub type Heatmaps = Vec<(String, Vec<u8>)>;
 
 /// What a level renders from: per-Gaussian projections onto the scene's directions (N × K,
-/// `pixel_norm` off), or the unit features themselves (`pixel_norm` on).
+/// `pixel_norm` off), the unit features themselves (`pixel_norm` on), or with `pixel_norm`
+/// the projections plus the features' coordinates in their span when it is small.
 enum LevelFeatures {
     Projected(Vec<f32>),
     Rendered(ChunkedFeatures),
+    LowRank {
+        projected: Vec<f32>,
+        coordinates: ChunkedFeatures,
+    },
+}
+
+/// The largest span rank worth rendering instead of all channels: its channels plus the
+/// projections must stay below half of them.
+fn max_subspace_rank(dim: usize, num_directions: usize) -> usize {
+    (dim / 2).saturating_sub(num_directions)
 }
 
 /// Evaluates the scene: the rows, figures and heatmap PNGs (`relevancy/<frame>_<query
-/// index>.png`), writing the dumps of `options`.
-async fn evaluate_scene(
+/// index>.png`), writing the dumps of `options`; commits nothing ([`run_evaluate_with`] does).
+pub async fn evaluate_scene(
     ctx: &StageContext,
     gaussians_manifest: &Manifest,
     lifted: &Manifest,
@@ -277,6 +296,7 @@ async fn evaluate_scene(
         .collect();
     let mut directions_of = None;
     let mut render_seconds = 0.0;
+    let mut subspace_ranks: [Option<usize>; 3] = [None; 3];
     let total = (LEVELS.len() * frames.len()) as u64;
     for (level_index, &level) in LEVELS.iter().enumerate() {
         ctx.check_cancelled()?;
@@ -300,9 +320,32 @@ async fn evaluate_scene(
         normalize_rows(&mut selected, dim);
         let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
         // pixel_norm off: K projection channels; on: the features, reduced per pixel.
+        let max_rank =
+            max_subspace_rank(dim, per_frame.iter().map(Vec::len).max().unwrap_or(0) + 4);
         let source = if params.pixel_norm {
-            let chunk = feature_chunk_channels(max_pixels, dim);
-            LevelFeatures::Rendered(ChunkedFeatures::new(selected, dim, chunk))
+            let subspace = if options.full_render {
+                None
+            } else {
+                feature_subspace(&selected, dim, max_rank)?
+            };
+            match subspace {
+                Some(subspace) => {
+                    subspace_ranks[level_index] = Some(subspace.rank);
+                    let chunk = feature_chunk_channels(max_pixels, subspace.rank);
+                    LevelFeatures::LowRank {
+                        projected: direction_dots(&selected, dim, &refs),
+                        coordinates: ChunkedFeatures::new(
+                            subspace.coefficients,
+                            subspace.rank,
+                            chunk,
+                        ),
+                    }
+                }
+                None => {
+                    let chunk = feature_chunk_channels(max_pixels, dim);
+                    LevelFeatures::Rendered(ChunkedFeatures::new(selected, dim, chunk))
+                }
+            }
         } else {
             LevelFeatures::Projected(direction_dots(&selected, dim, &refs))
         };
@@ -318,15 +361,34 @@ async fn evaluate_scene(
             let k = columns.len();
             let rendering = Instant::now();
             let camera = &cameras[f];
+            let frame_dots = |all_dots: &[f32]| -> Vec<f32> {
+                all_dots
+                    .chunks_exact(num_all)
+                    .flat_map(|row| columns.iter().map(move |&c| row[c]))
+                    .collect()
+            };
             let (dots, norms) = match &source {
                 LevelFeatures::Projected(all_dots) => {
-                    let frame_dots: Vec<f32> = all_dots
-                        .chunks_exact(num_all)
-                        .flat_map(|row| columns.iter().map(move |&c| row[c]))
-                        .collect();
+                    let frame_dots = frame_dots(all_dots);
                     let dots =
                         render_dots(&projections[f], camera, &params.raster, &frame_dots, k)?;
                     (dots, None)
+                }
+                LevelFeatures::LowRank {
+                    projected,
+                    coordinates,
+                } => {
+                    let frame_dots = frame_dots(projected);
+                    let dots =
+                        render_dots(&projections[f], camera, &params.raster, &frame_dots, k)?;
+                    let (_, norms) = render_dots_and_norms(
+                        &projections[f],
+                        camera,
+                        &params.raster,
+                        coordinates,
+                        &[],
+                    )?;
+                    (dots, Some(norms))
                 }
                 LevelFeatures::Rendered(chunked) => {
                     let frame_refs: Vec<&[f32]> = columns.iter().map(|&c| refs[c]).collect();
@@ -436,6 +498,7 @@ async fn evaluate_scene(
         num_gaussians_rendered: keep.len(),
         seconds: started.elapsed().as_secs_f64(),
         render_seconds,
+        subspace_ranks,
         rows,
     };
     Ok((evaluation, heatmaps))

@@ -129,7 +129,8 @@ pub fn render_dots_and_norms(
 ) -> Result<(Vec<f32>, Vec<f32>), StageError> {
     let k = directions.len();
     let mut squares = vec![0.0f32; camera.num_pixels()];
-    let mut dots = vec![0.0f32; camera.num_pixels() * k];
+    // One slot per pixel even without directions, so the zip below visits every pixel.
+    let mut dots = vec![0.0f32; camera.num_pixels() * k.max(1)];
     for (values, start, width) in &features.chunks {
         let (start, width) = (*start, *width);
         let output = rasterize(
@@ -154,6 +155,9 @@ pub fn render_dots_and_norms(
             });
     }
     squares.par_iter_mut().for_each(|s| *s = s.sqrt());
+    if k == 0 {
+        dots.clear();
+    }
     Ok((dots, squares))
 }
 
@@ -163,11 +167,9 @@ mod tests {
     use crate::gaussians::Gaussians;
     use crate::splat::project;
 
-    /// Projections and chunked norms equal a full render followed by dot products and norms.
-    #[test]
-    fn projections_and_chunked_norms_equal_the_full_render() {
+    /// 40 overlapping Gaussians in front of a 24×20 camera, projected.
+    fn small_scene() -> (Camera, Projection) {
         let n = 40;
-        let dim = 10;
         let gaussians = Gaussians {
             positions: (0..n)
                 .map(|i| {
@@ -191,6 +193,16 @@ mod tests {
             [0.0, 0.0, 2.0],
         )
         .unwrap();
+        let projection = project(&gaussians, &camera, &RasterParams::default()).unwrap();
+        (camera, projection)
+    }
+
+    /// Projections and chunked norms equal a full render followed by dot products and norms.
+    #[test]
+    fn projections_and_chunked_norms_equal_the_full_render() {
+        let n = 40;
+        let dim = 10;
+        let (camera, projection) = small_scene();
         let mut features: Vec<f32> = (0..n * dim)
             .map(|i| ((i * 37 % 23) as f32 - 11.0) / 11.0)
             .collect();
@@ -200,7 +212,6 @@ mod tests {
             .collect();
         let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
         let raster = RasterParams::default();
-        let projection = project(&gaussians, &camera, &raster).unwrap();
         let full = rasterize(
             &projection,
             &camera,
@@ -252,5 +263,56 @@ mod tests {
         assert_eq!(feature_chunk_channels(1000, 512), 512);
         assert_eq!(feature_chunk_channels(986 * 728, 512), 176);
         assert_eq!(feature_chunk_channels(4000 * 3000, 512), 16);
+    }
+
+    /// Norms rendered from the coordinates in the features' span equal the norms of the full
+    /// render, for features of rank 4 in 32 dimensions stored as f16.
+    #[test]
+    fn norms_from_span_coordinates_equal_the_full_render() {
+        let (n, dim, rank) = (40, 32, 4);
+        let (camera, projection) = small_scene();
+        let raster = RasterParams::default();
+        let basis: Vec<f32> = (0..rank * dim)
+            .map(|i| ((i * 53 % 29) as f32 - 14.0) / 14.0)
+            .collect();
+        let mut features: Vec<f32> = (0..n)
+            .flat_map(|g| {
+                let basis = &basis;
+                (0..dim).map(move |d| {
+                    (0..rank)
+                        .map(|r| basis[r * dim + d] * (1.0 + ((g * 7 + r * 3) % 5) as f32))
+                        .sum::<f32>()
+                })
+            })
+            .collect();
+        normalize_rows(&mut features, dim);
+        features
+            .iter_mut()
+            .for_each(|v| *v = half::f16::from_f32(*v).to_f32());
+        let subspace = super::super::feature_subspace(&features, dim, dim / 2)
+            .unwrap()
+            .expect("rank 4 is found");
+        assert_eq!(subspace.rank, rank);
+        let (_, full) = render_dots_and_norms(
+            &projection,
+            &camera,
+            &raster,
+            &ChunkedFeatures::new(features.clone(), dim, dim),
+            &[],
+        )
+        .unwrap();
+        let (_, from_span) = render_dots_and_norms(
+            &projection,
+            &camera,
+            &raster,
+            &ChunkedFeatures::new(subspace.coefficients.clone(), rank, 2),
+            &[],
+        )
+        .unwrap();
+        let covered = full.iter().filter(|&&norm| norm > 0.1).count();
+        assert!(covered > 50, "{covered}");
+        for (a, b) in full.iter().zip(&from_span) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
     }
 }

@@ -46,6 +46,10 @@ pub struct SceneEvaluation {
     pub num_gaussians_rendered: usize,
     pub seconds: f64,
     pub render_seconds: f64,
+    /// Per level, the rank of the features' span when `pixel_norm` rendered its coordinates
+    /// instead of all channels (`evaluate/subspace.rs`); null where all channels were rendered.
+    #[serde(default)]
+    pub subspace_ranks: [Option<usize>; 3],
     pub rows: Vec<MetricsRow>,
 }
 

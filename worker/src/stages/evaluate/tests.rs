@@ -244,6 +244,7 @@ async fn clean_features_segment_and_localize_the_objects() {
     let dump = tempfile::tempdir().unwrap();
     let options = EvaluateOptions {
         dump_dir: Some(dump.path().to_path_buf()),
+        ..Default::default()
     };
     let manifest = run_evaluate_with(
         &ctx,
@@ -326,6 +327,52 @@ async fn clean_features_segment_and_localize_the_objects() {
     assert!(!evaluation.pixel_norm);
     assert_eq!(evaluation.num_gaussians_rendered, 61 * 41 + 3);
     assert!(evaluation.figures.miou > 0.8, "{}", evaluation.figures.miou);
+}
+
+/// The test scene's features span few dimensions: rendering their coordinates in the span
+/// gives the outcomes of rendering all channels.
+#[tokio::test]
+async fn span_coordinates_give_the_figures_of_the_full_render() {
+    let store = Store::open("memory://").unwrap();
+    put_scene(&store).await;
+    let (ctx, gaussians, lifted) = prepare(&store).await;
+    let params = EvaluateParams::default();
+    let evaluate = async |full_render: bool| {
+        let options = EvaluateOptions {
+            full_render,
+            ..Default::default()
+        };
+        let (evaluation, _) = evaluate_scene(
+            &ctx,
+            &gaussians,
+            &lifted,
+            &lifted,
+            BASELINE_TRIAL,
+            &params,
+            &options,
+        )
+        .await
+        .unwrap();
+        evaluation
+    };
+    let (span, full) = (evaluate(false).await, evaluate(true).await);
+    assert!(
+        span.subspace_ranks
+            .iter()
+            .all(|rank| rank.is_some_and(|r| r < DIM / 4)),
+        "{:?}",
+        span.subspace_ranks
+    );
+    assert_eq!(full.subspace_ranks, [None; 3]);
+    assert_eq!(span.rows.len(), full.rows.len());
+    for (a, b) in span.rows.iter().zip(&full.rows) {
+        assert_eq!(
+            (a.seg_level, a.loc_level, a.hit),
+            (b.seg_level, b.loc_level, b.hit)
+        );
+        assert!((a.iou - b.iou).abs() < 1e-9, "{} vs {}", a.iou, b.iou);
+        assert!((a.max_relevancy - b.max_relevancy).abs() < 1e-5);
+    }
 }
 
 /// Writes a regularized artifact holding the lifted features of every level (f16) under
