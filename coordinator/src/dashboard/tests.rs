@@ -287,6 +287,7 @@ async fn user_strings_are_escaped_on_every_page() {
         num_gaussians_rendered: 10,
         seconds: 0.1,
         render_seconds: 0.05,
+        subspace_ranks: [None; 3],
         rows: vec![MetricsRow {
             scene: "scene_a".into(),
             trial: "baseline".into(),
