@@ -79,6 +79,8 @@ pub async fn read_feature_level(
             .map_err(|problem| corrupt(manifest, &set, format!("column \"feature\": {problem}")))?;
         if dim == 0 && batch.num_rows() > 0 {
             dim = values.len() / batch.num_rows();
+            // One allocation of the whole level instead of doubling (and copying) as it grows.
+            features.reserve_exact(num_gaussians.saturating_mul(dim));
         }
         features.extend(values);
         Ok(())

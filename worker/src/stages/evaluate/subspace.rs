@@ -37,6 +37,10 @@ pub struct Subspace {
 /// Rounds of adding the rows furthest off the span to the basis before giving up.
 const MAX_ROUNDS: usize = 12;
 
+/// Rows reconstructed at a time when checking the residuals (small in tests, so that they
+/// cross block boundaries).
+const RESIDUAL_BLOCK_ROWS: usize = if cfg!(test) { 700 } else { 16_384 };
+
 /// Rows furthest off the span added per round.
 const ROWS_PER_ROUND: usize = 256;
 
@@ -72,18 +76,26 @@ pub fn feature_subspace(
         let q_values: Vec<f32> = basis.iter().map(|&v| v as f32).collect();
         let q = candle_core::Tensor::from_vec(q_values, (rank, dim), &device)?;
         let c = f.matmul(&q.t()?)?;
-        let reconstructed: Vec<f32> = c.matmul(&q)?.flatten_all()?.to_vec1()?;
-        let residuals: Vec<f32> = features
-            .par_chunks(dim)
-            .zip(reconstructed.par_chunks(dim))
-            .map(|(row, back)| {
-                row.iter()
-                    .zip(back)
-                    .map(|(a, b)| f64::from(a - b).powi(2))
-                    .sum::<f64>()
-                    .sqrt() as f32
-            })
-            .collect();
+        // Residuals block by block, so the reconstruction never holds all N × dim values.
+        let mut residuals: Vec<f32> = Vec::with_capacity(rows);
+        for start in (0..rows).step_by(RESIDUAL_BLOCK_ROWS) {
+            let len = RESIDUAL_BLOCK_ROWS.min(rows - start);
+            let back: Vec<f32> = c
+                .narrow(0, start, len)?
+                .matmul(&q)?
+                .flatten_all()?
+                .to_vec1()?;
+            let block = &features[start * dim..(start + len) * dim];
+            residuals.par_extend(block.par_chunks(dim).zip(back.par_chunks(dim)).map(
+                |(row, back)| {
+                    row.iter()
+                        .zip(back)
+                        .map(|(a, b)| f64::from(a - b).powi(2))
+                        .sum::<f64>()
+                        .sqrt() as f32
+                },
+            ));
+        }
         let max_residual = residuals.iter().copied().fold(0.0, f32::max);
         if max_residual <= SUBSPACE_TOLERANCE {
             tracing::debug!(
