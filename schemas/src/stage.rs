@@ -197,12 +197,26 @@ impl Variant {
 
 /// Parameters of the regularize stage (PROTOCOL.md §5).
 ///
-/// Defaults measured on one synthetic `tiny` scene (20k Gaussians, default noise, 2 cores):
-/// 128 wide × 2 blocks, batch 4096, 8 epochs reached loss 0.198 and barely told Gaussians
-/// apart (mean cosine 0.84 to their lifted feature, where two random lifted features have
-/// 0.72), giving mIoU 0.04 against the baseline's 0.48. The same MLP with batch 1024, lr 3e-3
-/// and 30 epochs reaches loss 0.058 and mIoU 0.485 / localization 0.484 (baseline 0.485 /
-/// 0.452). 256 wide × 3 blocks cost 4.5× more per sample. A sweep on `small` is still owed.
+/// Defaults chosen on the synthetic `small` suite (scene_000: 100k Gaussians, 60 training
+/// views, default noise; trained on the training views, evaluated on the 8 test views, 182
+/// (frame, query) pairs; γ = 3, λ_cos = 1, one change from the defaults at a time). Lift-only
+/// baseline: mIoU 0.527, localization 0.692.
+///
+/// | change | mIoU | localization | regularize, 1 thread |
+/// |---|---|---|---|
+/// | none: 128 wide × 2 blocks, 6 PE frequencies, 30 epochs, batch 1024, lr 3e-3 | **0.502** | **0.665** | ≈ 6 min |
+/// | 10 epochs | 0.478 | 0.577 | ≈ 2 min |
+/// | 60 epochs | 0.493 | 0.621 | 11.5 min |
+/// | 0 PE frequencies | 0.461 | 0.544 | ≈ 6 min |
+/// | 10 PE frequencies | 0.499 | 0.643 | ≈ 6 min |
+/// | 256 wide | 0.354 | 0.445 | 12.3 min |
+/// | batch 4096 | 0.475 | 0.588 | 5.2 min |
+///
+/// On `tiny` (20k Gaussians), batch 4096 with 8 epochs barely told Gaussians apart (mIoU 0.04
+/// against the baseline's 0.48); batch 1024, 30 epochs reached the baseline. No setting tried
+/// beats the baseline on `small` (BENCHMARK.md claim 1). With the defaults one `small` scene
+/// regularizes in 4.8 min on 2 threads (277 s of training). Times are from a loaded 2-core
+/// Xeon; the note of issue 5 has the details.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegularizeParams {
