@@ -129,18 +129,6 @@ fn print_run(run: &RunInfo) {
     );
 }
 
-/// The demo's in-process workers have one compute thread each; candle's pool for element-wise
-/// ops is sized apart from rayon's (`CANDLE_NUM_THREADS`, by default one per physical core) and
-/// would spin a second thread beside each. A value the user set is kept.
-#[allow(unsafe_code)]
-fn size_candle_pool_for_demo() {
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        // SAFETY: called at the start of main, before the tokio runtime starts a thread: no
-        // other thread can read or write the environment concurrently.
-        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
-    }
-}
-
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -150,7 +138,12 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     if matches!(cli.command, Command::Demo(_)) {
-        size_candle_pool_for_demo();
+        // The demo's in-process workers have one compute thread each.
+        // SAFETY: nothing has started a thread yet (the tokio runtime is built below).
+        #[allow(unsafe_code)]
+        unsafe {
+            nrgs_worker::machine::size_candle_pool(1)
+        };
     }
     tokio::runtime::Runtime::new()?.block_on(run(cli))
 }

@@ -40,23 +40,6 @@ enum Command {
     Stage(cli::stage::StageCommand),
 }
 
-/// Sizes candle's pool for element-wise ops to the worker's `--threads`.
-///
-/// candle runs element-wise ops on a pool of its own, apart from the rayon pool `--threads`
-/// sizes: `CANDLE_NUM_THREADS` − 1 spinning threads plus the caller, by default one per
-/// physical core. With two one-thread workers on two cores each worker then spun a second
-/// thread; sized to the worker's threads, a one-thread worker trained 1.3–2× more samples
-/// per second at batch 1024 while another worker ran (benches/regularize.rs). A value the user
-/// set is kept.
-#[allow(unsafe_code)]
-fn size_candle_pool(threads: usize) {
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        // SAFETY: called at the start of main, before the tokio runtime, rayon or candle start
-        // a thread: no other thread can read or write the environment concurrently.
-        unsafe { std::env::set_var("CANDLE_NUM_THREADS", threads.to_string()) };
-    }
-}
-
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -68,7 +51,11 @@ fn main() -> Result<()> {
     let threads = cli
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |count| count.get()));
-    size_candle_pool(threads);
+    // SAFETY: nothing has started a thread yet (no runtime, no rayon pool, no candle op).
+    #[allow(unsafe_code)]
+    unsafe {
+        nrgs_worker::machine::size_candle_pool(threads)
+    };
     if let Command::Run(args) = cli.command {
         return tokio::runtime::Runtime::new()?.block_on(cli::run::run(args, threads));
     }
