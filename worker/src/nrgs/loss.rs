@@ -3,6 +3,7 @@
 //! L = (1/N) Σ p_i · [‖f_i − f̂_i‖² + λ_cos · (1 − cos(f_i, f̂_i))].
 
 use candle_core::Tensor;
+use rayon::prelude::*;
 
 /// ε of the variance normalization.
 pub const VARIANCE_EPSILON: f64 = 1e-8;
@@ -90,28 +91,38 @@ fn cosine(sums: &[f32; 4]) -> (f32, f32) {
     (sums[2] / norms, norms)
 }
 
-fn contiguous_rows<'a>(
+/// The values of a contiguous f32 tensor.
+fn contiguous<'a>(
     storage: &'a candle_core::CpuStorage,
     layout: &candle_core::Layout,
     what: &str,
-) -> candle_core::Result<(&'a [f32], usize, usize)> {
+) -> candle_core::Result<&'a [f32]> {
     let values = storage.as_slice::<f32>()?;
     let (start, end) = layout.contiguous_offsets().ok_or_else(|| {
         candle_core::Error::Msg(format!("sample loss: {what} must be contiguous"))
     })?;
-    let (rows, dim) = layout.shape().dims2()?;
-    Ok((&values[start..end], rows, dim))
+    Ok(&values[start..end])
 }
 
-fn same_shape(a: &candle_core::Layout, b: &candle_core::Layout) -> candle_core::Result<()> {
-    if a.shape() != b.shape() {
+/// The prediction and the target of the same B × D shape: (f̂, f, B, D).
+fn prediction_and_target<'a>(
+    (s1, l1): (&'a candle_core::CpuStorage, &candle_core::Layout),
+    (s2, l2): (&'a candle_core::CpuStorage, &candle_core::Layout),
+) -> candle_core::Result<(&'a [f32], &'a [f32], usize, usize)> {
+    if l1.shape() != l2.shape() {
         return Err(candle_core::Error::Msg(format!(
             "sample loss: prediction {:?} and target {:?} differ in shape",
-            a.shape(),
-            b.shape()
+            l1.shape(),
+            l2.shape()
         )));
     }
-    Ok(())
+    let (rows, dim) = l1.shape().dims2()?;
+    Ok((
+        contiguous(s1, l1, "the prediction")?,
+        contiguous(s2, l2, "the target")?,
+        rows,
+        dim,
+    ))
 }
 
 impl candle_core::CustomOp2 for SampleTerms {
@@ -126,10 +137,7 @@ impl candle_core::CustomOp2 for SampleTerms {
         s2: &candle_core::CpuStorage,
         l2: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        use rayon::prelude::*;
-        same_shape(l1, l2)?;
-        let (predicted, rows, dim) = contiguous_rows(s1, l1, "the prediction")?;
-        let (target, _, _) = contiguous_rows(s2, l2, "the target")?;
+        let (predicted, target, rows, dim) = prediction_and_target((s1, l1), (s2, l2))?;
         let lambda = self.lambda_cos;
         let terms: Vec<f32> = predicted
             .par_chunks(dim.max(1))
@@ -176,15 +184,8 @@ impl candle_core::CustomOp3 for SampleTermsGradient {
         s3: &candle_core::CpuStorage,
         l3: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        use rayon::prelude::*;
-        same_shape(l1, l2)?;
-        let (predicted, rows, dim) = contiguous_rows(s1, l1, "the prediction")?;
-        let (target, _, _) = contiguous_rows(s2, l2, "the target")?;
-        let upstream = s3.as_slice::<f32>()?;
-        let (start, end) = l3.contiguous_offsets().ok_or_else(|| {
-            candle_core::Error::Msg("sample loss: the upstream gradient must be contiguous".into())
-        })?;
-        let upstream = &upstream[start..end];
+        let (predicted, target, rows, dim) = prediction_and_target((s1, l1), (s2, l2))?;
+        let upstream = contiguous(s3, l3, "the upstream gradient")?;
         if upstream.len() != rows {
             return Err(candle_core::Error::Msg(format!(
                 "sample loss: {} upstream gradients for {rows} rows",
