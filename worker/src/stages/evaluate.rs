@@ -319,14 +319,15 @@ pub async fn evaluate_scene(
         drop(features);
         normalize_rows(&mut selected, dim);
         let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
-        // pixel_norm off: K projection channels; on: the features, reduced per pixel.
-        let max_rank =
-            max_subspace_rank(dim, per_frame.iter().map(Vec::len).max().unwrap_or(0) + 4);
+        // pixel_norm off: K projection channels; on: the features, reduced per pixel, or
+        // their coordinates in a small span.
         let source = if params.pixel_norm {
             let subspace = if options.full_render {
                 None
             } else {
-                feature_subspace(&selected, dim, max_rank)?
+                let most_directions = per_frame.iter().map(Vec::len).max().unwrap_or(0)
+                    + nrgs_schemas::stage::CANONICAL_NEGATIVES.len();
+                feature_subspace(&selected, dim, max_subspace_rank(dim, most_directions))?
             };
             match subspace {
                 Some(subspace) => {

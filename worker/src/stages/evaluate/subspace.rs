@@ -146,10 +146,10 @@ fn extend_basis(
                 .map(|&v| f64::from(v))
         })
         .collect();
-    let existing = basis.clone();
+    let existing: &[f64] = basis;
     residuals
         .par_chunks_mut(dim)
-        .for_each(|row| project_out(row, &existing));
+        .for_each(|row| project_out(row, existing));
     let mut norms: Vec<f64> = residuals.chunks(dim).map(squared).collect();
     let stop = f64::from(SUBSPACE_TOLERANCE / 4.0).powi(2);
     loop {
@@ -172,8 +172,7 @@ fn extend_basis(
             .par_chunks_mut(dim)
             .zip(norms.par_iter_mut())
             .for_each(|(row, norm)| {
-                let dot: f64 = row.iter().zip(&q).map(|(x, y)| x * y).sum();
-                row.iter_mut().zip(&q).for_each(|(x, y)| *x -= dot * y);
+                project_out(row, &q);
                 *norm = squared(row);
             });
         basis.extend_from_slice(&q);
@@ -183,14 +182,8 @@ fn extend_basis(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::stages::evaluate::normalize_rows;
     use rand::{Rng, SeedableRng};
-
-    fn unit_rows(values: &mut [f32], dim: usize) {
-        for row in values.chunks_mut(dim) {
-            let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
-            row.iter_mut().for_each(|v| *v /= norm);
-        }
-    }
 
     /// Rows W h + b (rank ≤ hidden + 1), stored as f16 like a regularized artifact.
     fn model_like_rows(rows: usize, dim: usize, hidden: usize, seed: u64) -> Vec<f32> {
@@ -206,7 +199,7 @@ mod tests {
                 *value = b[d] + (0..hidden).map(|j| w[d * hidden + j] * h[j]).sum::<f32>();
             }
         }
-        unit_rows(&mut out, dim);
+        normalize_rows(&mut out, dim);
         out.iter()
             .map(|&v| half::f16::from_f32(v).to_f32())
             .collect()
@@ -233,7 +226,7 @@ mod tests {
         let mut random: Vec<f32> = (0..rows * dim)
             .map(|_| rng.random_range(-1.0..1.0))
             .collect();
-        unit_rows(&mut random, dim);
+        normalize_rows(&mut random, dim);
         assert!(feature_subspace(&random, dim, dim / 2).unwrap().is_none());
         // A low-rank set with one row (not in the strided sample) pointing elsewhere: found
         // by the check and added to the basis.
