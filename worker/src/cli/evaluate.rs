@@ -256,4 +256,56 @@ mod tests {
         let count = |keys: &[String]| keys.iter().filter(|k| k.contains("/regularized/")).count();
         assert_eq!(count(&after), count(&evaluations));
     }
+
+    /// The dump is what an external check needs: `tests/python/langsplat_check.py` recomputes
+    /// the LangSplat metrics from the dumped raw relevancy with OpenCV (its `filter2D` mean
+    /// filter, its `fillPoly` GT masks from the label files) and must find the same levels,
+    /// IoUs and hits as `results.json`, on a noisy synthetic `tiny` scene.
+    #[tokio::test]
+    async fn dumped_relevancy_gives_the_same_results_under_opencv() {
+        use crate::formats::test_support::{python_has, python_script};
+        if !python_has("cv2, numpy") {
+            return;
+        }
+        let folder = tempfile::tempdir().unwrap();
+        let root = folder.path().join("store");
+        let url = root.display().to_string();
+        let store = crate::store::Store::open(&url).unwrap();
+        let dataset = nrgs_schemas::DatasetName::new("synth").unwrap();
+        let params = nrgs_schemas::synth::SynthParams {
+            seed: 3,
+            ..Default::default()
+        };
+        crate::stages::synth::run_synth(&store, &dataset, &params, |_, _, _| {})
+            .await
+            .unwrap();
+        let scene = crate::stages::synth::scene_name(0);
+        let dump = folder.path().join("dump");
+        let mut evaluate = args(&url, "lifted", Some(dump.clone()));
+        evaluate.scene.dataset = dataset.clone();
+        evaluate.scene.scene = scene.clone();
+        run(evaluate).await.unwrap();
+        let labels = root.join(format!("datasets/{dataset}/{scene}/label"));
+        let output = std::process::Command::new("python3")
+            .arg(python_script("langsplat_check.py"))
+            .arg(&dump)
+            .arg(&labels)
+            .output()
+            .unwrap();
+        let report = String::from_utf8_lossy(&output.stdout);
+        assert!(
+            output.status.success(),
+            "{report}{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        let report: serde_json::Value = serde_json::from_str(&report).unwrap();
+        eprintln!(
+            "OpenCV agrees on {} pairs (mIoU {}, localization {}, {} near ties)",
+            report["pairs"],
+            report["miou"][1],
+            report["localization_accuracy"][1],
+            report["near_ties"]
+        );
+        assert!(report["pairs"].as_u64().unwrap() >= 20, "{report}");
+    }
 }

@@ -211,70 +211,175 @@ impl LerfLabels {
     }
 }
 
-/// Sets to 1 the pixels of a polygon, like OpenCV `fillPoly` (PROTOCOL.md §6): every integer
-/// point (x, y) inside by the even-odd rule, plus the closed polygon's 8-connected edges
-/// (Bresenham lines from each vertex to the next, the last back to the first), clipped to
-/// the `width × height` row-major mask. Crossings are computed exactly in integers.
+/// Fractional bits of the fixed-point x of OpenCV's polygon filler.
+const XY_SHIFT: u32 = 16;
+
+/// Sets to 1 the pixels of a polygon as OpenCV's `fillPoly` (8-connected, no shift) does since
+/// 4.11, the filler of LangSplat's evaluation (PROTOCOL.md §6), pixel for pixel wherever the
+/// vertices lie in the image. Its rules:
+/// - every edge of the closed polygon (the last vertex back to the first) is drawn as
+///   OpenCV's 8-connected line ([`draw_line`]);
+/// - an edge from (x0, y0) to (x1, y1), y0 < y1, is active on rows y0 ≤ y < y1; its x is kept
+///   in 16-bit fixed point, starting at x0 + ½ and stepping by (x1 − x0) / (y1 − y0) rounded
+///   down (an edge with an end outside the image starts from its clipped ends);
+/// - on each row the active x's, sorted, pair up, and each pair (a, b) fills
+///   floor(a) ..= ceil(b) − 1, clipped to the image: the pixels whose centre-shifted x lies in
+///   [a, b).
+///
+/// OpenCV ≤ 4.10 (LangSplat's own runs) filled floor(a) ..= floor(b) with the step truncated
+/// toward zero: on the 22 real LERF-OVS label files that is 0.03 % of a mask's pixels more.
+/// `tests/python/fill_check.py` compares this with `cv2.fillPoly` on those files; on random
+/// polygons with vertices outside the image about one in ten still differs by a pixel.
 pub fn fill_polygon(mask: &mut [u8], width: usize, height: usize, polygon: &[[i64; 2]]) {
     if width == 0 || height == 0 || mask.len() < width * height || polygon.is_empty() {
         return;
     }
     let (w, h) = (width as i64, height as i64);
-    let mut set = |x: i64, y: i64| {
-        if (0..w).contains(&x) && (0..h).contains(&y) {
-            mask[(y * w + x) as usize] = 1;
+    let half = 1i64 << (XY_SHIFT - 1);
+    // (y0, y1, x at row y0, dx), all x in fixed point.
+    let mut edges: Vec<(i64, i64, i64, i64)> = Vec::with_capacity(polygon.len());
+    let mut previous = polygon[polygon.len() - 1];
+    for &point in polygon {
+        let (p0, p1) = (previous, point);
+        previous = point;
+        draw_line(mask, w, h, p0, p1);
+        if p0[1] == p1[1] {
+            continue;
         }
-    };
-    let edges = || polygon.iter().zip(polygon.iter().cycle().skip(1));
-    let y_low = polygon.iter().map(|p| p[1]).min().unwrap_or(0).max(0);
-    let y_high = polygon.iter().map(|p| p[1]).max().unwrap_or(-1).min(h - 1);
-    let mut crossings: Vec<i64> = Vec::new();
-    for y in y_low..=y_high {
-        // Point (x, y) is inside iff an odd number of crossings c satisfy c ≤ x; with the
-        // crossings sorted that is c[2k] ≤ x < c[2k+1], i.e. ceil(c[2k]) ≤ x < ceil(c[2k+1]).
-        crossings.clear();
-        for (&[x0, y0], &[x1, y1]) in edges() {
-            if (y0 <= y) != (y1 <= y) {
-                let (mut numerator, mut denominator) = ((y - y0) * (x1 - x0), y1 - y0);
-                if denominator < 0 {
-                    (numerator, denominator) = (-numerator, -denominator);
-                }
-                crossings.push(x0 - (-numerator).div_euclid(denominator));
+        let (mut e0, mut e1) = (p0, p1);
+        if outside(p0, w, h) || outside(p1, w, h) {
+            let (mut t0, mut t1) = (p0, p1);
+            clip_line(w, h, &mut t0, &mut t1);
+            if t0[1] != t1[1] {
+                (e0, e1) = (t0, t1);
             }
         }
-        crossings.sort_unstable();
-        for pair in crossings.chunks_exact(2) {
-            if let &[start, end] = pair {
-                for x in start.max(0)..end.min(w) {
-                    set(x, y);
-                }
-            }
-        }
+        let c0 = [(e0[0] << XY_SHIFT) + half, e0[1]];
+        let c1 = [(e1[0] << XY_SHIFT) + half, e1[1]];
+        let dx = floor_div(c1[0] - c0[0], c1[1] - c0[1]);
+        let (y0, y1, from) = if p0[1] < p1[1] {
+            (p0[1], p1[1], c0)
+        } else {
+            (p1[1], p0[1], c1)
+        };
+        edges.push((y0, y1, from[0] + (y0 - from[1]) * dx, dx));
     }
-    for (&[x0, y0], &[x1, y1]) in edges() {
-        bresenham([x0, y0], [x1, y1], &mut set);
+    if edges.len() < 2 {
+        return;
+    }
+    let y_low = edges.iter().map(|e| e.0).min().unwrap_or(0).max(0);
+    let y_high = edges.iter().map(|e| e.1).max().unwrap_or(0).min(h);
+    let mut xs: Vec<i64> = Vec::new();
+    for y in y_low..y_high {
+        xs.clear();
+        xs.extend(
+            edges
+                .iter()
+                .filter(|e| e.0 <= y && y < e.1)
+                .map(|e| e.2 + (y - e.0) * e.3),
+        );
+        xs.sort_unstable();
+        for pair in xs.chunks_exact(2) {
+            let (x1, x2) = (pair[0] >> XY_SHIFT, (pair[1] - 1) >> XY_SHIFT);
+            if x1 < w && x2 >= 0 {
+                let row = (y * w) as usize;
+                mask[row + x1.max(0) as usize..=row + x2.min(w - 1) as usize].fill(1);
+            }
+        }
     }
 }
 
-/// The 8-connected line from `a` to `b`, both ends included (Zingl's integer Bresenham).
-fn bresenham(a: [i64; 2], b: [i64; 2], plot: &mut impl FnMut(i64, i64)) {
-    let ([mut x, mut y], [x1, y1]) = (a, b);
-    let (dx, dy) = ((x1 - x).abs(), -(y1 - y).abs());
-    let (sx, sy) = ((x1 - x).signum(), (y1 - y).signum());
-    let mut error = dx + dy;
-    loop {
-        plot(x, y);
-        if x == x1 && y == y1 {
-            break;
+/// a / b rounded toward −∞.
+fn floor_div(a: i64, b: i64) -> i64 {
+    let quotient = a / b;
+    if a % b != 0 && (a < 0) != (b < 0) {
+        quotient - 1
+    } else {
+        quotient
+    }
+}
+
+fn outside(p: [i64; 2], w: i64, h: i64) -> bool {
+    !(0..w).contains(&p[0]) || !(0..h).contains(&p[1])
+}
+
+/// OpenCV's `clipLine`: clips the segment to the `w × h` image in place (Cohen–Sutherland,
+/// intersections truncated toward zero); false when it misses the image. Like OpenCV, the
+/// ends may be moved even then.
+fn clip_line(w: i64, h: i64, a: &mut [i64; 2], b: &mut [i64; 2]) -> bool {
+    let (right, bottom) = (w - 1, h - 1);
+    let code = |p: &[i64; 2]| {
+        i32::from(p[0] < 0)
+            + i32::from(p[0] > right) * 2
+            + i32::from(p[1] < 0) * 4
+            + i32::from(p[1] > bottom) * 8
+    };
+    let (mut c1, mut c2) = (code(a), code(b));
+    let along = |from: i64, to: i64, d_other: i64, d_axis: i64| {
+        (((to - from) as f64) * d_other as f64 / d_axis as f64) as i64
+    };
+    if c1 & c2 == 0 && c1 | c2 != 0 {
+        if c1 & 12 != 0 {
+            let y = if c1 < 8 { 0 } else { bottom };
+            a[0] += along(a[1], y, b[0] - a[0], b[1] - a[1]);
+            a[1] = y;
+            c1 = i32::from(a[0] < 0) + i32::from(a[0] > right) * 2;
         }
-        let doubled = 2 * error;
-        if doubled >= dy {
-            error += dy;
-            x += sx;
+        if c2 & 12 != 0 {
+            let y = if c2 < 8 { 0 } else { bottom };
+            b[0] += along(b[1], y, b[0] - a[0], b[1] - a[1]);
+            b[1] = y;
+            c2 = i32::from(b[0] < 0) + i32::from(b[0] > right) * 2;
         }
-        if doubled <= dx {
-            error += dx;
-            y += sy;
+        if c1 & c2 == 0 && c1 | c2 != 0 {
+            if c1 != 0 {
+                let x = if c1 == 1 { 0 } else { right };
+                a[1] += along(a[0], x, b[1] - a[1], b[0] - a[0]);
+                a[0] = x;
+                c1 = 0;
+            }
+            if c2 != 0 {
+                let x = if c2 == 1 { 0 } else { right };
+                b[1] += along(b[0], x, b[1] - a[1], b[0] - a[0]);
+                b[0] = x;
+                c2 = 0;
+            }
+        }
+    }
+    c1 | c2 == 0
+}
+
+/// OpenCV's 8-connected `LineIterator` (left to right), both ends included, clipped first:
+/// the major axis steps every pixel, the minor one when the error, starting at
+/// major − 2·minor, is negative before the step.
+fn draw_line(mask: &mut [u8], w: i64, h: i64, a: [i64; 2], b: [i64; 2]) {
+    let (mut p1, mut p2) = (a, b);
+    if (outside(p1, w, h) || outside(p2, w, h)) && !clip_line(w, h, &mut p1, &mut p2) {
+        return;
+    }
+    let (mut dx, mut dy) = (p2[0] - p1[0], p2[1] - p1[1]);
+    if dx < 0 {
+        (dx, dy) = (-dx, -dy);
+        std::mem::swap(&mut p1, &mut p2);
+    }
+    let y_step = if dy < 0 { -1 } else { 1 };
+    let dy = dy.abs();
+    let vertical = dy > dx;
+    let (major, minor) = if vertical { (dy, dx) } else { (dx, dy) };
+    let mut error = major - 2 * minor;
+    let [mut x, mut y] = p1;
+    for _ in 0..=major {
+        mask[(y * w + x) as usize] = 1;
+        let minor_step = error < 0;
+        error += -2 * minor + if minor_step { 2 * major } else { 0 };
+        if vertical {
+            y += y_step;
+            x += i64::from(minor_step);
+        } else {
+            x += 1;
+            if minor_step {
+                y += y_step;
+            }
         }
     }
 }

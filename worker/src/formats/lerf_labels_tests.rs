@@ -1,5 +1,6 @@
 use super::*;
-use crate::formats::test_support::{data_dir, fuzz};
+use crate::formats::npy::write_npy_u8;
+use crate::formats::test_support::{data_dir, fuzz, python_has, python_script};
 
 /// Fills one polygon into a fresh mask and renders it as rows of '#' and '.'.
 fn filled(width: usize, height: usize, polygon: &[[i64; 2]]) -> Vec<String> {
@@ -56,6 +57,51 @@ fn a_slanted_edge_adds_its_bresenham_pixels() {
     assert_eq!(
         filled(7, 3, &[[0, 0], [6, 2], [0, 2]]),
         ["##.....", "#####..", "#######"]
+    );
+}
+
+/// Triangles with slanted edges, with the pixels `cv2.fillPoly` (5.1) gives them: rounding of
+/// the fixed-point edges and OpenCV's Bresenham ties included.
+#[test]
+fn slanted_triangles_fill_as_opencv_does() {
+    // The right edge crosses rows 1, 3, 5, 7 exactly half way between two pixels: the pixel
+    // to the right stays out (OpenCV 4.10 took it).
+    assert_eq!(
+        filled(6, 9, &[[0, 0], [4, 8], [0, 8]]),
+        [
+            "#.....", "#.....", "##....", "##....", "###...", "###...", "####..", "####..",
+            "#####.",
+        ]
+    );
+    // A vertex above the image: its two edges are clipped first.
+    assert_eq!(
+        filled(12, 10, &[[5, -6], [10, 8], [0, 8]]),
+        [
+            "...#####....",
+            "...#####....",
+            "..#######...",
+            "..#######...",
+            ".########...",
+            ".#########..",
+            ".#########..",
+            "###########.",
+            "###########.",
+            "............",
+        ]
+    );
+    assert_eq!(
+        filled(8, 8, &[[0, 0], [7, 3], [2, 7]]),
+        [
+            "##......", "####....", ".#####..", ".#######", ".######.", ".#####..", "..##....",
+            "..#.....",
+        ]
+    );
+    assert_eq!(
+        filled(8, 8, &[[1, 0], [2, 7], [6, 7]]),
+        [
+            ".#......", ".##.....", ".##.....", ".###....", "..###...", "..####..", "..####..",
+            "..#####.",
+        ]
     );
 }
 
@@ -199,6 +245,87 @@ fn real_lerf_ovs_labels_parse_and_fill() {
         }
     }
     assert_eq!(num_files, 22);
+}
+
+/// Writes the GT mask of every category of a label file and has `tests/python/fill_check.py`
+/// fill the same file with `cv2.fillPoly`; panics on any pixel that differs. Returns the
+/// number of masks compared.
+fn assert_masks_equal_opencv(path: &std::path::Path) -> usize {
+    let name = path.display().to_string();
+    let labels = read_lerf_labels(&std::fs::read(path).unwrap(), &name).unwrap();
+    let masks = tempfile::tempdir().unwrap();
+    let shape = [labels.height as usize, labels.width as usize];
+    for (index, category) in labels.categories().into_iter().enumerate() {
+        let npy = write_npy_u8(&shape, &labels.category_mask(category)).unwrap();
+        std::fs::write(masks.path().join(format!("{index}.npy")), npy).unwrap();
+    }
+    let output = std::process::Command::new("python3")
+        .arg(python_script("fill_check.py"))
+        .arg(path)
+        .arg(masks.path())
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{name}: {}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    labels.categories().len()
+}
+
+/// Every GT mask of the 22 real LERF-OVS label files, pixel for pixel against OpenCV's
+/// `fillPoly` (what LangSplat's evaluation fills them with).
+#[test]
+fn real_lerf_ovs_masks_equal_opencv_fill_poly() {
+    let Some(dir) = data_dir() else { return };
+    if !python_has("cv2, numpy") {
+        return;
+    }
+    let mut num_checked = 0;
+    for scene in std::fs::read_dir(dir.join("lerf_ovs_labels")).unwrap() {
+        for entry in std::fs::read_dir(scene.unwrap().path()).unwrap() {
+            num_checked += assert_masks_equal_opencv(&entry.unwrap().path());
+        }
+    }
+    eprintln!("{num_checked} real GT masks equal OpenCV's fillPoly");
+    assert!(num_checked > 100, "{num_checked}");
+}
+
+/// 400 random polygons (3 to 12 vertices in a 40 × 30 image, self-intersecting ones
+/// included), pixel for pixel against OpenCV's `fillPoly`.
+#[test]
+fn random_polygons_fill_as_opencv_does() {
+    if !python_has("cv2, numpy") {
+        return;
+    }
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let objects: Vec<serde_json::Value> = (0..400)
+        .map(|index| {
+            let polygon: Vec<[f64; 2]> = (0..rng.random_range(3..=12))
+                .map(|_| {
+                    [
+                        f64::from(rng.random_range(0..40)) + rng.random_range(0.0..1.0),
+                        f64::from(rng.random_range(0..30)) + rng.random_range(0.0..1.0),
+                    ]
+                })
+                .collect();
+            serde_json::json!({
+                "category": format!("polygon {index}"),
+                "segmentation": polygon,
+                "bbox": [0.0, 0.0, 39.0, 29.0],
+            })
+        })
+        .collect();
+    let label = serde_json::json!({
+        "info": {"name": "frame_00001.jpg", "width": 40, "height": 30},
+        "objects": objects,
+    });
+    let folder = tempfile::tempdir().unwrap();
+    let path = folder.path().join("frame_00001.json");
+    std::fs::write(&path, serde_json::to_vec(&label).unwrap()).unwrap();
+    assert_eq!(assert_masks_equal_opencv(&path), 400);
 }
 
 #[test]

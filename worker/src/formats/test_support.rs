@@ -49,3 +49,27 @@ pub(crate) fn fuzz<T, E>(
         let _ = read(&flipped);
     }
 }
+
+/// Whether `python3` can import every module of `modules` (for the checks against an
+/// independent implementation: pyarrow, OpenCV). `.ci/run` installs them, so under `CI=true`
+/// a missing one fails the test instead of skipping it.
+pub(crate) fn python_has(modules: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .map(|status| status.success())
+        .unwrap_or(false);
+    if !ok {
+        assert!(
+            std::env::var("CI").is_err(),
+            "CI must have python3 with {modules} (see .ci/run)"
+        );
+        eprintln!("skipping: python3 with {modules} not found");
+    }
+    ok
+}
+
+/// A script of the workspace's `tests/python` folder.
+pub(crate) fn python_script(name: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/python")).join(name)
+}
