@@ -4,23 +4,25 @@
 //! 512-d unit features drawn near 12 "object" directions) seen by one 986×728 test view with
 //! 5 queries and the 4 negatives. Prints, per test view (three levels), at 1 and 2 rayon
 //! threads: `pixel_norm` off (K = 9 projection channels), `pixel_norm` on (the 512 channels
-//! reduced per pixel to dots and norm: the stage's chunking, one pass, chunks of 64), and
-//! the relevancy + filters + metrics of the 5 queries.
+//! reduced per pixel to dots and norm: band by band as the stage does, and into one
+//! H × W × 512 buffer reduced afterwards, as it did before), and the relevancy + filters +
+//! metrics of the 5 queries.
 
 use std::hint::black_box;
 use std::time::Instant;
 
 use nrgs_schemas::stage::RasterParams;
+use nrgs_worker::eval::dot::{dot, squared_norm};
 use nrgs_worker::eval::metrics::{ProtocolConstants, evaluate_level};
 use nrgs_worker::eval::relevancy::PixelDots;
 use nrgs_worker::gaussians::Gaussians;
-use nrgs_worker::splat::{Camera, project};
+use nrgs_worker::splat::{Camera, project, rasterize};
 use nrgs_worker::stages::evaluate::{
-    ChunkedFeatures, direction_dots, feature_chunk_channels, normalize_rows, render_dots,
-    render_dots_and_norms,
+    direction_dots, normalize_rows, render_dots, render_dots_and_norms,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 const NUM_GAUSSIANS: usize = 300_000;
 const WIDTH: u32 = 986;
@@ -113,10 +115,6 @@ fn main() {
         y_max: (3 * h / 4) as i64,
     }];
     let dots_per_gaussian = direction_dots(&features, DIM, &refs);
-    let chunks_64 = ChunkedFeatures::new(features.clone(), DIM, 64);
-    let stage_chunk = feature_chunk_channels((WIDTH * HEIGHT) as usize, DIM);
-    let chunks_stage = ChunkedFeatures::new(features.clone(), DIM, stage_chunk);
-    let one_pass = ChunkedFeatures::new(features, DIM, DIM);
 
     println!(
         "machine: {} ({} hardware threads)",
@@ -129,7 +127,7 @@ fn main() {
         projection.num_visible()
     );
     println!(
-        "the stage renders {stage_chunk} channels per pass here; load average before: {}",
+        "load average before: {}",
         std::fs::read_to_string("/proc/loadavg")
             .unwrap_or_default()
             .trim()
@@ -139,9 +137,8 @@ fn main() {
     let cases = [
         "project (once per view)",
         "K = 9 projections",
-        "512 in 1 pass, dots+norm",
-        "stage's chunks, dots+norm",
-        "chunks of 64, dots+norm",
+        "512 by bands, dots+norm",
+        "512 in 1 buffer, then dots",
         "relevancy + metrics, 5 q",
     ];
     for name in cases {
@@ -151,14 +148,6 @@ fn main() {
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            let chunked = |features: &ChunkedFeatures| {
-                time_ms(1, || {
-                    black_box(
-                        render_dots_and_norms(&projection, &camera, &raster, features, &refs)
-                            .unwrap(),
-                    );
-                })
-            };
             row[slot] = pool.install(|| match name {
                 "project (once per view)" => time_ms(5, || {
                     black_box(project(&gaussians, &camera, &raster).unwrap());
@@ -168,9 +157,32 @@ fn main() {
                         render_dots(&projection, &camera, &raster, &dots_per_gaussian, k).unwrap(),
                     );
                 }),
-                "512 in 1 pass, dots+norm" => chunked(&one_pass),
-                "stage's chunks, dots+norm" => chunked(&chunks_stage),
-                "chunks of 64, dots+norm" => chunked(&chunks_64),
+                "512 by bands, dots+norm" => time_ms(1, || {
+                    black_box(
+                        render_dots_and_norms(&projection, &camera, &raster, &features, DIM, &refs)
+                            .unwrap(),
+                    );
+                }),
+                "512 in 1 buffer, then dots" => time_ms(1, || {
+                    let full = rasterize(
+                        &projection,
+                        &camera,
+                        &raster,
+                        Some((&features, DIM)),
+                        &[],
+                        false,
+                    )
+                    .unwrap();
+                    let reduced: Vec<(f32, Vec<f32>)> = full
+                        .channels
+                        .par_chunks(DIM)
+                        .map(|phi| {
+                            let dots = refs.iter().map(|d| dot(phi, d)).collect();
+                            (squared_norm(phi).sqrt(), dots)
+                        })
+                        .collect();
+                    black_box(reduced);
+                }),
                 _ => {
                     let dots =
                         render_dots(&projection, &camera, &raster, &dots_per_gaussian, k).unwrap();
@@ -203,18 +215,18 @@ fn main() {
         let metrics = get("relevancy + metrics, 5 q", slot);
         let project_ms = get("project (once per view)", slot);
         let per_view = |render: &str| project_ms + levels * (get(render, slot) + metrics);
-        let on = per_view("stage's chunks, dots+norm");
+        let on = per_view("512 by bands, dots+norm");
+        let buffered = per_view("512 in 1 buffer, then dots");
         let off = per_view("K = 9 projections");
         println!(
-            "per test view, {threads} thread(s): pixel_norm on {:.2} s (one pass {:.2} s, chunks \
-             of 64 {:.2} s), pixel_norm off {:.2} s ({:.1}x less); 512-channel rendering \
-             {:.2} Mpx/s",
+            "per test view, {threads} thread(s): pixel_norm on {:.2} s (into one buffer {:.2} s: \
+             {:.2}x), pixel_norm off {:.2} s ({:.1}x less); 512-channel rendering {:.2} Mpx/s",
             on / 1e3,
-            per_view("512 in 1 pass, dots+norm") / 1e3,
-            per_view("chunks of 64, dots+norm") / 1e3,
+            buffered / 1e3,
+            buffered / on,
             off / 1e3,
             on / off,
-            f64::from(WIDTH * HEIGHT) / get("stage's chunks, dots+norm", slot) / 1e3
+            f64::from(WIDTH * HEIGHT) / get("512 by bands, dots+norm", slot) / 1e3
         );
     }
     println!(

@@ -1,9 +1,11 @@
 //! The evaluation math of the LangSplat LERF protocol (PROTOCOL.md §6), free of I/O:
 //! relevancy from rendered dot products ([`relevancy`]), the mean and majority filters
 //! ([`filters`]), segmentation, localization, level selection and the scene figures
-//! ([`metrics`]), and the colour-mapped heatmaps ([`heatmap`]). The evaluate stage
+//! ([`metrics`]), the colour-mapped heatmaps ([`heatmap`]), and SIMD-friendly dot products
+//! ([`dot`]). The evaluate stage
 //! (`stages::evaluate`) renders the features and drives these.
 
+pub mod dot;
 pub mod filters;
 pub mod heatmap;
 pub mod metrics;

@@ -16,7 +16,7 @@ mod properties;
 
 pub use camera::Camera;
 pub use project::{ProjectedGaussian, Projection, covariance_3d, project, project_one};
-pub use raster::{RenderOutput, Significance, rasterize};
+pub use raster::{RenderOutput, Significance, rasterize, rasterize_bands};
 
 use crate::gaussians::Gaussians;
 use nrgs_schemas::stage::RasterParams;

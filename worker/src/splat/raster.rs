@@ -105,21 +105,8 @@ pub(crate) fn rasterize_with(
     traversal: Traversal,
 ) -> Result<RenderOutput, SplatError> {
     let n = projection.len();
-    check_lengths(projection)?;
-    if params.tile_size == 0 {
-        return Err(SplatError::InvalidParams(
-            "tile_size must be > 0, got 0".to_string(),
-        ));
-    }
     let (features, num_channels) = features.unwrap_or((&[], 0));
-    if features.len() != n * num_channels {
-        let (what, expected, got) = ("features (N × C)", n * num_channels, features.len());
-        return Err(SplatError::LengthMismatch {
-            what,
-            expected,
-            got,
-        });
-    }
+    check_inputs(projection, params, features, num_channels)?;
     if !background.is_empty() && background.len() != num_channels {
         let (what, expected, got) = ("background", num_channels, background.len());
         return Err(SplatError::LengthMismatch {
@@ -180,6 +167,78 @@ pub(crate) fn rasterize_with(
         alpha,
         significance,
     })
+}
+
+/// Composites like [`rasterize`] (background 0, pixel-major walk, the same bits per pixel)
+/// but never holds the H × W × C channels: each band of tile rows is composited into a buffer
+/// the thread reuses and handed to `reduce(first row, rows, channels)` (rows × W × C), whose
+/// results come back in band order. For many channels reduced to a few numbers per pixel
+/// (the evaluation's dot products and norms) this renders all channels in one walk without
+/// allocating (and page-faulting) gigabytes per view.
+pub fn rasterize_bands<R: Send>(
+    projection: &Projection,
+    camera: &Camera,
+    params: &RasterParams,
+    features: &[f32],
+    num_channels: usize,
+    reduce: impl Fn(usize, usize, &[f32]) -> R + Sync,
+) -> Result<Vec<R>, SplatError> {
+    check_inputs(projection, params, features, num_channels)?;
+    let bins = bin_tiles(projection, camera, params.tile_size);
+    let kernel = Kernel {
+        projection,
+        bins: &bins,
+        features,
+        num_channels,
+        background: &[],
+        width: camera.width() as usize,
+        height: camera.height() as usize,
+        tile_size: params.tile_size as usize,
+        params,
+        want_significance: false,
+        traversal: Traversal::PixelMajor,
+    };
+    let (tile_size, width, height) = (kernel.tile_size, kernel.width, kernel.height);
+    Ok((0..bins.tiles_y)
+        .into_par_iter()
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(alpha, channels): &mut (Vec<f32>, Vec<f32>), ty| {
+                let first_row = ty * tile_size;
+                let rows = tile_size.min(height - first_row);
+                alpha.clear();
+                alpha.resize(rows * width, 0.0);
+                channels.clear();
+                channels.resize(rows * width * num_channels, 0.0);
+                kernel.band(ty, alpha, channels);
+                reduce(first_row, rows, channels)
+            },
+        )
+        .collect())
+}
+
+fn check_inputs(
+    projection: &Projection,
+    params: &RasterParams,
+    features: &[f32],
+    num_channels: usize,
+) -> Result<(), SplatError> {
+    let n = projection.len();
+    check_lengths(projection)?;
+    if params.tile_size == 0 {
+        return Err(SplatError::InvalidParams(
+            "tile_size must be > 0, got 0".to_string(),
+        ));
+    }
+    if features.len() != n * num_channels {
+        let (what, expected, got) = ("features (N × C)", n * num_channels, features.len());
+        return Err(SplatError::LengthMismatch {
+            what,
+            expected,
+            got,
+        });
+    }
+    Ok(())
 }
 
 fn check_lengths(projection: &Projection) -> Result<(), SplatError> {

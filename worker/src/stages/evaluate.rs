@@ -34,10 +34,7 @@ pub use inputs::{
     ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, query_directions, read_feature_level,
     read_pruned, reference_box,
 };
-pub use render::{
-    ChunkedFeatures, FEATURE_RENDER_BUDGET_BYTES, direction_dots, feature_chunk_channels,
-    normalize_rows, render_dots, render_dots_and_norms,
-};
+pub use render::{direction_dots, normalize_rows, render_dots, render_dots_and_norms};
 pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};
 pub use subspace::{SUBSPACE_TOLERANCE, Subspace, feature_subspace};
 
@@ -223,10 +220,12 @@ pub type Heatmaps = Vec<(String, Vec<u8>)>;
 /// the projections plus the features' coordinates in their span when it is small.
 enum LevelFeatures {
     Projected(Vec<f32>),
-    Rendered(ChunkedFeatures),
+    Rendered(Vec<f32>),
     LowRank {
         projected: Vec<f32>,
-        coordinates: ChunkedFeatures,
+        /// N × rank.
+        coordinates: Vec<f32>,
+        rank: usize,
     },
 }
 
@@ -277,7 +276,6 @@ pub async fn evaluate_scene(
                 .map_err(|e| StageError::bad_input(format!("{}: {e}", f.label_key)))
         })
         .collect::<Result<_, _>>()?;
-    let max_pixels = cameras.iter().map(Camera::num_pixels).max().unwrap_or(1);
     let mut projections: Vec<Projection> = Vec::with_capacity(frames.len());
     for camera in &cameras {
         projections.push(
@@ -332,20 +330,13 @@ pub async fn evaluate_scene(
             match subspace {
                 Some(subspace) => {
                     subspace_ranks[level_index] = Some(subspace.rank);
-                    let chunk = feature_chunk_channels(max_pixels, subspace.rank);
                     LevelFeatures::LowRank {
                         projected: direction_dots(&selected, dim, &refs),
-                        coordinates: ChunkedFeatures::new(
-                            subspace.coefficients,
-                            subspace.rank,
-                            chunk,
-                        ),
+                        coordinates: subspace.coefficients,
+                        rank: subspace.rank,
                     }
                 }
-                None => {
-                    let chunk = feature_chunk_channels(max_pixels, dim);
-                    LevelFeatures::Rendered(ChunkedFeatures::new(selected, dim, chunk))
-                }
+                None => LevelFeatures::Rendered(selected),
             }
         } else {
             LevelFeatures::Projected(direction_dots(&selected, dim, &refs))
@@ -378,6 +369,7 @@ pub async fn evaluate_scene(
                 LevelFeatures::LowRank {
                     projected,
                     coordinates,
+                    rank,
                 } => {
                     let frame_dots = frame_dots(projected);
                     let dots =
@@ -387,17 +379,19 @@ pub async fn evaluate_scene(
                         camera,
                         &params.raster,
                         coordinates,
+                        *rank,
                         &[],
                     )?;
                     (dots, Some(norms))
                 }
-                LevelFeatures::Rendered(chunked) => {
+                LevelFeatures::Rendered(features) => {
                     let frame_refs: Vec<&[f32]> = columns.iter().map(|&c| refs[c]).collect();
                     let (dots, norms) = render_dots_and_norms(
                         &projections[f],
                         camera,
                         &params.raster,
-                        chunked,
+                        features,
+                        dim,
                         &frame_refs,
                     )?;
                     (dots, Some(norms))

@@ -7,39 +7,26 @@
 //! ([`render_dots`]): exact, and 7.5× faster than 512 channels at 986×728 (benches/evaluate.rs).
 //!
 //! `pixel_norm` also needs ‖φ‖, which is not linear in the w_i (‖Σ w_i f̂_i‖² has the cross
-//! terms f̂_i·f̂_j). A basis of the features' span would make it exact in fewer channels only
-//! if the span were small, but lifted features are weighted means of distinct CLIP vectors
-//! (rank 512 in practice). So [`render_dots_and_norms`] renders the 512 channels and reduces
-//! each pixel to its K dot products and its norm, in chunks of channels so that one pass's
-//! output stays within [`FEATURE_RENDER_BUDGET_BYTES`] (one pass of 512 channels at 986×728 is
-//! 1.47 GB). Each pass repeats the rasterizer's per-pixel walk, so small chunks cost time:
-//! measured at 986×728 with 300k Gaussians on a loaded 2-core machine, 13–20 s per level in
-//! one pass, 15–17 s in chunks of 128, 22–28 s in chunks of 64 (benches/evaluate.rs). The
-//! budget of 512 MiB gives three passes (176 + 176 + 160 channels) at that size.
+//! terms f̂_i·f̂_j). A basis of the features' span makes it exact in fewer channels when the
+//! span is small (regularized features: `subspace`), but lifted features are weighted means
+//! of distinct CLIP vectors (rank 512 in practice). So [`render_dots_and_norms`] composites
+//! all 512 channels band by band of tile rows ([`rasterize_bands`]) and reduces each pixel to
+//! its K dot products and its norm at once: one walk of the rasterizer, and no H × W × 512
+//! buffer (1.47 GB at 986×728). It used to render into such buffers, three passes of 176
+//! channels within a 512 MiB budget; the band walk with SIMD dot products took the
+//! baseline evaluation of a synthetic `lerf` scene (3 views, 78 queries) from 143 s to 78 s
+//! on one thread, rendering from 92 s to 35 s, with the same figures.
 
-use crate::splat::{Camera, Projection, rasterize};
+use crate::eval::dot::{dot, squared_norm};
+use crate::splat::{Camera, Projection, rasterize, rasterize_bands};
 use crate::stages::StageError;
 use nrgs_schemas::stage::RasterParams;
 use rayon::prelude::*;
 
-/// Largest output buffer (H × W × channels × 4 bytes) of one feature-render pass.
-pub const FEATURE_RENDER_BUDGET_BYTES: usize = 512 << 20;
-
-/// Channels per pass for an image of `num_pixels`: all `dim` when the output fits
-/// [`FEATURE_RENDER_BUDGET_BYTES`], else the largest multiple of 16 that fits (at least 16).
-pub fn feature_chunk_channels(num_pixels: usize, dim: usize) -> usize {
-    let fitting = FEATURE_RENDER_BUDGET_BYTES / (num_pixels.max(1) * 4);
-    if fitting >= dim {
-        dim
-    } else {
-        (fitting / 16 * 16).max(16).min(dim)
-    }
-}
-
 /// L2-normalizes each row of an N × dim matrix in place; a zero row stays zero.
 pub fn normalize_rows(features: &mut [f32], dim: usize) {
     features.par_chunks_mut(dim).for_each(|row| {
-        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let norm = squared_norm(row).sqrt();
         if norm > 0.0 {
             row.iter_mut().for_each(|v| *v /= norm);
         }
@@ -54,44 +41,10 @@ pub fn direction_dots(features: &[f32], dim: usize, directions: &[&[f32]]) -> Ve
         .zip(features.par_chunks(dim))
         .for_each(|(out, row)| {
             for (o, d) in out.iter_mut().zip(directions) {
-                *o = row.iter().zip(d.iter()).map(|(a, b)| a * b).sum();
+                *o = dot(row, d);
             }
         });
     out
-}
-
-/// The per-Gaussian features cut into channel chunks, each N × chunk and contiguous.
-pub struct ChunkedFeatures {
-    pub dim: usize,
-    /// (values, first channel, channels).
-    pub chunks: Vec<(Vec<f32>, usize, usize)>,
-}
-
-impl ChunkedFeatures {
-    /// Cuts an N × dim matrix into chunks of at most `chunk` channels; one chunk keeps the
-    /// matrix as it is.
-    pub fn new(features: Vec<f32>, dim: usize, chunk: usize) -> ChunkedFeatures {
-        if chunk >= dim {
-            return ChunkedFeatures {
-                dim,
-                chunks: vec![(features, 0, dim)],
-            };
-        }
-        let n = features.len() / dim;
-        let chunks = (0..dim)
-            .step_by(chunk.max(1))
-            .map(|start| {
-                let width = chunk.min(dim - start);
-                let mut values = vec![0.0f32; n * width];
-                values
-                    .par_chunks_mut(width)
-                    .zip(features.par_chunks(dim))
-                    .for_each(|(out, row)| out.copy_from_slice(&row[start..start + width]));
-                (values, start, width)
-            })
-            .collect();
-        ChunkedFeatures { dim, chunks }
-    }
 }
 
 fn raster_error(error: crate::splat::SplatError) -> StageError {
@@ -118,47 +71,35 @@ pub fn render_dots(
     Ok(output.channels)
 }
 
-/// Renders the features chunk by chunk and reduces each pixel's φ to its dot products with
-/// `directions` (H × W × K) and its norm ‖φ‖ (H × W).
+/// Renders the N × dim features and reduces each pixel's φ to its dot products with
+/// `directions` (H × W × K) and its norm ‖φ‖ (H × W), one band of tile rows at a time.
 pub fn render_dots_and_norms(
     projection: &Projection,
     camera: &Camera,
     raster: &RasterParams,
-    features: &ChunkedFeatures,
+    features: &[f32],
+    dim: usize,
     directions: &[&[f32]],
 ) -> Result<(Vec<f32>, Vec<f32>), StageError> {
     let k = directions.len();
-    let mut squares = vec![0.0f32; camera.num_pixels()];
-    // One slot per pixel even without directions, so the zip below visits every pixel.
-    let mut dots = vec![0.0f32; camera.num_pixels() * k.max(1)];
-    for (values, start, width) in &features.chunks {
-        let (start, width) = (*start, *width);
-        let output = rasterize(
-            projection,
-            camera,
-            raster,
-            Some((values, width)),
-            &[],
-            false,
-        )
-        .map_err(raster_error)?;
-        squares
-            .par_iter_mut()
-            .zip(dots.par_chunks_mut(k.max(1)))
-            .zip(output.channels.par_chunks(width))
-            .for_each(|((square, dots), phi)| {
-                *square += phi.iter().map(|v| v * v).sum::<f32>();
-                for (dot, direction) in dots.iter_mut().zip(directions) {
-                    let direction = &direction[start..start + width];
-                    *dot += phi.iter().zip(direction).map(|(a, b)| a * b).sum::<f32>();
-                }
-            });
+    let bands = rasterize_bands(projection, camera, raster, features, dim, |_, _, phis| {
+        let pixels = phis.len() / dim.max(1);
+        let mut dots = Vec::with_capacity(pixels * k);
+        let mut norms = Vec::with_capacity(pixels);
+        for phi in phis.chunks_exact(dim.max(1)) {
+            norms.push(squared_norm(phi).sqrt());
+            dots.extend(directions.iter().map(|direction| dot(phi, direction)));
+        }
+        (dots, norms)
+    })
+    .map_err(raster_error)?;
+    let mut dots = Vec::with_capacity(camera.num_pixels() * k);
+    let mut norms = Vec::with_capacity(camera.num_pixels());
+    for (band_dots, band_norms) in bands {
+        dots.extend_from_slice(&band_dots);
+        norms.extend_from_slice(&band_norms);
     }
-    squares.par_iter_mut().for_each(|s| *s = s.sqrt());
-    if k == 0 {
-        dots.clear();
-    }
-    Ok((dots, squares))
+    Ok((dots, norms))
 }
 
 #[cfg(test)]
@@ -197,9 +138,11 @@ mod tests {
         (camera, projection)
     }
 
-    /// Projections and chunked norms equal a full render followed by dot products and norms.
+    /// Projections and band-reduced norms equal a full render followed by dot products and
+    /// norms; the bands themselves hold the full render's bits (20 rows: a band of 16 and
+    /// one of 4).
     #[test]
-    fn projections_and_chunked_norms_equal_the_full_render() {
+    fn projections_and_band_norms_equal_the_full_render() {
         let n = 40;
         let dim = 10;
         let (camera, projection) = small_scene();
@@ -221,6 +164,19 @@ mod tests {
             false,
         )
         .unwrap();
+        let bands = rasterize_bands(
+            &projection,
+            &camera,
+            &raster,
+            &features,
+            dim,
+            |row, rows, c| (row, rows, c.to_vec()),
+        )
+        .unwrap();
+        let rows: Vec<(usize, usize)> = bands.iter().map(|(row, rows, _)| (*row, *rows)).collect();
+        assert_eq!(rows, [(0, 16), (16, 4)]);
+        let banded: Vec<f32> = bands.into_iter().flat_map(|(_, _, c)| c).collect();
+        assert_eq!(banded, full.channels);
         let dots = render_dots(
             &projection,
             &camera,
@@ -229,40 +185,21 @@ mod tests {
             3,
         )
         .unwrap();
-        let (chunk_dots, norms) = render_dots_and_norms(
-            &projection,
-            &camera,
-            &raster,
-            &ChunkedFeatures::new(features.clone(), dim, 4),
-            &refs,
-        )
-        .unwrap();
-        let (one_pass_dots, one_pass_norms) = render_dots_and_norms(
-            &projection,
-            &camera,
-            &raster,
-            &ChunkedFeatures::new(features.clone(), dim, dim),
-            &refs,
-        )
-        .unwrap();
+        let (band_dots, norms) =
+            render_dots_and_norms(&projection, &camera, &raster, &features, dim, &refs).unwrap();
         let mut covered = 0;
         for pixel in 0..camera.num_pixels() {
             let phi = &full.channels[pixel * dim..(pixel + 1) * dim];
             let norm = phi.iter().map(|v| v * v).sum::<f32>().sqrt();
             assert!((norms[pixel] - norm).abs() < 1e-5);
-            assert!((one_pass_norms[pixel] - norm).abs() < 1e-5);
             covered += usize::from(norm > 0.1);
             for (k, d) in directions.iter().enumerate() {
                 let expected: f32 = phi.iter().zip(d).map(|(a, b)| a * b).sum();
                 assert!((dots[pixel * 3 + k] - expected).abs() < 1e-5);
-                assert!((chunk_dots[pixel * 3 + k] - expected).abs() < 1e-5);
-                assert!((one_pass_dots[pixel * 3 + k] - expected).abs() < 1e-5);
+                assert!((band_dots[pixel * 3 + k] - expected).abs() < 1e-5);
             }
         }
         assert!(covered > 50, "the scene covers the image: {covered}");
-        assert_eq!(feature_chunk_channels(1000, 512), 512);
-        assert_eq!(feature_chunk_channels(986 * 728, 512), 176);
-        assert_eq!(feature_chunk_channels(4000 * 3000, 512), 16);
     }
 
     /// Norms rendered from the coordinates in the features' span equal the norms of the full
@@ -293,19 +230,14 @@ mod tests {
             .unwrap()
             .expect("rank 4 is found");
         assert_eq!(subspace.rank, rank);
-        let (_, full) = render_dots_and_norms(
-            &projection,
-            &camera,
-            &raster,
-            &ChunkedFeatures::new(features.clone(), dim, dim),
-            &[],
-        )
-        .unwrap();
+        let (_, full) =
+            render_dots_and_norms(&projection, &camera, &raster, &features, dim, &[]).unwrap();
         let (_, from_span) = render_dots_and_norms(
             &projection,
             &camera,
             &raster,
-            &ChunkedFeatures::new(subspace.coefficients.clone(), rank, 2),
+            &subspace.coefficients,
+            rank,
             &[],
         )
         .unwrap();
