@@ -97,10 +97,24 @@ fn main() {
             let baseline = evaluate(&lifted, BASELINE_TRIAL, false);
             let full = evaluate(&regularized, "regularized", true);
             let span = evaluate(&regularized, "regularized", false);
-            let same = full.rows.iter().zip(&span.rows).all(|(a, b)| {
-                (a.seg_level, a.loc_level, a.hit) == (b.seg_level, b.loc_level, b.hit)
-                    && (a.iou - b.iou).abs() < 1e-6
-            });
+            // The two paths sum in different orders, so a level whose score ties another to
+            // f32 rounding may flip; count such rows rather than demand bitwise equality.
+            let differing = full
+                .rows
+                .iter()
+                .zip(&span.rows)
+                .filter(|(a, b)| {
+                    (a.seg_level, a.loc_level, a.hit) != (b.seg_level, b.loc_level, b.hit)
+                        || (a.iou - b.iou).abs() >= 1e-6
+                })
+                .count();
+            let same = format!(
+                "{} of {} rows differ, localization {:.4} / {:.4}",
+                differing,
+                full.rows.len(),
+                full.figures.localization_accuracy,
+                span.figures.localization_accuracy
+            );
             println!(
                 "threads {threads}: per test view (3 levels, {} queries in all) lifted baseline {:.2} s (render {:.2} s, spans {:?}); \
                  regularized, 512 channels {:.2} s (render {:.2} s); in its span {:.2} s (render {:.2} s, ranks {:?}): {:.2}x; \
