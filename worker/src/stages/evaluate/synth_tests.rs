@@ -13,6 +13,15 @@
 //!   ≈ 0.67 to it and the canonical negatives ≈ 0.41, so a sibling's relevancy normalizes to
 //!   ≈ 0.78 and enters the mask: the "lamp pole" mask is the whole lamp. With the filters off
 //!   the clean `small` scene still has mIoU 0.51, so resolution does not explain it.
+//!
+//! At 480×360, where the 30 px filter is in proportion as at LERF's ~1000 px, the same clean
+//! scene localizes 0.936 of its 62 pairs with the reference constants (mIoU 0.521). With
+//! embeddings the protocol separates perfectly (mutually orthogonal texts, image feature =
+//! text), no floaters, the filters and `pixel_norm` off, 160×120 reaches mIoU 0.743 and
+//! localization 1.0: what remains is the rasterized boundary of parts a few pixels wide.
+//! `pixel_norm` costs most where floaters are: it lifts a faint floater's few-percent
+//! coverage of a background pixel to a full-strength feature (0.555 against 0.741 with those
+//! embeddings and filters off).
 
 use super::*;
 use crate::stages::ingest::run_ingest;
@@ -122,4 +131,57 @@ async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
         "{:?}",
         fine.figures
     );
+}
+
+/// The same clean scene rendered at 480×360, where LangSplat's 30 px mean filter is in
+/// proportion to the objects as it is at LERF's ~1000 px: localization is then high with the
+/// reference constants, and segmentation is where the embedding geometry puts it (the module
+/// doc).
+#[tokio::test]
+async fn clean_tiny_scene_at_480_px_is_localized_with_the_reference_constants() {
+    let store = Store::open("memory://").unwrap();
+    let dataset = DatasetName::new("synth").unwrap();
+    let params = SynthParams {
+        preset: SynthPreset::Tiny,
+        num_scenes: 1,
+        width: Some(480),
+        height: Some(360),
+        noise: NoiseParams::none(),
+        ..Default::default()
+    };
+    run_synth(&store, &dataset, &params, |_, _, _| {})
+        .await
+        .unwrap();
+    let ctx = StageContext::new(store.clone());
+    let gaussians = run_ingest(&ctx, &dataset, &scene_name(0), &IngestParams::default())
+        .await
+        .unwrap();
+    let lifted = run_lift(&ctx, &gaussians, &LiftParams::default())
+        .await
+        .unwrap();
+    let manifest = run_evaluate(
+        &ctx,
+        &gaussians,
+        &lifted,
+        &lifted,
+        BASELINE_TRIAL,
+        &EvaluateParams::default(),
+    )
+    .await
+    .unwrap();
+    let evaluation = scene_evaluation(&manifest).unwrap();
+    eprintln!(
+        "synthetic tiny at 480x360, noise 0, baseline: mIoU {:.4}, localization accuracy {:.4} \
+         over {} pairs",
+        evaluation.figures.miou,
+        evaluation.figures.localization_accuracy,
+        evaluation.figures.num_pairs
+    );
+    assert!(evaluation.figures.num_pairs >= 20, "{evaluation:?}");
+    assert!(
+        evaluation.figures.localization_accuracy > 0.9,
+        "{:?}",
+        evaluation.figures
+    );
+    assert!(evaluation.figures.miou > 0.45, "{:?}", evaluation.figures);
 }
