@@ -12,8 +12,9 @@ OpenCV doing what LangSplat's evaluation does with it: `cv2.fillPoly` for the GT
 reflect-101) for the mean filter.
 
 Prints one JSON object: the number of pairs checked, the figures both ways, how many level
-choices were near ties (see `choose`), and every disagreement (GT mask pixels, chosen levels,
-IoU beyond 1e-6, hit). Exits 1 on any."""
+choices were near ties (see `choose`), and every disagreement (a (frame, category) pair of the
+label files without exactly one row, a relevancy map that is not H x W float32, GT mask pixels,
+chosen levels, IoU beyond 1e-6, hit). Exits 1 on any."""
 import argparse
 import json
 import os
@@ -114,6 +115,30 @@ def choose(scores, reported, levels):
     return best, False
 
 
+def coverage(results, label_dir):
+    """LangSplat scores every (frame, category) pair of every label file: each must have
+    exactly one row, and no row may name a pair that no label has."""
+    problems = []
+    rows = {}
+    for row in results:
+        pair = (row["frame"], row["query"])
+        rows[pair] = rows.get(pair, 0) + 1
+    expected = set()
+    for name in sorted(os.listdir(label_dir)):
+        if name.endswith(".json"):
+            frame = name[: -len(".json")]
+            expected.update((frame, category) for category in gt_annotations(
+                os.path.join(label_dir, name)))
+    for frame, query in sorted(expected - rows.keys()):
+        problems.append({"frame": frame, "query": query, "row": "missing"})
+    for (frame, query), count in sorted(rows.items()):
+        if (frame, query) not in expected:
+            problems.append({"frame": frame, "query": query, "row": "not in any label file"})
+        elif count > 1:
+            problems.append({"frame": frame, "query": query, "row": f"{count} rows"})
+    return problems
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("dump")
@@ -127,7 +152,7 @@ def main():
     with open(os.path.join(args.dump, "results.json")) as handle:
         results = json.load(handle)
     annotations = {}
-    mismatches = []
+    mismatches = coverage(results, args.labels)
     ious_ours, ious_here, hits_ours, hits_here, near_ties = [], [], 0, 0, 0
     for row in results:
         frame, query, index = row["frame"], row["query"], row["query_index"]
@@ -140,6 +165,11 @@ def main():
             mismatches.append({"frame": frame, "query": query, "gt_pixels_differing": differing})
         raw = [np.load(os.path.join(args.dump, f"relevancy_{frame}_{index}_{level}.npy"))
                for level in args.levels]
+        for level, relevancy in zip(args.levels, raw):
+            if relevancy.dtype != np.float32 or relevancy.shape != gt.shape:
+                mismatches.append({"frame": frame, "query": query, "level": level,
+                                   "relevancy": f"{relevancy.dtype} {relevancy.shape}, "
+                                                f"expected float32 {gt.shape}"})
         seg_scores, ious = segment(raw, gt, args)
         loc_scores, hits = localize(raw, boxes, args)
         seg, seg_tie = choose(seg_scores, row["seg_level"], args.levels)

@@ -237,9 +237,19 @@ pub async fn load_frames(
         });
     }
     if frames.is_empty() {
+        let label_folder = dataset_file_key(dataset, scene, "label/");
+        let problem = if unlabelled == 0 {
+            // A LangSplat-prepared LERF-OVS scene has no test.txt: its labelled frames are
+            // training images there, and must be named test views here (PROTOCOL.md §4, §6).
+            "the scene has no test view; list the labelled frames' image names in test.txt \
+             (or give them \"split\": \"test\" in cameras.json) before ingest, which reads the \
+             splits"
+                .to_string()
+        } else {
+            format!("none of its {unlabelled} test views has a label file under {label_folder}")
+        };
         return Err(StageError::bad_input(format!(
-            "scene {dataset}/{scene}: no test view has a label file under {}",
-            dataset_file_key(dataset, scene, "label/")
+            "scene {dataset}/{scene}: {problem}"
         )));
     }
     Ok((frames, unlabelled))

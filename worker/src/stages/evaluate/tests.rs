@@ -532,6 +532,37 @@ async fn a_query_without_embedding_and_an_empty_mask_are_refused() {
     assert!(error.contains("expected \"frame_00100\""), "{error}");
 }
 
+/// A scene ingested without test views (a LangSplat-prepared LERF-OVS scene has no test.txt)
+/// is told how to name them; test views without labels are counted in the message.
+#[tokio::test]
+async fn a_scene_without_labelled_test_views_says_what_is_missing() {
+    let store = Store::open("memory://").unwrap();
+    let (dataset, scene) = names();
+    let all_train = [record("frame_00001", Split::Train, 0.0)];
+    let error = load_frames(&store, &dataset, &scene, &all_train)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("toy/s") && error.contains("no test view") && error.contains("test.txt"),
+        "{error}"
+    );
+    let unlabelled = [
+        record("frame_00001", Split::Train, 0.0),
+        record("frame_00002", Split::Test, 0.0),
+        record("frame_00003", Split::Test, 0.0),
+    ];
+    let error = load_frames(&store, &dataset, &scene, &unlabelled)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("none of its 2 test views has a label file under")
+            && error.contains("label/"),
+        "{error}"
+    );
+}
+
 #[test]
 fn reference_boxes_swap_reversed_corners() {
     let b = reference_box([10.5, 8.0, 2.2, 1.0]);
