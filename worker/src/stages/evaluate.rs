@@ -55,6 +55,7 @@ use nrgs_schemas::Stage;
 use nrgs_schemas::arrow::metrics_schema;
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, Manifest, keys};
 use nrgs_schemas::stage::{EvaluateParams, LEVELS};
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -407,27 +408,35 @@ pub async fn evaluate_scene(
                 dots,
                 norms,
             };
-            for q in 0..frame.queries.len() {
-                let raw = pixel_dots.relevancy_map(q, params.relevancy_temperature);
-                if let Some(dir) = &options.dump_dir {
-                    let name = &frame.camera.name;
-                    let npy = write_npy_f32(&[height, width], &raw)?;
-                    dump(dir, &format!("relevancy_{name}_{q}_{level}.npy"), &npy)?;
-                    if level_index == 0 {
-                        let npy = write_npy_u8(&[height, width], &frame.gt_masks[q])?;
-                        dump(dir, &format!("gt_{name}_{q}.npy"), &npy)?;
+            // The queries are independent: one task each (the filters' serial passes, the
+            // quantization), in query order.
+            let per_query = (0..frame.queries.len())
+                .into_par_iter()
+                .map(|q| -> Result<_, StageError> {
+                    let raw = pixel_dots.relevancy_map(q, params.relevancy_temperature);
+                    if let Some(dir) = &options.dump_dir {
+                        let name = &frame.camera.name;
+                        let npy = write_npy_f32(&[height, width], &raw)?;
+                        dump(dir, &format!("relevancy_{name}_{q}_{level}.npy"), &npy)?;
+                        if level_index == 0 {
+                            let npy = write_npy_u8(&[height, width], &frame.gt_masks[q])?;
+                            dump(dir, &format!("gt_{name}_{q}.npy"), &npy)?;
+                        }
                     }
-                }
-                let (outcome, blended) = evaluate_level(
-                    &raw,
-                    width,
-                    height,
-                    &frame.gt_masks[q],
-                    &frame.gt_boxes[q],
-                    &constants,
-                );
+                    let (outcome, blended) = evaluate_level(
+                        &raw,
+                        width,
+                        height,
+                        &frame.gt_masks[q],
+                        &frame.gt_boxes[q],
+                        &constants,
+                    );
+                    Ok((outcome, quantize(&blended)))
+                })
+                .collect::<Result<Vec<_>, StageError>>()?;
+            for (q, (outcome, blended)) in per_query.into_iter().enumerate() {
                 outcomes[f][q].push(outcome);
-                blended_maps[f][q].push(quantize(&blended));
+                blended_maps[f][q].push(blended);
             }
             let done = (level_index * frames.len() + f + 1) as u64;
             ctx.report(
@@ -440,11 +449,12 @@ pub async fn evaluate_scene(
     }
     let mut rows = Vec::new();
     let mut chosen = Vec::new();
-    let mut heatmaps = Vec::new();
+    let mut pairs = Vec::new();
     for (f, frame) in frames.iter().enumerate() {
         for (q, query) in frame.queries.iter().enumerate() {
             let outcome = choose(&outcomes[f][q]);
             chosen.push(outcome);
+            pairs.push((f, q, outcome.seg_level));
             rows.push(MetricsRow {
                 scene: scene.to_string(),
                 trial: trial.to_string(),
@@ -457,19 +467,23 @@ pub async fn evaluate_scene(
                 hit: outcome.hit,
                 max_relevancy: outcome.max_relevancy,
             });
-            let (width, height) = (frame.camera.width, frame.camera.height);
-            let rgb = heatmap_rgb(
-                &blended_maps[f][q][outcome.seg_level],
-                &frame.gt_masks[q],
-                width as usize,
-                height as usize,
-            );
-            heatmaps.push((
-                format!("relevancy/{}_{q}.png", frame.camera.name),
-                write_png_rgb8(width, height, &rgb)?,
-            ));
         }
     }
+    // PNG deflate is serial per image: one task per heatmap, in row order.
+    let heatmaps = pairs
+        .into_par_iter()
+        .map(|(f, q, level)| -> Result<_, StageError> {
+            let camera = &frames[f].camera;
+            let rgb = heatmap_rgb(
+                &blended_maps[f][q][level],
+                &frames[f].gt_masks[q],
+                camera.width as usize,
+                camera.height as usize,
+            );
+            let png = write_png_rgb8(camera.width, camera.height, &rgb)?;
+            Ok((format!("relevancy/{}_{q}.png", camera.name), png))
+        })
+        .collect::<Result<Vec<_>, StageError>>()?;
     if let Some(dir) = &options.dump_dir {
         let results: Vec<serde_json::Value> = rows
             .iter()
