@@ -10,30 +10,17 @@ import json
 import os
 import sys
 
-import cv2
 import numpy as np
 
-with open(sys.argv[1]) as handle:
-    label = json.load(handle)
-height, width = label["info"]["height"], label["info"]["width"]
-categories, masks = [], {}
-for item in label["objects"]:
-    polygon = item["segmentation"]
-    if isinstance(polygon, str):
-        polygon = json.loads(polygon)
-    mask = np.zeros((height, width), dtype=np.uint8)
-    cv2.fillPoly(mask, [np.asarray(polygon, dtype=np.int32)], 1)
-    category = item["category"]
-    if category not in masks:
-        categories.append(category)
-        masks[category] = mask
-    else:
-        masks[category] = np.maximum(masks[category], mask)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from langsplat_check import gt_annotations  # noqa: E402  (the same OpenCV fill as the check)
+
+# category -> (mask, boxes), in order of first appearance in the label file
+annotations = gt_annotations(sys.argv[1])
 
 report, differing_total = [], 0
-for index, category in enumerate(categories):
+for index, (category, (theirs, _)) in enumerate(annotations.items()):
     ours = np.load(os.path.join(sys.argv[2], f"{index}.npy"))
-    theirs = masks[category]
     differing = int((ours != theirs).sum()) if ours.shape == theirs.shape else -1
     differing_total += abs(differing)
     entry = {"category": category, "ours": int(ours.sum()), "opencv": int(theirs.sum()),

@@ -33,22 +33,16 @@ use nrgs_schemas::DatasetName;
 use nrgs_schemas::stage::{IngestParams, LiftParams};
 use nrgs_schemas::synth::{NoiseParams, SynthParams, SynthPreset};
 
-#[tokio::test]
-async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
+/// Generates one synthetic scene with `params` in a `memory://` store, ingests and lifts it and
+/// evaluates the lift-only baseline with the reference constants.
+async fn baseline_of(params: &SynthParams) -> (StageContext, Manifest, Manifest, SceneEvaluation) {
     let store = Store::open("memory://").unwrap();
     let dataset = DatasetName::new("synth").unwrap();
-    let params = SynthParams {
-        preset: SynthPreset::Tiny,
-        num_scenes: 1,
-        noise: NoiseParams::none(),
-        ..Default::default()
-    };
-    run_synth(&store, &dataset, &params, |_, _, _| {})
+    run_synth(&store, &dataset, params, |_, _, _| {})
         .await
         .unwrap();
-    let scene = scene_name(0);
     let ctx = StageContext::new(store.clone());
-    let gaussians = run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
+    let gaussians = run_ingest(&ctx, &dataset, &scene_name(0), &IngestParams::default())
         .await
         .unwrap();
     let lifted = run_lift(&ctx, &gaussians, &LiftParams::default())
@@ -65,6 +59,18 @@ async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
     .await
     .unwrap();
     let evaluation = scene_evaluation(&manifest).unwrap();
+    (ctx, gaussians, lifted, evaluation)
+}
+
+#[tokio::test]
+async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
+    let params = SynthParams {
+        preset: SynthPreset::Tiny,
+        num_scenes: 1,
+        noise: NoiseParams::none(),
+        ..Default::default()
+    };
+    let (ctx, gaussians, lifted, evaluation) = baseline_of(&params).await;
     eprintln!(
         "synthetic tiny, noise 0, baseline: mIoU {:.4}, localization accuracy {:.4} over {} \
          pairs in {} frames ({} gaussians rendered)",
@@ -139,8 +145,6 @@ async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
 /// doc).
 #[tokio::test]
 async fn clean_tiny_scene_at_480_px_is_localized_with_the_reference_constants() {
-    let store = Store::open("memory://").unwrap();
-    let dataset = DatasetName::new("synth").unwrap();
     let params = SynthParams {
         preset: SynthPreset::Tiny,
         num_scenes: 1,
@@ -149,27 +153,7 @@ async fn clean_tiny_scene_at_480_px_is_localized_with_the_reference_constants() 
         noise: NoiseParams::none(),
         ..Default::default()
     };
-    run_synth(&store, &dataset, &params, |_, _, _| {})
-        .await
-        .unwrap();
-    let ctx = StageContext::new(store.clone());
-    let gaussians = run_ingest(&ctx, &dataset, &scene_name(0), &IngestParams::default())
-        .await
-        .unwrap();
-    let lifted = run_lift(&ctx, &gaussians, &LiftParams::default())
-        .await
-        .unwrap();
-    let manifest = run_evaluate(
-        &ctx,
-        &gaussians,
-        &lifted,
-        &lifted,
-        BASELINE_TRIAL,
-        &EvaluateParams::default(),
-    )
-    .await
-    .unwrap();
-    let evaluation = scene_evaluation(&manifest).unwrap();
+    let (_, _, _, evaluation) = baseline_of(&params).await;
     eprintln!(
         "synthetic tiny at 480x360, noise 0, baseline: mIoU {:.4}, localization accuracy {:.4} \
          over {} pairs",
