@@ -42,9 +42,11 @@ pub struct LabelObject {
 
 /// A box in integer pixel coordinates with inclusive bounds; empty when min > max.
 ///
-/// From a stored float box [x1, y1, x2, y2], `x_min = ceil(x1)`, `x_max = floor(x2)` (and
+/// From a stored float box [x1, y1, x2, y2], with corners in either order as the reference
+/// takes min and max per axis: `x_min = ceil(min(x1, x2))`, `x_max = floor(max(x1, x2))` (and
 /// likewise for y), so that integer pixel (x, y) lies inside exactly when
-/// `x1 ≤ x ≤ x2 && y1 ≤ y ≤ y2`, the reference's comparison with the float box.
+/// `min(x1, x2) ≤ x ≤ max(x1, x2)` (and likewise for y), the reference's comparison with the
+/// float box.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PixelBox {
     /// Smallest column inside.
@@ -62,10 +64,10 @@ impl PixelBox {
     pub fn from_float(bbox: [f64; 4]) -> Self {
         let [x1, y1, x2, y2] = bbox;
         PixelBox {
-            x_min: x1.ceil() as i64,
-            y_min: y1.ceil() as i64,
-            x_max: x2.floor() as i64,
-            y_max: y2.floor() as i64,
+            x_min: x1.min(x2).ceil() as i64,
+            y_min: y1.min(y2).ceil() as i64,
+            x_max: x1.max(x2).floor() as i64,
+            y_max: y1.max(y2).floor() as i64,
         }
     }
 

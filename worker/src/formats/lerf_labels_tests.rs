@@ -167,6 +167,16 @@ fn a_label_file_groups_objects_by_category() {
     assert!(boxes[0].contains(1, 3) && !boxes[0].contains(0, 0) && !boxes[0].contains(3, 0));
 }
 
+/// A box stored with its corners in the other order is the same box: the reference takes min
+/// and max per axis; fractional bounds keep the pixels inside the float box.
+#[test]
+fn boxes_with_reversed_corners_are_the_same_box() {
+    let b = PixelBox::from_float([10.5, 8.0, 2.2, 1.0]);
+    assert_eq!((b.x_min, b.y_min, b.x_max, b.y_max), (3, 1, 10, 8));
+    assert_eq!(b, PixelBox::from_float([2.2, 1.0, 10.5, 8.0]));
+    assert!(b.contains(3, 1) && b.contains(10, 8) && !b.contains(2, 1) && !b.contains(11, 8));
+}
+
 #[test]
 fn a_one_point_polygon_names_file_category_and_count() {
     let text = LABEL.replace("[[4, 3], [5, 3], [5, 4], [4, 4]]", "[[4, 3]]");

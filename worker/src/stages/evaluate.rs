@@ -32,7 +32,7 @@ pub(crate) mod tests;
 
 pub use inputs::{
     ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, query_directions, read_feature_level,
-    read_pruned, reference_box,
+    read_pruned,
 };
 pub use render::{direction_dots, normalize_rows, render_dots, render_dots_and_norms};
 pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};

@@ -145,13 +145,6 @@ pub struct Frame {
     pub gt_boxes: Vec<Vec<PixelBox>>,
 }
 
-/// The box of a stored float bbox, with min and max taken per axis as the reference does
-/// (`x_min = min(x1, x2)` …), inclusive bounds (see [`PixelBox`]).
-pub fn reference_box(bbox: [f64; 4]) -> PixelBox {
-    let [x1, y1, x2, y2] = bbox;
-    PixelBox::from_float([x1.min(x2), y1.min(y2), x1.max(x2), y1.max(y2)])
-}
-
 /// The camera at the label's size: the same camera when the sizes agree, the camera rescaled
 /// (field of view kept, `CameraRecord::rescaled`) when the aspect ratios agree within
 /// [`ASPECT_TOLERANCE`], an error otherwise.
@@ -218,14 +211,7 @@ pub async fn load_frames(
                 )));
             }
             gt_masks.push(mask);
-            gt_boxes.push(
-                labels
-                    .objects
-                    .iter()
-                    .filter(|o| &o.category == query)
-                    .map(|o| reference_box(o.bbox))
-                    .collect(),
-            );
+            gt_boxes.push(labels.category_bboxes(query));
         }
         frames.push(Frame {
             camera,

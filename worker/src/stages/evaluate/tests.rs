@@ -562,9 +562,3 @@ async fn a_scene_without_labelled_test_views_says_what_is_missing() {
         "{error}"
     );
 }
-
-#[test]
-fn reference_boxes_swap_reversed_corners() {
-    let b = reference_box([10.5, 8.0, 2.2, 1.0]);
-    assert_eq!((b.x_min, b.y_min, b.x_max, b.y_max), (3, 1, 10, 8));
-}
