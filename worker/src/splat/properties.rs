@@ -23,14 +23,26 @@ fn turned_camera() -> Camera {
     Camera::new(96, 64, [80.0, 80.0, 47.0, 33.0], rotation, [0.1, 0.0, 0.5]).unwrap()
 }
 
+/// Steps of [`uniform`]: finer than any feature of the test scenes.
+const UNIFORM_STEPS: u32 = 1 << 20;
+
+/// A value in [low, high) on a grid of 2^20 steps. proptest's own `f32` range sampler trips
+/// an internal debug assertion (`self.low - result < initial.step`, float_samplers.rs) on
+/// some seeds and ranges, which made this suite fail at random; integers do not.
+fn uniform(low: f32, high: f32) -> impl Strategy<Value = f32> {
+    (0..UNIFORM_STEPS)
+        .prop_map(move |step| low + (high - low) * (step as f32 / UNIFORM_STEPS as f32))
+}
+
 /// Up to `max` Gaussians in front of the cameras, opacities in [0, max_opacity).
 fn scene(max: usize, max_opacity: f32) -> impl Strategy<Value = Gaussians> {
+    let u = uniform;
     let gaussian = (
-        (-1.0f32..1.0, -0.8f32..0.8, 1.5f32..4.0),
-        (0.01f32..0.2, 0.01f32..0.2, 0.01f32..0.2),
-        (0.1f32..1.0, -1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0),
-        0.0f32..max_opacity,
-        (0.0f32..1.0, 0.0f32..1.0, 0.0f32..1.0),
+        (u(-1.0, 1.0), u(-0.8, 0.8), u(1.5, 4.0)),
+        (u(0.01, 0.2), u(0.01, 0.2), u(0.01, 0.2)),
+        (u(0.1, 1.0), u(-1.0, 1.0), u(-1.0, 1.0), u(-1.0, 1.0)),
+        u(0.0, max_opacity),
+        (u(0.0, 1.0), u(0.0, 1.0), u(0.0, 1.0)),
     );
     prop::collection::vec(gaussian, 0..max).prop_map(|list| Gaussians {
         positions: list.iter().map(|g| [g.0.0, g.0.1, g.0.2]).collect(),
