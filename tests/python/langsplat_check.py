@@ -115,7 +115,13 @@ def choose(scores, reported, levels):
     return best, False
 
 
-def coverage(results, label_dir):
+def label_annotations(label_dir):
+    """frame -> its `gt_annotations`, for every label file of the folder."""
+    return {name[: -len(".json")]: gt_annotations(os.path.join(label_dir, name))
+            for name in sorted(os.listdir(label_dir)) if name.endswith(".json")}
+
+
+def coverage(results, annotations):
     """LangSplat scores every (frame, category) pair of every label file: each must have
     exactly one row, and no row may name a pair that no label has."""
     problems = []
@@ -123,12 +129,8 @@ def coverage(results, label_dir):
     for row in results:
         pair = (row["frame"], row["query"])
         rows[pair] = rows.get(pair, 0) + 1
-    expected = set()
-    for name in sorted(os.listdir(label_dir)):
-        if name.endswith(".json"):
-            frame = name[: -len(".json")]
-            expected.update((frame, category) for category in gt_annotations(
-                os.path.join(label_dir, name)))
+    expected = {(frame, category) for frame, categories in annotations.items()
+                for category in categories}
     for frame, query in sorted(expected - rows.keys()):
         problems.append({"frame": frame, "query": query, "row": "missing"})
     for (frame, query), count in sorted(rows.items()):
@@ -151,13 +153,13 @@ def main():
 
     with open(os.path.join(args.dump, "results.json")) as handle:
         results = json.load(handle)
-    annotations = {}
-    mismatches = coverage(results, args.labels)
+    annotations = label_annotations(args.labels)
+    mismatches = coverage(results, annotations)
     ious_ours, ious_here, hits_ours, hits_here, near_ties = [], [], 0, 0, 0
     for row in results:
         frame, query, index = row["frame"], row["query"], row["query_index"]
-        if frame not in annotations:
-            annotations[frame] = gt_annotations(os.path.join(args.labels, frame + ".json"))
+        if query not in annotations.get(frame, {}):
+            continue  # reported by coverage: no label has the pair
         gt, boxes = annotations[frame][query]
         dumped_gt = np.load(os.path.join(args.dump, f"gt_{frame}_{index}.npy"))
         if dumped_gt.shape != gt.shape or (dumped_gt != gt).any():

@@ -454,7 +454,7 @@ pub async fn evaluate_scene(
         for (q, query) in frame.queries.iter().enumerate() {
             let outcome = choose(&outcomes[f][q]);
             chosen.push(outcome);
-            pairs.push((f, q, outcome.seg_level));
+            pairs.push((f, q));
             rows.push(MetricsRow {
                 scene: scene.to_string(),
                 trial: trial.to_string(),
@@ -472,10 +472,11 @@ pub async fn evaluate_scene(
     // PNG deflate is serial per image: one task per heatmap, in row order.
     let heatmaps = pairs
         .into_par_iter()
-        .map(|(f, q, level)| -> Result<_, StageError> {
+        .zip(chosen.par_iter())
+        .map(|((f, q), outcome)| -> Result<_, StageError> {
             let camera = &frames[f].camera;
             let rgb = heatmap_rgb(
-                &blended_maps[f][q][level],
+                &blended_maps[f][q][outcome.seg_level],
                 &frames[f].gt_masks[q],
                 camera.width as usize,
                 camera.height as usize,

@@ -223,7 +223,6 @@ pub async fn load_frames(
         });
     }
     if frames.is_empty() {
-        let label_folder = dataset_file_key(dataset, scene, "label/");
         let problem = if unlabelled == 0 {
             // A LangSplat-prepared LERF-OVS scene has no test.txt: its labelled frames are
             // training images there, and must be named test views here (PROTOCOL.md §4, §6).
@@ -232,7 +231,10 @@ pub async fn load_frames(
              splits"
                 .to_string()
         } else {
-            format!("none of its {unlabelled} test views has a label file under {label_folder}")
+            format!(
+                "none of its {unlabelled} test views has a label file under {}",
+                dataset_file_key(dataset, scene, "label/")
+            )
         };
         return Err(StageError::bad_input(format!(
             "scene {dataset}/{scene}: {problem}"
