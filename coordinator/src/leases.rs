@@ -1,6 +1,6 @@
-//! Leases (DESIGN.md §Coordinator): atomic claim with a fresh random token, heartbeats that
-//! extend the lease and carry progress (answering "cancel" for a cancelled job), completion and
-//! failure under the token, and the reaper that requeues expired leases with a backoff.
+//! Leases (docs/architecture.md §Coordinator): atomic claim with a fresh random token, heartbeats
+//! that extend the lease and carry progress (answering "cancel" for a cancelled job), completion
+//! and failure under the token, and the reaper that requeues expired leases with a backoff.
 
 use crate::config::Timings;
 use crate::db::{DbError, events, jobs, now_ms, results, workers};

@@ -1,5 +1,5 @@
-//! The NRGS coordinator (DESIGN.md §Coordinator): SQLite state through sqlx, the scheduler
-//! that expands runs into jobs keyed by cache key, leases, and the REST API.
+//! The NRGS coordinator (docs/architecture.md §Coordinator): SQLite state through sqlx, the
+//! scheduler that expands runs into jobs keyed by cache key, leases, and the REST API.
 
 pub mod api;
 pub mod charts;

@@ -1,7 +1,8 @@
 //! The scheduler: a run request becomes a normalized plan (its identity), and the plan a DAG of
-//! jobs keyed by cache key (DESIGN.md §Data flow). Per scene one ingest and one lift, shared by
-//! every trial and every other run; per trial one regularize and one evaluate; the baseline
-//! evaluates the lifted features. A job whose key has a committed artifact starts succeeded.
+//! jobs keyed by cache key (docs/architecture.md §Data flow). Per scene one ingest and one lift,
+//! shared by every trial and every other run; per trial one regularize and one evaluate; the
+//! baseline evaluates the lifted features. A job whose key has a committed artifact starts
+//! succeeded.
 
 use crate::db::{self, DbError, Tx, events, jobs, now_ms, results, runs};
 use nrgs_schemas::api::{

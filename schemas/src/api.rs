@@ -1,5 +1,5 @@
-//! The REST bodies the coordinator and the workers exchange (DESIGN.md §Coordinator). Requests
-//! refuse unknown fields so that a misspelt option is an error, never silently ignored.
+//! The REST bodies the coordinator and the workers exchange (docs/architecture.md §Coordinator).
+//! Requests refuse unknown fields so that a misspelt option is an error, never silently ignored.
 
 use crate::artifact::ArtifactLocation;
 use crate::ids::{DatasetName, SceneName};

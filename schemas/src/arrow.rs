@@ -37,7 +37,7 @@ fn with_kind(fields: Vec<Field>, kind: &str) -> Schema {
 }
 
 /// Gaussians shard (ingest): id, the raw PLY values, and the activated attributes
-/// (PROTOCOL.md §1). `f_rest` holds the higher SH coefficients channel-major, empty for
+/// (docs/protocol.md §1). `f_rest` holds the higher SH coefficients channel-major, empty for
 /// degree 0.
 pub fn gaussians_schema() -> Schema {
     with_kind(
@@ -112,7 +112,7 @@ pub fn metrics_schema() -> Schema {
 }
 
 /// The text-embeddings file of a dataset: `text`, `role` ("query" | "negative"), and a unit
-/// `embedding` of Float32 (DESIGN.md §Formats).
+/// `embedding` of Float32 (docs/store.md §Dataset files).
 pub fn text_embeddings_schema(dim: u32) -> Schema {
     Schema::new(vec![
         Field::new("text", DataType::Utf8, false),

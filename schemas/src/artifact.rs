@@ -1,7 +1,7 @@
 //! Artifacts: what a stage writes, where it lives in the store, how it is committed, and the
 //! content-addressed cache key that decides whether a stage must run at all.
 //!
-//! Layout in the store (DESIGN.md §Worker, commit protocol):
+//! Layout in the store (docs/store.md §Artifacts, §Commit protocol):
 //! ```text
 //! artifacts/<dataset>/<scene>/<kind>/<cache key>/attempts/<attempt id>/<files and shards>
 //! artifacts/<dataset>/<scene>/<kind>/<cache key>/manifest.json     written last, the only

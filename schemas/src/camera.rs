@@ -1,4 +1,4 @@
-//! Cameras as every stage sees them, and the `cameras.json` file format (PROTOCOL.md §2).
+//! Cameras as every stage sees them, and the `cameras.json` file format (docs/protocol.md §2).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,5 +1,5 @@
 //! The contracts the NRGS coordinator and workers speak: stages and their params (with the
-//! reference defaults of PROTOCOL.md), cameras, validated names, artifact keys, manifests and
+//! reference defaults of docs/protocol.md), cameras, validated names, artifact keys, manifests and
 //! cache keys, and the Arrow schemas of every shard. No I/O lives here.
 
 pub mod api;

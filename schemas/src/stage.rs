@@ -1,4 +1,4 @@
-//! Stages and their parameters, with the reference defaults of PROTOCOL.md.
+//! Stages and their parameters, with the reference defaults of docs/protocol.md.
 //!
 //! Each params struct holds exactly what its stage reads, so that its cache key
 //! ([`crate::artifact::cache_key`]) changes when, and only when, the stage's output can change.
@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-/// A per-scene stage of the pipeline (DESIGN.md §Data flow).
+/// A per-scene stage of the pipeline (docs/architecture.md §Data flow).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
@@ -91,7 +91,7 @@ pub enum FeaturePrecision {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PrincipalPoint {
-    /// The reference pipeline's rule: cx = W/2, cy = H/2 (PROTOCOL.md §2).
+    /// The reference pipeline's rule: cx = W/2, cy = H/2 (docs/protocol.md §2).
     #[default]
     ImageCentre,
     /// The cx, cy stored in the COLMAP file.
@@ -117,7 +117,7 @@ impl Default for IngestParams {
     }
 }
 
-/// The rasterizer's constants (PROTOCOL.md §3, gsplat v1.4).
+/// The rasterizer's constants (docs/protocol.md §3, gsplat v1.4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RasterParams {
@@ -151,7 +151,7 @@ impl Default for RasterParams {
     }
 }
 
-/// Parameters of the lift stage (PROTOCOL.md §4).
+/// Parameters of the lift stage (docs/protocol.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LiftParams {
@@ -195,7 +195,7 @@ impl Variant {
     }
 }
 
-/// Parameters of the regularize stage (PROTOCOL.md §5).
+/// Parameters of the regularize stage (docs/protocol.md §5).
 ///
 /// Defaults chosen on the synthetic `small` suite (scene_000: 100k Gaussians, 60 training
 /// views, default noise; trained on the training views, evaluated on the 8 test views, 182
@@ -214,9 +214,9 @@ impl Variant {
 ///
 /// On `tiny` (20k Gaussians), batch 4096 with 8 epochs barely told Gaussians apart (mIoU 0.04
 /// against the baseline's 0.48); batch 1024, 30 epochs reached the baseline. No setting tried
-/// beats the baseline on `small` (BENCHMARK.md claim 1). With the defaults one `small` scene
+/// beats the baseline on `small` (docs/benchmarks.md claim 1). With the defaults one `small` scene
 /// regularizes in 4.8 min on 2 threads (277 s of training). Times are from a loaded 2-core
-/// Xeon; the note of issue 5 has the details.
+/// Xeon; docs/benchmarks.md §Regularize defaults has the details.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegularizeParams {
@@ -362,7 +362,7 @@ pub enum FeatureSource {
     Regularized(String),
 }
 
-/// Parameters of the evaluate stage (PROTOCOL.md §6, LangSplat's constants).
+/// Parameters of the evaluate stage (docs/protocol.md §6, LangSplat's constants).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvaluateParams {

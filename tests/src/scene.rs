@@ -1,5 +1,5 @@
-//! A small synthetic scene in the BENCHMARK.md layout, written with the project's own writers
-//! (PLY, cameras.json, LangSplat `_f`/`_s` npy files) into any store.
+//! A small synthetic scene in the layout of docs/store.md §Dataset files, written with the
+//! project's own writers (PLY, cameras.json, LangSplat `_f`/`_s` npy files) into any store.
 
 use anyhow::Result;
 use bytes::Bytes;

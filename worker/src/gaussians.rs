@@ -1,6 +1,6 @@
 //! The Gaussians of a 3DGS scene, as stored (pre-activation) and as the rasterizer uses them.
 
-/// SH band-0 constant: RGB = 0.5 + C0 · f_dc (PROTOCOL.md §1).
+/// SH band-0 constant: RGB = 0.5 + C0 · f_dc (docs/protocol.md §1).
 pub const SH_C0: f32 = 0.282_094_8;
 
 /// A 3DGS scene as stored in its PLY: pre-activation values, structure of arrays.
@@ -54,7 +54,7 @@ impl GaussianCloud {
         num_rest_coefficients(self.sh_degree)
     }
 
-    /// The activated attributes (PROTOCOL.md §1): sigmoid opacity, exp scale, normalized
+    /// The activated attributes (docs/protocol.md §1): sigmoid opacity, exp scale, normalized
     /// rotation, RGB = max(0, 0.5 + C0 · f_dc).
     pub fn activate(&self) -> Gaussians {
         Gaussians {

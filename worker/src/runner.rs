@@ -1,5 +1,5 @@
-//! The worker loop (DESIGN.md §Worker): register, long-poll for a lease, run the job's stage
-//! on a rayon pool of `threads` threads (off the async executor), heartbeat every lease/3 on
+//! The worker loop (docs/architecture.md §Worker): register, long-poll for a lease, run the job's
+//! stage on a rayon pool of `threads` threads (off the async executor), heartbeat every lease/3 on
 //! its own task with the stage's progress, stop within a heartbeat when the job is cancelled
 //! or the lease is lost, complete with the manifest and metrics, or report the failure and
 //! whether a retry can help. On shutdown it stops the running stage and releases its lease.

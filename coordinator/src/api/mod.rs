@@ -1,6 +1,6 @@
-//! The REST API (DESIGN.md §Coordinator): `fn app(state) -> Router`, one file per resource,
-//! bearer-token auth on workers and every mutating call, request size limits, JSON errors with
-//! a status per kind and no internal text, `/metrics`, `/healthz` and `/api/openapi.json`.
+//! The REST API (docs/architecture.md §Coordinator): `fn app(state) -> Router`, one file per
+//! resource, bearer-token auth on workers and every mutating call, request size limits, JSON errors
+//! with a status per kind and no internal text, `/metrics`, `/healthz` and `/api/openapi.json`.
 
 pub mod auth;
 pub mod datasets;

@@ -1,6 +1,6 @@
-//! The HTML dashboard (DESIGN.md §Coordinator): server-rendered pages over the same database
-//! the REST API reads, no front-end build step. maud escapes every interpolated string, so a
-//! scene, trial or query named `<script>` shows as text.
+//! The HTML dashboard (docs/architecture.md §Coordinator): server-rendered pages over the same
+//! database the REST API reads, no front-end build step. maud escapes every interpolated string, so
+//! a scene, trial or query named `<script>` shows as text.
 //!
 //! Pages: `/` (runs), `/runs/{id}` (tables), `/runs/{id}/sweep` (heatmaps),
 //! `/runs/{id}/relevancy` (pictures), `/jobs`, `/workers`. While something is running, a small

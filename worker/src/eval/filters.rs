@@ -1,4 +1,4 @@
-//! The two image filters of the LangSplat protocol (PROTOCOL.md §6): the 30×30 mean filter
+//! The two image filters of the LangSplat protocol (docs/protocol.md §6): the 30×30 mean filter
 //! (OpenCV `filter2D` with a k×k kernel of 1/k², anchor at its centre, borders reflect-101)
 //! and the 7×7 majority filter with the reference's edge rule.
 //!

@@ -1,4 +1,4 @@
-//! Segmentation, localization and level selection of the LangSplat protocol (PROTOCOL.md §6),
+//! Segmentation, localization and level selection of the LangSplat protocol (docs/protocol.md §6),
 //! per (frame, query), and the scene figures over all (frame, query) pairs.
 //!
 //! Arithmetic follows the reference's float32 order where it matters for ties and thresholds.

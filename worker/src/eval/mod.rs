@@ -1,4 +1,4 @@
-//! The evaluation math of the LangSplat LERF protocol (PROTOCOL.md §6), free of I/O:
+//! The evaluation math of the LangSplat LERF protocol (docs/protocol.md §6), free of I/O:
 //! relevancy from rendered dot products ([`relevancy`]), the mean and majority filters
 //! ([`filters`]), segmentation, localization, level selection and the scene figures
 //! ([`metrics`]), the colour-mapped heatmaps ([`heatmap`]), and SIMD-friendly dot products

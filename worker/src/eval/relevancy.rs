@@ -1,4 +1,4 @@
-//! The LERF relevancy (PROTOCOL.md §6): r = min_j softmax(τ [φ·t_q, φ·t_neg_j])_0 =
+//! The LERF relevancy (docs/protocol.md §6): r = min_j softmax(τ [φ·t_q, φ·t_neg_j])_0 =
 //! sigmoid(τ (φ·t_q − max_j φ·t_neg_j)), from the dot products of a pixel's feature φ with
 //! the query and the negatives.
 

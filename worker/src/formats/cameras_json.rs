@@ -1,4 +1,4 @@
-//! Our own `cameras.json` (PROTOCOL.md §2): `{"cameras": [CameraRecord, …]}`, validated.
+//! Our own `cameras.json` (docs/protocol.md §2): `{"cameras": [CameraRecord, …]}`, validated.
 
 use super::FormatError;
 use nrgs_schemas::{CameraRecord, CamerasFile};

@@ -1,4 +1,4 @@
-//! LangSplat 2D language features of one training image (PROTOCOL.md §4): `<stem>_f.npy`,
+//! LangSplat 2D language features of one training image (docs/protocol.md §4): `<stem>_f.npy`,
 //! float (n, dim) feature rows, and `<stem>_s.npy`, float (4, H, W) row indices per pixel
 //! (−1 = no mask; channels 1, 2, 3 are the granularity levels g = 1, 2, 3; channel 0 unused).
 

@@ -1,5 +1,5 @@
 //! LERF-OVS label files (`frame_XXXXX.json`, released with LangSplat): image size and, per
-//! object, a category, a polygon and a box. Masks are filled as PROTOCOL.md §6 says.
+//! object, a category, a polygon and a box. Masks are filled as docs/protocol.md §7 says.
 
 use super::FormatError;
 use serde::Deserialize;
@@ -217,7 +217,7 @@ impl LerfLabels {
 const XY_SHIFT: u32 = 16;
 
 /// Sets to 1 the pixels of a polygon as OpenCV's `fillPoly` (8-connected, no shift) does since
-/// 4.11, the filler of LangSplat's evaluation (PROTOCOL.md §6), pixel for pixel wherever the
+/// 4.11, the filler of LangSplat's evaluation (docs/protocol.md §7), pixel for pixel wherever the
 /// vertices lie in the image. Its rules:
 /// - every edge of the closed polygon (the last vertex back to the first) is drawn as
 ///   OpenCV's 8-connected line ([`draw_line`]);

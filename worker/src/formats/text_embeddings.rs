@@ -1,5 +1,5 @@
-//! The text-embeddings Parquet file of a dataset (DESIGN.md §Formats): one row per query and
-//! per canonical negative, columns `text` (string), `role` ("query" | "negative") and
+//! The text-embeddings Parquet file of a dataset (docs/store.md §Dataset files): one row per query
+//! and per canonical negative, columns `text` (string), `role` ("query" | "negative") and
 //! `embedding` (FixedSizeList<Float32, dim>, unit norm). CLIP is not run here; for real data
 //! the README shows how to make the file with open_clip.
 

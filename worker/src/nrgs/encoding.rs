@@ -1,4 +1,4 @@
-//! The MLP's input per Gaussian (PROTOCOL.md §5): position normalized to the scene's bounding
+//! The MLP's input per Gaussian (docs/protocol.md §5): position normalized to the scene's bounding
 //! box, activated opacity, unit rotation quaternion, log scale and RGB (14 values), plus a
 //! Fourier encoding of the position and, for the shared variant, the granularity one-hot.
 

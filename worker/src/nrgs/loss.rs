@@ -1,4 +1,4 @@
-//! The variance-weighted loss (paper Eq. 6-8, PROTOCOL.md §5):
+//! The variance-weighted loss (paper Eq. 6-8, docs/protocol.md §5):
 //! p_i = exp(−γ ṽ_i), ṽ_i = (v_i − min v) / (max v − min v + ε) over the scene's level;
 //! L = (1/N) Σ p_i · [‖f_i − f̂_i‖² + λ_cos · (1 − cos(f_i, f̂_i))].
 

@@ -1,4 +1,4 @@
-//! The NRGS neural regularization (paper §Neural Regularization, Eq. 6-8; PROTOCOL.md §5):
+//! The NRGS neural regularization (paper §Neural Regularization, Eq. 6-8; docs/protocol.md §5):
 //! the input encoding of the Gaussians' attributes, the residual MLP in candle, the
 //! variance-weighted loss, and the seeded, deterministic training loop.
 

@@ -1,4 +1,4 @@
-//! The residual MLP (PROTOCOL.md §5): Linear → ReLU, then blocks of Linear → ReLU → Linear
+//! The residual MLP (docs/protocol.md §5): Linear → ReLU, then blocks of Linear → ReLU → Linear
 //! with a skip and a ReLU, then a Linear to the 512-d feature. Weights are drawn from a seeded
 //! ChaCha generator (PyTorch's default uniform ±1/√fan_in), so a seed fixes the model exactly.
 

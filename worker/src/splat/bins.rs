@@ -1,4 +1,4 @@
-//! Tile binning (PROTOCOL.md §3 step 6): one stable depth sort per view, then compressed
+//! Tile binning (docs/protocol.md §3 step 6): one stable depth sort per view, then compressed
 //! per-tile lists that are front to back by construction.
 
 use rayon::prelude::*;

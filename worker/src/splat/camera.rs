@@ -5,7 +5,7 @@ use nrgs_schemas::camera::CameraRecord;
 
 use super::SplatError;
 
-/// A validated pinhole camera in single precision (PROTOCOL.md §2–3).
+/// A validated pinhole camera in single precision (docs/protocol.md §2–3).
 ///
 /// Promises: `fx`, `fy` finite and > 0; `cx`, `cy`, `rotation`, `translation` finite;
 /// `width`, `height` > 0.
@@ -121,7 +121,7 @@ impl Camera {
         self.width as usize * self.height as usize
     }
 
-    /// μc = R μ + t (PROTOCOL.md §3 step 1).
+    /// μc = R μ + t (docs/protocol.md §3 step 1).
     pub fn world_to_camera(&self, point: [f32; 3]) -> [f32; 3] {
         let r = &self.rotation;
         let t = self.translation;

@@ -1,8 +1,8 @@
-//! The CPU Gaussian rasterizer (PROTOCOL.md §3, gsplat v1.4 rules).
+//! The CPU Gaussian rasterizer (docs/protocol.md §3, gsplat v1.4 rules).
 //!
 //! [`project`] turns the activated [`Gaussians`] into screen-space ellipses for one
 //! [`Camera`]; [`rasterize`] bins them into tiles and composites them front to back, for any
-//! number of channels, and records the lift's significance weight (PROTOCOL.md §4) on
+//! number of channels, and records the lift's significance weight (docs/protocol.md §4) on
 //! request; [`render`] does both. Everything is f32, parallel with rayon, and bitwise
 //! independent of the thread count.
 

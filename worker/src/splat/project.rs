@@ -1,4 +1,4 @@
-//! Projection of 3D Gaussians to screen-space ellipses (PROTOCOL.md §3 steps 1–5, the
+//! Projection of 3D Gaussians to screen-space ellipses (docs/protocol.md §3 steps 1–5, the
 //! arithmetic of gsplat v1.4 `fully_fused_projection_fwd` without antialiasing).
 
 use nrgs_schemas::stage::RasterParams;
@@ -55,7 +55,7 @@ impl Projection {
     }
 
     /// The lift's feature-read pixel `(row, col) = (floor(μ2.y), floor(μ2.x))` clamped to the
-    /// image (PROTOCOL.md §4); `None` for a culled Gaussian.
+    /// image (docs/protocol.md §4); `None` for a culled Gaussian.
     pub fn feature_pixel(&self, index: usize, camera: &Camera) -> Option<(u32, u32)> {
         if !self.is_visible(index) {
             return None;
@@ -67,7 +67,7 @@ impl Projection {
 
     /// The pixel where the lift's significance weight is taken, `(row, col) =
     /// (floor(μ2.y − 0.5), floor(μ2.x − 0.5))`: the pixel whose centre c has 0 ≤ μ2 − c < 1
-    /// (PROTOCOL.md §4). `None` when culled or when that pixel lies outside the image.
+    /// (docs/protocol.md §4). `None` when culled or when that pixel lies outside the image.
     pub fn significance_pixel(&self, index: usize, camera: &Camera) -> Option<(u32, u32)> {
         if !self.is_visible(index) {
             return None;
@@ -80,7 +80,8 @@ impl Projection {
     }
 }
 
-/// Projects every Gaussian for one view, in parallel over Gaussians (PROTOCOL.md §3 steps 1–5).
+/// Projects every Gaussian for one view, in parallel over Gaussians (docs/protocol.md §3 steps
+/// 1–5).
 pub fn project(
     gaussians: &Gaussians,
     camera: &Camera,
@@ -140,7 +141,7 @@ pub fn project_one(
     if z.is_nan() || z < params.near_plane || z > params.far_plane {
         return None;
     }
-    // Step 1: Σc = Rc Σ Rcᵀ with Σ = R S Sᵀ Rᵀ (PROTOCOL.md §1).
+    // Step 1: Σc = Rc Σ Rcᵀ with Σ = R S Sᵀ Rᵀ (docs/protocol.md §1).
     let covariance = covariance_3d(scale, rotation);
     let rc = camera.rotation();
     let covariance_c = mat3_mul(&mat3_mul(rc, &covariance), &transpose3(rc));
@@ -180,7 +181,7 @@ pub fn project_one(
 }
 
 /// Σ = R S Sᵀ Rᵀ from an activated scale and a (w, x, y, z) quaternion, normalized again as
-/// gsplat's `quat_to_rotmat` does (PROTOCOL.md §1).
+/// gsplat's `quat_to_rotmat` does (docs/protocol.md §1).
 pub fn covariance_3d(scale: [f32; 3], quaternion: [f32; 4]) -> [[f32; 3]; 3] {
     let [w, x, y, z] = quaternion;
     let inverse_norm = 1.0 / (w * w + x * x + y * y + z * z).sqrt();

@@ -1,5 +1,5 @@
-//! Tile binning and front-to-back compositing (PROTOCOL.md §3 steps 6–7), with the lift's
-//! significance weight (PROTOCOL.md §4) recorded by the same kernel.
+//! Tile binning and front-to-back compositing (docs/protocol.md §3 steps 6–7), with the lift's
+//! significance weight (docs/protocol.md §4) recorded by the same kernel.
 //!
 //! Determinism: the visible Gaussians are sorted once per view by depth (stable, so ties keep
 //! the input order) and binned in that order, which makes every tile's list front to back.
@@ -27,7 +27,7 @@ pub struct RenderOutput {
     pub significance: Option<Significance>,
 }
 
-/// The lift's per-Gaussian weight in one view (PROTOCOL.md §4), indexed like the input.
+/// The lift's per-Gaussian weight in one view (docs/protocol.md §4), indexed like the input.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Significance {
     /// w = α T at the pixel whose centre c has 0 ≤ μ2 − c < 1 (the max if taken twice);
@@ -326,7 +326,7 @@ impl Kernel<'_> {
         scratch.extend(ids.iter().map(|&id| {
             let g = id as usize;
             let [x, y] = p.means2d[g];
-            // PROTOCOL.md §4: the pixel floor(μ2 − 0.5), if it lies in the image.
+            // docs/protocol.md §4: the pixel floor(μ2 − 0.5), if it lies in the image.
             let (col, row) = ((x - 0.5).floor(), (y - 0.5).floor());
             let inside =
                 col >= 0.0 && row >= 0.0 && col < self.width as f32 && row < self.height as f32;

@@ -1,4 +1,4 @@
-//! The evaluate stage (PROTOCOL.md §6, the LangSplat LERF protocol): render the features of
+//! The evaluate stage (docs/protocol.md §6, the LangSplat LERF protocol): render the features of
 //! every annotated test view at the label's size, three levels, compute each query's
 //! relevancy against the canonical negatives, and score segmentation (IoU) and localization
 //! (hit) with the reference's filters and level choice; write one metrics row per (frame,

@@ -1,4 +1,4 @@
-//! The ingest stage: read a scene laid out as in BENCHMARK.md from the store
+//! The ingest stage: read a scene laid out as in docs/store.md §Dataset files from the store
 //! (`datasets/<dataset>/<scene>/point_cloud.ply`, `cameras.json` or `sparse/0/…`, `test.txt`)
 //! and write the gaussians artifact: shards with ids, raw and activated attributes, and the
 //! scene's cameras as `cameras.json`, under one manifest.

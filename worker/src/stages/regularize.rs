@@ -1,4 +1,4 @@
-//! The regularize stage (paper §Neural Regularization; PROTOCOL.md §5): train the
+//! The regularize stage (paper §Neural Regularization; docs/protocol.md §5): train the
 //! variance-weighted, granularity-conditioned residual MLP on the lifted features of the
 //! Gaussians with S0 > 0, predict every Gaussian at every level, and write the
 //! regularized-features artifact with the model weights (safetensors) and the training log.

@@ -1,6 +1,6 @@
-//! The commit protocol (DESIGN.md §Worker): an attempt writes its shards and files under its
-//! own attempt prefix, then writes the manifest with create-if-absent. The manifest is the only
-//! thing readers trust; an attempt without one is invisible and can be garbage-collected.
+//! The commit protocol (docs/store.md §Commit protocol): an attempt writes its shards and files
+//! under its own attempt prefix, then writes the manifest with create-if-absent. The manifest is
+//! the only thing readers trust; an attempt without one is invisible and can be garbage-collected.
 //! Two attempts of one artifact (a zombie and its retry) cannot clobber each other: the first
 //! manifest wins, and since artifacts are content-addressed either one is a valid result.
 

@@ -1,5 +1,5 @@
 //! Object storage from a URL, Parquet shards and the artifact commit protocol
-//! (DESIGN.md §Worker).
+//! (docs/store.md).
 //!
 //! - [`Store`] opens `file://`, `s3://` and `memory://` URLs (or a plain folder path) through
 //!   the `object_store` crate and maps its errors to [`StoreError`], which names the key.

@@ -1,5 +1,5 @@
 //! COLMAP sparse models: `cameras.bin`/`images.bin` (little endian) and their `.txt` forms
-//! (PROTOCOL.md §2), and their conversion to [`CameraRecord`]s.
+//! (docs/protocol.md §2), and their conversion to [`CameraRecord`]s.
 
 use super::FormatError;
 use nrgs_schemas::stage::PrincipalPoint;

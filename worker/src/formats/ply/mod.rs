@@ -1,4 +1,4 @@
-//! 3DGS PLY files as written by graphdeco-inria 3DGS and gsplat (PROTOCOL.md §1).
+//! 3DGS PLY files as written by graphdeco-inria 3DGS and gsplat (docs/protocol.md §1).
 //!
 //! The header is parsed by `ply-rs-bw`. The body is read here, driven by that header: the
 //! crate's `PropertyAccess` path builds one element value per vertex through name-keyed

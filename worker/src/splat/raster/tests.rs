@@ -1,4 +1,4 @@
-//! Hand-computed cases of the compositing rules (PROTOCOL.md §3 step 7, §4).
+//! Hand-computed cases of the compositing rules (docs/protocol.md §3 step 7, §4).
 
 use super::*;
 use crate::gaussians::Gaussians;

@@ -225,7 +225,7 @@ pub async fn load_frames(
     if frames.is_empty() {
         let problem = if unlabelled == 0 {
             // A LangSplat-prepared LERF-OVS scene has no test.txt: its labelled frames are
-            // training images there, and must be named test views here (PROTOCOL.md §4, §6).
+            // training images there, and must be named test views here (docs/protocol.md §4, §6).
             "the scene has no test view; list the labelled frames' image names in test.txt \
              (or give them \"split\": \"test\" in cameras.json) before ingest, which reads the \
              splits"

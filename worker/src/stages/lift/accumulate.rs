@@ -1,4 +1,4 @@
-//! The lift's accumulation (paper Eq. 4-5, PROTOCOL.md §4), exact and sparse.
+//! The lift's accumulation (paper Eq. 4-5, docs/protocol.md §4), exact and sparse.
 //!
 //! Each view gives every Gaussian at most one (mask row, weight) pair per level: the weight
 //! w = α·T taken at its centre pixel and the LangSplat row read at pixel floor(μ2). Instead of
@@ -11,7 +11,7 @@ use crate::formats::langsplat::LanguageFeatures;
 use crate::splat::{Camera, Projection, Significance};
 use rayon::prelude::*;
 
-/// The ε of f = S1 / (S0 + ε) and Var = S2 / (S0 + ε) − f² (PROTOCOL.md §4).
+/// The ε of f = S1 / (S0 + ε) and Var = S2 / (S0 + ε) − f² (docs/protocol.md §4).
 pub const LIFT_EPSILON: f64 = 1e-15;
 
 /// Number of levels: g ∈ {1, 2, 3}.

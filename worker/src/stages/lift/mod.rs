@@ -1,5 +1,5 @@
-//! The lift stage (paper §Semantic Feature Lifting, Eq. 4-5; PROTOCOL.md §4): for each training
-//! view, read its LangSplat features, rasterize once for the significance weights, and
+//! The lift stage (paper §Semantic Feature Lifting, Eq. 4-5; docs/protocol.md §4): for each
+//! training view, read its LangSplat features, rasterize once for the significance weights, and
 //! accumulate per Gaussian and level; then write f, v, S0, the view count and the pruned flag
 //! as one shard set per level.
 //!

@@ -1,6 +1,6 @@
-//! The embedding model (BENCHMARK.md): unit "text" embeddings per node, hierarchically related,
-//! generic canonical negatives, and noisy image features per mask with a shared component, as
-//! CLIP image features have. Formulas on `EmbeddingParams`.
+//! The embedding model (docs/benchmarks.md §Synthetic dataset generator): unit "text" embeddings
+//! per node, hierarchically related, generic canonical negatives, and noisy image features per mask
+//! with a shared component, as CLIP image features have. Formulas on `EmbeddingParams`.
 
 use super::random::{blend, name_key, normalized, purpose, stream, unit_vector};
 use super::scene::{Node, TextRecipe};

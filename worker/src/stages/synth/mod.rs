@@ -1,4 +1,4 @@
-//! The synthetic dataset generator (BENCHMARK.md §Synthetic dataset generator): tabletop
+//! The synthetic dataset generator (docs/benchmarks.md §Synthetic dataset generator): tabletop
 //! scenes with known ground truth, written in the on-disk layout of a real LangSplat-prepared
 //! dataset so that ingest, lift, regularize and evaluate run the same code on both:
 //!
@@ -13,7 +13,7 @@
 //! datasets/<dataset>/text_embeddings.parquet                 queries + 4 negatives
 //! ```
 //!
-//! `_s.npy` channels: 1 = subpart, 2 = part, 3 = whole (PROTOCOL.md §4); channel 0, the
+//! `_s.npy` channels: 1 = subpart, 2 = part, 3 = whole (docs/protocol.md §4); channel 0, the
 //! "default" masks of LangSplat that no stage reads, repeats channel 3 (same rows).
 //! The scene model is in `scene`, the embedding model in `embedding`, the 2D noise model in
 //! `noise`, the test labels in `labels`, the labelled-scene mode in `labelled`.

@@ -1,6 +1,7 @@
-//! The 2D inconsistency model of SAM + CLIP (BENCHMARK.md), per training view and level:
-//! occlusion merges, boundary dilation/erosion, missing masks, then the feature of each mask
-//! (wrong node, neighbouring granularity, or its own node). Rates in `NoiseParams`.
+//! The 2D inconsistency model of SAM + CLIP (docs/benchmarks.md §Synthetic dataset generator), per
+//! training view and level: occlusion merges, boundary dilation/erosion, missing masks, then the
+//! feature of each mask (wrong node, neighbouring granularity, or its own node). Rates in
+//! `NoiseParams`.
 //!
 //! A mask is the set of pixels of one node in the (merged) ground-truth map of the level, so
 //! with every rate at zero each masked pixel carries the feature of the node that dominates it.

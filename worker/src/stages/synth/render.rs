@@ -2,9 +2,10 @@
 //! at each level, the expected depth, and an RGB render.
 //!
 //! Rule: one channel per node of the level plus one "no node" channel (table-less floaters,
-//! unlabelled Gaussians), each Gaussian one-hot in its class; after compositing (PROTOCOL.md
-//! §3) the pixel's node is the channel with the largest accumulated α·T (the first on ties).
-//! Pixels whose alpha is below `min_alpha`, or where "no node" wins, have no mask (−1).
+//! unlabelled Gaussians), each Gaussian one-hot in its class; after compositing
+//! (docs/protocol.md §3) the pixel's node is the channel with the largest accumulated α·T (the
+//! first on ties). Pixels whose alpha is below `min_alpha`, or where "no node" wins, have no mask
+//! (−1).
 
 use super::scene::Scene;
 use crate::gaussians::Gaussians;
