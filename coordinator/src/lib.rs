@@ -6,7 +6,6 @@ pub mod charts;
 pub mod config;
 pub mod dashboard;
 pub mod db;
-pub mod demo;
 pub mod leases;
 pub mod progress;
 pub mod report;

@@ -1,4 +1,5 @@
-//! `nrgs-coordinator`: `serve`, `submit`, `status`, `demo`, `report`. Thin: everything lives in the lib.
+//! `nrgs-coordinator`: `serve`, `submit`, `status`, `report`. Thin: everything lives in the lib.
+//! The demo sweep is `nrgs-demo` (crate `demo/`), which links the worker too.
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -24,8 +25,6 @@ enum Command {
     Submit(SubmitArgs),
     /// Show one run, or list the runs.
     Status(StatusArgs),
-    /// Run the demo sweep on the embedded defaults (SQLite and a local store).
-    Demo(nrgs_coordinator::demo::DemoArgs),
     /// Write the benchmark report (Markdown + SVG) of a run from the stored results.
     Report(nrgs_coordinator::report::ReportArgs),
 }
@@ -137,14 +136,6 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    if matches!(cli.command, Command::Demo(_)) {
-        // The demo's in-process workers have one compute thread each.
-        // SAFETY: nothing has started a thread yet (the tokio runtime is built below).
-        #[allow(unsafe_code)]
-        unsafe {
-            nrgs_worker::machine::size_candle_pool(1)
-        };
-    }
     tokio::runtime::Runtime::new()?.block_on(run(cli))
 }
 
@@ -207,7 +198,6 @@ async fn run(cli: Cli) -> Result<()> {
             let path = nrgs_coordinator::report::write(&pool, &args).await?;
             println!("wrote {}", path.display());
         }
-        Command::Demo(args) => nrgs_coordinator::demo::run(args).await?,
     }
     Ok(())
 }

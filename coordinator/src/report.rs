@@ -346,9 +346,8 @@ impl Report {
         );
         let _ = writeln!(
             md,
-            "- Report written {} on {} (the workers' machines may differ).",
-            crate::dashboard::timestamp(db::now_ms()),
-            nrgs_worker::machine::describe()
+            "- Report written {}; the times above were measured on the workers below.",
+            crate::dashboard::timestamp(db::now_ms())
         );
         let workers: Vec<String> = self
             .workers

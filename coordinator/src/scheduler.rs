@@ -5,13 +5,12 @@
 //! succeeded.
 
 use crate::db::{self, DbError, Tx, events, jobs, now_ms, results, runs};
-use nrgs_schemas::api::{
-    BASELINE_TRIAL, JobInputs, JobSpec, RunCreated, RunRequest, SceneSelection, StageParams,
-};
-use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, CacheKey, canonical_json, keys};
+use nrgs_schemas::SceneName;
+use nrgs_schemas::api::{BASELINE_TRIAL, JobSpec, RunCreated, RunRequest, SceneSelection};
+use nrgs_schemas::artifact::canonical_json;
 use nrgs_schemas::ids::validate_segment;
+use nrgs_schemas::plan::{self, DatasetFiles, SceneParams};
 use nrgs_schemas::stage::RegularizeParams;
-use nrgs_schemas::{SceneName, Stage};
 use sha2::{Digest, Sha256};
 use sqlx::SqlitePool;
 use std::collections::BTreeMap;
@@ -37,12 +36,7 @@ impl From<sqlx::Error> for ScheduleError {
     }
 }
 
-/// One trial of a plan: regularize params, or `None` for the baseline.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlannedTrial {
-    pub name: String,
-    pub params: Option<RegularizeParams>,
-}
+pub use nrgs_schemas::plan::PlannedTrial;
 
 /// A normalized run: what it computes, independent of how the request spelt it.
 #[derive(Debug, Clone)]
@@ -248,13 +242,13 @@ pub async fn submit(
 }
 
 /// What `ensure_job` needs to know about a job.
-struct JobNeed<'a> {
-    spec: JobSpec,
-    depth: i64,
-    depends_on: &'a [&'a str],
+pub(crate) struct JobNeed<'a> {
+    pub spec: JobSpec,
+    pub depth: i64,
+    pub depends_on: &'a [&'a str],
 }
 
-/// Inserts the plan's trials and the jobs of every scene.
+/// Inserts the plan's trials and the jobs of every scene, as `nrgs_schemas::plan` plans them.
 async fn expand(
     tx: &mut Tx<'_>,
     plan: &Plan,
@@ -286,175 +280,74 @@ async fn expand(
         .await?;
     }
     let context = ExpandContext {
-        run_id,
+        run_id: Some(run_id),
         priority: request.priority,
         max_attempts: i64::from(max_attempts),
         now,
     };
     let dataset = &request.dataset;
-    // A synthetic dataset's scenes exist once their synth jobs succeed (crate::synth).
+    // A synthetic dataset's files exist once its synth jobs succeed (crate::synth).
     let synth = crate::synth::synth_jobs(tx, dataset.as_str()).await?;
+    let params = SceneParams {
+        ingest: &request.ingest,
+        lift: &request.lift,
+        evaluate: &request.evaluate,
+    };
     for scene in &plan.scenes {
-        let synth_scene: Vec<&str> = synth
-            .scenes
-            .get(scene.as_str())
-            .map(String::as_str)
-            .into_iter()
-            .collect();
-        let location = |kind, cache_key: CacheKey| ArtifactLocation {
-            dataset: dataset.clone(),
-            scene: scene.clone(),
-            kind,
-            cache_key,
-        };
-        let spec = |stage, params, inputs, output, trial| JobSpec {
-            job_id: String::new(),
-            stage,
-            dataset: dataset.clone(),
-            scene: scene.clone(),
-            params,
-            inputs,
-            output,
-            trial,
-        };
-        let ingest_key = keys::ingest(dataset, scene, &request.ingest);
-        let gaussians = location(ArtifactKind::Gaussians, ingest_key.clone());
-        let ingest_job = ensure_job(
-            tx,
-            &context,
-            JobNeed {
-                spec: spec(
-                    Stage::Ingest,
-                    StageParams::Ingest(request.ingest.clone()),
-                    JobInputs::default(),
-                    gaussians.clone(),
-                    None,
-                ),
-                depth: 0,
-                depends_on: &synth_scene,
-            },
-        )
-        .await?;
-        let lift_key = keys::lift(&ingest_key, &request.lift);
-        let lifted = location(ArtifactKind::Lifted, lift_key.clone());
-        let lift_job = ensure_job(
-            tx,
-            &context,
-            JobNeed {
-                spec: spec(
-                    Stage::Lift,
-                    StageParams::Lift(request.lift.clone()),
-                    JobInputs {
-                        gaussians: Some(gaussians.clone()),
-                        ..Default::default()
-                    },
-                    lifted.clone(),
-                    None,
-                ),
-                depth: 1,
-                depends_on: &[&ingest_job],
-            },
-        )
-        .await?;
-        for trial in &plan.trials {
-            let (features, features_job) = match &trial.params {
-                None => (lifted.clone(), lift_job.clone()),
-                Some(params) => {
-                    let key = keys::regularize(&ingest_key, &lift_key, params);
-                    let regularized = location(ArtifactKind::Regularized, key);
-                    let job = ensure_job(
-                        tx,
-                        &context,
-                        JobNeed {
-                            spec: spec(
-                                Stage::Regularize,
-                                StageParams::Regularize(params.clone()),
-                                JobInputs {
-                                    gaussians: Some(gaussians.clone()),
-                                    lifted: Some(lifted.clone()),
-                                    features: None,
-                                },
-                                regularized.clone(),
-                                None,
-                            ),
-                            depth: 2,
-                            depends_on: &[&ingest_job, &lift_job],
-                        },
-                    )
-                    .await?;
-                    (regularized, job)
-                }
-            };
-            let evaluate_key = keys::evaluate(
-                dataset,
-                scene,
-                &ingest_key,
-                &lift_key,
-                &features.cache_key,
-                &request.evaluate,
-            );
-            let mut evaluate_needs = vec![
-                ingest_job.as_str(),
-                lift_job.as_str(),
-                features_job.as_str(),
-            ];
-            evaluate_needs.extend(synth.text_embeddings.as_deref());
-            let evaluate_job = ensure_job(
+        for job in plan::scene_jobs(dataset, scene, params, &plan.trials) {
+            let mut depends_on: Vec<&str> = job.depends_on.iter().map(String::as_str).collect();
+            for files in &job.reads {
+                depends_on.extend(match files {
+                    DatasetFiles::Scene => synth.scenes.get(scene.as_str()).map(String::as_str),
+                    DatasetFiles::TextEmbeddings => synth.text_embeddings.as_deref(),
+                });
+            }
+            let trial = job.spec.trial.clone();
+            let id = ensure_job(
                 tx,
                 &context,
                 JobNeed {
-                    spec: spec(
-                        Stage::Evaluate,
-                        StageParams::Evaluate(request.evaluate.clone()),
-                        JobInputs {
-                            gaussians: Some(gaussians.clone()),
-                            lifted: Some(lifted.clone()),
-                            features: Some(features),
-                        },
-                        location(ArtifactKind::Metrics, evaluate_key),
-                        Some(trial.name.clone()),
-                    ),
-                    depth: 3,
-                    depends_on: &evaluate_needs,
+                    spec: job.spec,
+                    depth: job.depth,
+                    depends_on: &depends_on,
                 },
             )
             .await?;
-            runs::link_trial_job(tx, run_id, &trial.name, scene.as_str(), &evaluate_job).await?;
+            if let Some(trial) = trial {
+                runs::link_trial_job(tx, run_id, &trial, scene.as_str(), &id).await?;
+            }
         }
     }
     Ok(())
 }
 
-struct ExpandContext<'a> {
-    run_id: &'a str,
-    priority: i64,
-    max_attempts: i64,
-    now: i64,
-}
-
-/// The job id of a cache key: the stage and the key's first 16 hex digits.
-pub fn job_id(stage: Stage, cache_key: &CacheKey) -> String {
-    format!("{}-{}", stage.as_str(), cache_key.short())
+/// What every job inserted by one request shares.
+pub(crate) struct ExpandContext<'a> {
+    /// The run the jobs are linked to; none for a dataset's synth jobs.
+    pub run_id: Option<&'a str>,
+    pub priority: i64,
+    pub max_attempts: i64,
+    pub now: i64,
 }
 
 /// Returns the job of the spec's cache key, creating it (or reviving a cancelled one), and
-/// links it to the run.
-async fn ensure_job(
+/// links it to the run; whether it was inserted comes second.
+pub(crate) async fn ensure_job_inserted(
     tx: &mut Tx<'_>,
     context: &ExpandContext<'_>,
     need: JobNeed<'_>,
-) -> Result<String, ScheduleError> {
+) -> Result<(String, bool), ScheduleError> {
     let cache_key = need.spec.output.cache_key.as_str().to_string();
-    let id = match jobs::find_by_cache_key(tx, &cache_key).await? {
+    let (id, inserted) = match jobs::find_by_cache_key(tx, &cache_key).await? {
         Some((id, state)) => {
             if state == "cancelled" {
                 jobs::revive_cancelled(tx, &id, context.now).await?;
             }
             jobs::raise_priority(tx, &id, context.priority).await?;
-            id
+            (id, false)
         }
         None => {
-            let id = job_id(need.spec.stage, &need.spec.output.cache_key);
+            let id = plan::job_id(need.spec.stage, &need.spec.output.cache_key);
             let mut spec = need.spec.clone();
             spec.job_id = id.clone();
             let committed = results::artifact_manifest(tx, &cache_key).await?;
@@ -469,7 +362,7 @@ async fn ensure_job(
                 (None, false) => "blocked",
             };
             let spec_json = serde_json::to_string(&spec).map_err(DbError::Json)?;
-            jobs::insert_if_absent(
+            let inserted = jobs::insert_if_absent(
                 tx,
                 &jobs::NewJob {
                     id: &id,
@@ -490,11 +383,22 @@ async fn ensure_job(
             for dependency in need.depends_on {
                 jobs::insert_dependency(tx, &id, dependency).await?;
             }
-            id
+            (id, inserted)
         }
     };
-    runs::link_job(tx, context.run_id, &id).await?;
-    Ok(id)
+    if let Some(run_id) = context.run_id {
+        runs::link_job(tx, run_id, &id).await?;
+    }
+    Ok((id, inserted))
+}
+
+/// [`ensure_job_inserted`] without the flag.
+async fn ensure_job(
+    tx: &mut Tx<'_>,
+    context: &ExpandContext<'_>,
+    need: JobNeed<'_>,
+) -> Result<String, ScheduleError> {
+    Ok(ensure_job_inserted(tx, context, need).await?.0)
 }
 
 #[cfg(test)]

@@ -4,7 +4,8 @@
 use super::*;
 use crate::db::open_temp;
 use nrgs_schemas::DatasetName;
-use nrgs_schemas::api::SweepGrid;
+use nrgs_schemas::api::{InputRole, SweepGrid};
+use nrgs_schemas::artifact::keys;
 use nrgs_schemas::stage::LiftParams;
 
 pub(crate) async fn register(pool: &SqlitePool, dataset: &str, scenes: &[&str]) {
@@ -67,7 +68,7 @@ async fn a_sweep_expands_into_one_ingest_and_lift_per_scene_and_two_jobs_per_tri
         assert_eq!(spec.job_id, job.id);
     }
     let lift: JobSpec = serde_json::from_str(&jobs["lift"][0].spec_json).unwrap();
-    let gaussians = lift.inputs.gaussians.unwrap();
+    let gaussians = lift.inputs.get(InputRole::Gaussians).cloned().unwrap();
     assert_eq!(
         lift.output.cache_key,
         keys::lift(&gaussians.cache_key, &LiftParams::default())

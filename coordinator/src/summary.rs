@@ -8,7 +8,8 @@
 
 use crate::db::{self, DbError};
 use nrgs_schemas::Stage;
-use nrgs_schemas::api::RunInfo;
+use nrgs_schemas::api::{ResultRow, RunInfo, RunRequest};
+use nrgs_schemas::evaluation::metric;
 use nrgs_schemas::stage::RegularizeParams;
 use sqlx::SqlitePool;
 use std::collections::{BTreeMap, HashMap};
@@ -19,8 +20,8 @@ pub use nrgs_schemas::api::BASELINE_TRIAL;
 
 /// The scene-level metrics the tables show, with their labels.
 pub const METRICS: [(&str, &str); 2] = [
-    ("miou", "mIoU"),
-    ("localization_accuracy", "Localization accuracy"),
+    (metric::MIOU, "mIoU"),
+    (metric::LOCALIZATION_ACCURACY, "Localization accuracy"),
 ];
 
 /// A trial of the run, with the params that tell trials apart.
@@ -83,8 +84,7 @@ impl RunSummary {
                 params,
             });
         }
-        // The baseline first, then the trials by name (the paper's row order).
-        trials.sort_by(|a, b| b.baseline.cmp(&a.baseline).then(a.name.cmp(&b.name)));
+        sort_trials(&mut trials);
         let figures = db::results::scene_figures(pool, run_id)
             .await?
             .into_iter()
@@ -116,6 +116,46 @@ impl RunSummary {
             started_ms,
             last_completed_ms,
         }))
+    }
+
+    /// The summary of a run as REST shows it: the run (`GET /api/runs/{id}`) and its result
+    /// rows (`GET /api/runs/{id}/results`). The trials come from the run's request, planned as
+    /// the scheduler plans them; the figures are the scene-level rows (no frame, no query),
+    /// so every table equals the one [`RunSummary::load`] gives the dashboard. REST does not
+    /// carry job times: `runtimes` is empty.
+    pub fn from_results(info: RunInfo, rows: &[ResultRow]) -> Result<RunSummary, String> {
+        let request: RunRequest = serde_json::from_value(info.request.clone())
+            .map_err(|e| format!("run {}: its request does not parse: {e}", info.id))?;
+        let plan = crate::scheduler::normalize(&request, &info.scenes)
+            .map_err(|e| format!("run {}: its request does not plan: {e}", info.id))?;
+        let mut trials: Vec<TrialInfo> = plan
+            .trials
+            .into_iter()
+            .map(|trial| TrialInfo {
+                name: trial.name,
+                baseline: trial.params.is_none(),
+                params: trial.params,
+            })
+            .collect();
+        sort_trials(&mut trials);
+        let figures = rows
+            .iter()
+            .filter(|r| r.run_id == info.id && r.frame.is_none() && r.query.is_none())
+            .map(|r| {
+                (
+                    (r.trial.clone(), r.scene.clone(), r.metric.clone()),
+                    r.value,
+                )
+            })
+            .collect();
+        Ok(RunSummary {
+            info,
+            trials,
+            figures,
+            runtimes: Vec::new(),
+            started_ms: None,
+            last_completed_ms: None,
+        })
     }
 
     /// A scene-level figure.
@@ -376,6 +416,11 @@ impl SummaryCache {
         entries.insert(run_id.to_string(), (stamp, summary.clone()));
         Ok(Some(summary))
     }
+}
+
+/// The baseline first, then the trials by name (the paper's row order).
+fn sort_trials(trials: &mut [TrialInfo]) {
+    trials.sort_by(|a, b| b.baseline.cmp(&a.baseline).then(a.name.cmp(&b.name)));
 }
 
 /// The mean of some values; `None` when there are none.

@@ -11,21 +11,14 @@
 //! synthetic one again with other params (409), so the dependency always exists before any
 //! ingest job of the dataset does.
 
-use crate::db::{self, DbError, Tx, events, jobs, now_ms, results};
-use crate::scheduler::{ScheduleError, job_id};
-use nrgs_schemas::api::{
-    JobInputs, JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest,
-};
-use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, keys};
-use nrgs_schemas::synth::{SynthParams, SynthTarget, SynthTask};
-use nrgs_schemas::{DatasetName, SceneName, Stage};
+use crate::db::{self, DbError, Tx, events, now_ms};
+use crate::scheduler::{ExpandContext, JobNeed, ScheduleError, ensure_job_inserted};
+use nrgs_schemas::SceneName;
+use nrgs_schemas::api::{JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest};
+use nrgs_schemas::plan;
+use nrgs_schemas::synth::{SynthParams, SynthTarget, scene_name};
 use sqlx::SqlitePool;
 use std::collections::BTreeMap;
-
-/// The scene name of scene `index` of a synthetic dataset (as the generator names it).
-pub fn synth_scene_name(index: u32) -> SceneName {
-    SceneName::new(format!("scene_{index:03}")).expect("scene names are valid")
-}
 
 /// The synth jobs of a dataset.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -104,31 +97,25 @@ pub async fn submit_synth(
         }
     }
     db::datasets::insert_dataset(&mut tx, dataset.as_str(), now).await?;
-    let scenes: Vec<SceneName> = (0..params.num_scenes).map(synth_scene_name).collect();
+    let scenes: Vec<SceneName> = (0..params.num_scenes).map(scene_name).collect();
     for scene in &scenes {
         db::datasets::insert_scene(&mut tx, dataset.as_str(), scene.as_str()).await?;
     }
+    let context = ExpandContext {
+        run_id: None,
+        priority: request.priority,
+        max_attempts: i64::from(max_attempts),
+        now,
+    };
     let mut job_ids = Vec::new();
     let mut created = false;
-    let targets = (0..params.num_scenes)
-        .map(|index| (synth_scene_name(index), SynthTarget::Scene(index)))
-        .chain(std::iter::once((
-            synth_scene_name(0),
-            SynthTarget::TextEmbeddings,
-        )));
-    for (scene, target) in targets {
-        let task = SynthTask {
-            params: params.clone(),
-            target,
+    for (spec, _writes) in plan::synth_jobs(dataset, &params) {
+        let need = JobNeed {
+            spec,
+            depth: 0,
+            depends_on: &[],
         };
-        let (id, inserted) = ensure_synth_job(
-            &mut tx,
-            dataset,
-            &scene,
-            task,
-            (request.priority, i64::from(max_attempts), now),
-        )
-        .await?;
+        let (id, inserted) = ensure_job_inserted(&mut tx, &context, need).await?;
         created |= inserted;
         job_ids.push(id);
     }
@@ -157,64 +144,4 @@ pub async fn submit_synth(
         jobs: job_ids,
         created,
     })
-}
-
-/// Inserts the synth job of `task` unless its cache key has one; returns its id and whether it
-/// was inserted. A committed artifact makes it start succeeded.
-async fn ensure_synth_job(
-    tx: &mut Tx<'_>,
-    dataset: &DatasetName,
-    scene: &SceneName,
-    task: SynthTask,
-    (priority, max_attempts, now): (i64, i64, i64),
-) -> Result<(String, bool), ScheduleError> {
-    let cache_key = keys::synth(dataset, scene, &task);
-    if let Some((id, state)) = jobs::find_by_cache_key(tx, cache_key.as_str()).await? {
-        if state == "cancelled" {
-            jobs::revive_cancelled(tx, &id, now).await?;
-        }
-        jobs::raise_priority(tx, &id, priority).await?;
-        return Ok((id, false));
-    }
-    let id = job_id(Stage::Synth, &cache_key);
-    let spec = JobSpec {
-        job_id: id.clone(),
-        stage: Stage::Synth,
-        dataset: dataset.clone(),
-        scene: scene.clone(),
-        params: StageParams::Synth(task),
-        inputs: JobInputs::default(),
-        output: ArtifactLocation {
-            dataset: dataset.clone(),
-            scene: scene.clone(),
-            kind: ArtifactKind::Synth,
-            cache_key: cache_key.clone(),
-        },
-        trial: None,
-    };
-    let committed = results::artifact_manifest(tx, cache_key.as_str()).await?;
-    let spec_json = serde_json::to_string(&spec).map_err(DbError::Json)?;
-    let inserted = jobs::insert_if_absent(
-        tx,
-        &jobs::NewJob {
-            id: &id,
-            cache_key: cache_key.as_str(),
-            stage: Stage::Synth.as_str(),
-            depth: 0,
-            dataset: dataset.as_str(),
-            scene: scene.as_str(),
-            spec_json: &spec_json,
-            state: if committed.is_some() {
-                "succeeded"
-            } else {
-                "queued"
-            },
-            priority,
-            max_attempts,
-            manifest_key: committed.as_deref(),
-            now_ms: now,
-        },
-    )
-    .await?;
-    Ok((id, inserted))
 }

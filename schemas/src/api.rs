@@ -6,6 +6,7 @@ use crate::ids::{DatasetName, SceneName};
 use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage, Variant};
 use crate::synth::{SynthParams, SynthTask};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use utoipa::ToSchema;
 
 /// The name of the lift-only baseline trial (evaluate of the lifted features).
@@ -233,16 +234,76 @@ impl StageParams {
     }
 }
 
-/// The artifacts a job reads, by role.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JobInputs {
+/// The role an input artifact plays for the job that reads it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputRole {
     /// The ingest's gaussians artifact (lift, regularize, evaluate).
-    pub gaussians: Option<ArtifactLocation>,
+    Gaussians,
     /// The lift's artifact (regularize, evaluate).
-    pub lifted: Option<ArtifactLocation>,
+    Lifted,
     /// The features evaluate renders: the lifted artifact (baseline) or a regularized one.
-    pub features: Option<ArtifactLocation>,
+    Features,
+}
+
+impl InputRole {
+    /// Every role, in the order the JSON form lists them.
+    pub const ALL: [InputRole; 3] = [InputRole::Gaussians, InputRole::Lifted, InputRole::Features];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            InputRole::Gaussians => "gaussians",
+            InputRole::Lifted => "lifted",
+            InputRole::Features => "features",
+        }
+    }
+}
+
+/// The artifacts a job reads, by role. Its JSON form names every role, `null` where the job
+/// has none (`{"gaussians": {..}, "lifted": null, "features": null}`); an unknown role is an
+/// error.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct JobInputs(BTreeMap<InputRole, ArtifactLocation>);
+
+impl JobInputs {
+    /// The input of a role, if the job has one.
+    pub fn get(&self, role: InputRole) -> Option<&ArtifactLocation> {
+        self.0.get(&role)
+    }
+
+    /// These inputs with `location` as the `role` input.
+    pub fn with(mut self, role: InputRole, location: ArtifactLocation) -> JobInputs {
+        self.0.insert(role, location);
+        self
+    }
+
+    /// The inputs the job has, in role order.
+    pub fn iter(&self) -> impl Iterator<Item = (InputRole, &ArtifactLocation)> {
+        self.0.iter().map(|(role, location)| (*role, location))
+    }
+}
+
+impl Serialize for JobInputs {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = serializer.serialize_map(Some(InputRole::ALL.len()))?;
+        for role in InputRole::ALL {
+            map.serialize_entry(&role, &self.0.get(&role))?;
+        }
+        map.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for JobInputs {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let roles = BTreeMap::<InputRole, Option<ArtifactLocation>>::deserialize(deserializer)?;
+        Ok(JobInputs(
+            roles
+                .into_iter()
+                .filter_map(|(role, location)| location.map(|l| (role, l)))
+                .collect(),
+        ))
+    }
 }
 
 /// Everything a worker needs to run one job.

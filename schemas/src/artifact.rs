@@ -198,6 +198,11 @@ impl ArtifactLocation {
     }
 }
 
+/// The key of a dataset's text embeddings: `datasets/<dataset>/text_embeddings.parquet`.
+pub fn text_embeddings_key(dataset: &DatasetName) -> String {
+    format!("datasets/{dataset}/text_embeddings.parquet")
+}
+
 /// The key of a raw dataset file: `datasets/<dataset>/<scene>/<relative path>`.
 pub fn dataset_file_key(dataset: &DatasetName, scene: &SceneName, relative: &str) -> String {
     format!("datasets/{dataset}/{scene}/{relative}")

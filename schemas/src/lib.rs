@@ -6,11 +6,15 @@ pub mod api;
 pub mod arrow;
 pub mod artifact;
 pub mod camera;
+pub mod evaluation;
 pub mod ids;
+pub mod plan;
 pub mod stage;
+pub mod state;
 pub mod synth;
 
 pub use artifact::{ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key};
 pub use camera::{CameraRecord, CamerasFile, Split};
 pub use ids::{DatasetName, SceneName};
 pub use stage::Stage;
+pub use state::{JobState, RunState};

@@ -1,14 +1,21 @@
-//! Parameters and summary of the synthetic dataset generator (BENCHMARK.md §Synthetic).
+//! Parameters and summary of the synthetic dataset generator (docs/benchmarks.md §Synthetic dataset
+//! generator).
 //!
 //! The generator writes a dataset in the on-disk layout of a real LangSplat-prepared one
 //! (3DGS PLY, COLMAP cameras, LangSplat features, LERF-OVS label JSON, text embeddings) with
 //! known ground truth. Every model constant and every 2D noise rate is a parameter here with a
 //! documented default; the same parameters and seed give the same bytes.
 
+use crate::ids::SceneName;
 use serde::{Deserialize, Serialize};
 
-/// Size presets (BENCHMARK.md): `tiny` for CI, `small` for the benchmark suite, `lerf` for
-/// LERF-like sizes.
+/// The name of scene `index` of a synthetic dataset: `scene_000`, `scene_001`, …
+pub fn scene_name(index: u32) -> SceneName {
+    SceneName::new(format!("scene_{index:03}")).expect("scene names are valid")
+}
+
+/// Size presets (docs/benchmarks.md §Synthetic dataset generator): `tiny` for CI, `small` for the
+/// benchmark suite, `lerf` for LERF-like sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SynthPreset {

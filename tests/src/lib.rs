@@ -34,6 +34,8 @@ pub fn binary(name: &str) -> PathBuf {
                 "nrgs-coordinator",
                 "-p",
                 "nrgs-worker",
+                "-p",
+                "nrgs-demo",
                 "--bins",
             ])
             .arg("--target-dir")

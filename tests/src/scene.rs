@@ -5,11 +5,11 @@ use anyhow::Result;
 use bytes::Bytes;
 use nrgs_schemas::artifact::dataset_file_key;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
+use nrgs_store::Store;
 use nrgs_worker::formats::cameras_json::write_cameras_json;
 use nrgs_worker::formats::npy::write_npy_f32;
 use nrgs_worker::formats::ply::write_gaussian_ply;
 use nrgs_worker::gaussians::GaussianCloud;
-use nrgs_worker::store::Store;
 
 /// Dimension of the scene's language features.
 pub const FEATURE_DIM: usize = 4;

@@ -128,8 +128,14 @@ fn arrow_and_parquet_schemas_are_pinned() {
     use nrgs_schemas::arrow;
     let schemas = [
         ("gaussians", arrow::gaussians_schema()),
-        ("lifted_f16", arrow::lifted_schema(512, FeaturePrecision::F16)),
-        ("lifted_f32", arrow::lifted_schema(512, FeaturePrecision::F32)),
+        (
+            "lifted_f16",
+            arrow::lifted_schema(512, FeaturePrecision::F16),
+        ),
+        (
+            "lifted_f32",
+            arrow::lifted_schema(512, FeaturePrecision::F32),
+        ),
         (
             "regularized_f16",
             arrow::regularized_schema(512, FeaturePrecision::F16),
@@ -319,7 +325,10 @@ async fn rest_responses_are_pinned() {
             Some(json!({"worker_id": worker_id, "wait_ms": 0})),
         )
         .await;
-    let job = lease["lease"]["job"]["job_id"].as_str().unwrap().to_string();
+    let job = lease["lease"]["job"]["job_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let token = lease["lease"]["lease_token"].as_str().unwrap().to_string();
     rec.volatile.push(token.clone());
     let manifest_key = format!(
@@ -369,7 +378,10 @@ async fn rest_responses_are_pinned() {
             Some(json!({"worker_id": worker_id, "wait_ms": 0})),
         )
         .await;
-    let third_job = third["lease"]["job"]["job_id"].as_str().unwrap().to_string();
+    let third_job = third["lease"]["job"]["job_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let third_token = third["lease"]["lease_token"].as_str().unwrap().to_string();
     rec.volatile.push(third_token.clone());
     rec.call(
@@ -440,8 +452,12 @@ async fn rest_responses_are_pinned() {
     .await;
     rec.call("GET", &format!("/api/runs/{run}/results.csv"), None)
         .await;
-    rec.call("GET", &format!("/api/results.csv?run={run}&metric=miou"), None)
-        .await;
+    rec.call(
+        "GET",
+        &format!("/api/results.csv?run={run}&metric=miou"),
+        None,
+    )
+    .await;
     rec.call("GET", &format!("/api/sweeps/{run}/grid"), None)
         .await;
     rec.call("GET", &format!("/api/sweeps/{run}/best"), None)

@@ -1,4 +1,4 @@
-//! The dashboard in a real browser: `nrgs-coordinator demo --serve` finishes a small sweep
+//! The dashboard in a real browser: `nrgs-demo --serve` finishes a small sweep
 //! (2 `tiny` scenes, γ ∈ {0, 3}, λ_cos = 1, 1 epoch, two workers), then headless Chromium
 //! loads every page; the table cells and heatmap cells it rendered are checked against the
 //! REST results, the relevancy pictures are fetched, and a screenshot of the run page is
@@ -113,16 +113,8 @@ async fn every_page_renders_the_rest_results_in_headless_chromium() -> Result<()
 
     // A finished demo run, served.
     let log = std::fs::File::create(dir.path().join("demo.log"))?;
-    let mut child = Command::new(binary("nrgs-coordinator"))
-        .args([
-            "demo",
-            "--scenes",
-            "2",
-            "--gamma",
-            "0,3",
-            "--lambda-cos",
-            "1",
-        ])
+    let mut child = Command::new(binary("nrgs-demo"))
+        .args(["--scenes", "2", "--gamma", "0,3", "--lambda-cos", "1"])
         .args(["--epochs", "1", "--workers", "2", "--serve", "--data-dir"])
         .arg(dir.path().join("data"))
         .env("NRGS_TOKEN", TEST_TOKEN)

@@ -12,13 +12,13 @@ use nrgs_schemas::api::{JobInfo, ResultRow, RunCreated, RunInfo, WorkerInfo};
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation};
 use nrgs_schemas::synth::{SynthParams, SynthPreset};
 use nrgs_schemas::{DatasetName, SceneName};
+use nrgs_store::Store;
+use nrgs_store::artifact::read_manifest;
 use nrgs_tests::scene::{SceneSize, write_scene};
 use nrgs_tests::{
     Api, Process, TestTimings, start_coordinator, start_worker, wait_for, wait_until,
 };
 use nrgs_worker::stages::synth::{run_synth, scene_name};
-use nrgs_worker::store::Store;
-use nrgs_worker::store::artifact::read_manifest;
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::time::Duration;

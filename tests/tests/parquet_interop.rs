@@ -5,9 +5,9 @@
 use arrow_array::{ArrayRef, RecordBatch, UInt32Array};
 use nrgs_schemas::arrow::lifted_schema;
 use nrgs_schemas::stage::FeaturePrecision;
-use nrgs_worker::store::Store;
-use nrgs_worker::store::columns::feature_array;
-use nrgs_worker::store::shards::ShardSetWriter;
+use nrgs_store::Store;
+use nrgs_store::columns::feature_array;
+use nrgs_store::shards::ShardSetWriter;
 use std::process::Command;
 use std::sync::Arc;
 

@@ -12,12 +12,12 @@
 use nrgs_schemas::DatasetName;
 use nrgs_schemas::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams};
 use nrgs_schemas::synth::{SynthParams, SynthPreset};
+use nrgs_store::Store;
 use nrgs_worker::stages::evaluate::{
     BASELINE_TRIAL, EvaluateOptions, SceneEvaluation, evaluate_scene,
 };
 use nrgs_worker::stages::synth::{run_synth, scene_name};
 use nrgs_worker::stages::{StageContext, ingest, lift, regularize};
-use nrgs_worker::store::Store;
 use std::time::Instant;
 
 fn main() {

@@ -9,12 +9,12 @@ use bytes::Bytes;
 use nrgs_schemas::artifact::dataset_file_key;
 use nrgs_schemas::stage::{IngestParams, LiftParams};
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
+use nrgs_store::Store;
 use nrgs_worker::formats::cameras_json::write_cameras_json;
 use nrgs_worker::formats::npy::write_npy_f32;
 use nrgs_worker::formats::ply::write_gaussian_ply;
 use nrgs_worker::gaussians::GaussianCloud;
 use nrgs_worker::stages::{StageContext, ingest, lift};
-use nrgs_worker::store::Store;
 use rand::{Rng, SeedableRng};
 use std::time::Instant;
 

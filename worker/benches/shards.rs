@@ -6,9 +6,9 @@
 use arrow_array::{ArrayRef, BooleanArray, Float32Array, RecordBatch, UInt8Array, UInt32Array};
 use nrgs_schemas::arrow::lifted_schema;
 use nrgs_schemas::stage::FeaturePrecision;
-use nrgs_worker::store::Store;
-use nrgs_worker::store::columns::{feature_array, read_fixed_list_f32};
-use nrgs_worker::store::shards::{DEFAULT_ROWS_PER_SHARD, ShardSetWriter, for_each_batch};
+use nrgs_store::Store;
+use nrgs_store::columns::{feature_array, read_fixed_list_f32};
+use nrgs_store::shards::{DEFAULT_ROWS_PER_SHARD, ShardSetWriter, for_each_batch};
 use rand::{Rng, SeedableRng};
 use std::sync::Arc;
 use std::time::Instant;

@@ -9,8 +9,8 @@ use std::time::Instant;
 
 use nrgs_schemas::DatasetName;
 use nrgs_schemas::synth::{SynthParams, SynthPreset};
+use nrgs_store::Store;
 use nrgs_worker::stages::synth::run_synth;
-use nrgs_worker::store::Store;
 
 fn main() {
     let out = std::env::var("NRGS_SYNTH_BENCH_OUT").ok();

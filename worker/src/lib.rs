@@ -11,4 +11,3 @@ pub mod nrgs;
 pub mod runner;
 pub mod splat;
 pub mod stages;
-pub mod store;

@@ -7,10 +7,10 @@
 use crate::client::{ClientError, CoordinatorClient};
 use crate::stages::dispatch::{self, JobOutput, SUPPORTED_STAGES};
 use crate::stages::{Progress, StageContext, StageError};
-use crate::store::Store;
 use nrgs_schemas::api::{
     Completion, Failure, Heartbeat, HeartbeatAction, Lease, RegisterWorker, Release,
 };
+use nrgs_store::Store;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -195,7 +195,7 @@ pub async fn run_lease(
     let mut shutting_down = false;
     let result: Result<JobOutput, StageError> = loop {
         tokio::select! {
-            joined = &mut stage => break joined.unwrap_or_else(|e| Err(StageError::bad_input(format!("the stage panicked: {e}")))),
+            joined = &mut stage => break joined.unwrap_or_else(|e| Err(StageError::internal(format!("the stage panicked: {e}")))),
             _ = shutdown.changed(), if !shutting_down => {
                 tracing::info!(job = %job_id, "shutdown: stopping the stage and releasing its lease");
                 shutting_down = true;

@@ -190,7 +190,7 @@ pub async fn parquet(
     let mut writer = ArrowWriter::try_new(
         &mut bytes,
         batch.schema(),
-        Some(nrgs_worker::store::shards::writer_properties()),
+        Some(nrgs_store::shards::writer_properties()),
     )
     .map_err(internal)?;
     writer.write(&batch).map_err(internal)?;

@@ -12,9 +12,9 @@ use axum::response::{IntoResponse, Response};
 use maud::html;
 use nrgs_schemas::api::JobSpec;
 use nrgs_schemas::artifact::Manifest;
-use nrgs_worker::stages::evaluate::scene_evaluation;
-use nrgs_worker::store::Store;
-use nrgs_worker::store::artifact::{read_artifact_file, read_manifest};
+use nrgs_schemas::evaluation::SceneEvaluation;
+use nrgs_store::Store;
+use nrgs_store::artifact::{read_artifact_file, read_manifest};
 use serde::Deserialize;
 
 /// Which scene and trial to show (the first scene and the baseline by default).
@@ -87,8 +87,8 @@ pub async fn page(
             ))
         })?;
     let pictures = match evaluate_manifest(&state, &job_id).await {
-        Ok(manifest) => Ok(scene_evaluation(&manifest)
-            .map_err(|e| PageError::Internal(e.to_string()))?
+        Ok(manifest) => Ok(SceneEvaluation::from_manifest(&manifest)
+            .map_err(PageError::Internal)?
             .rows),
         Err(PageError::NotFound(why)) => Err(why),
         Err(error) => return Err(error),

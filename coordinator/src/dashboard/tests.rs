@@ -13,10 +13,9 @@ use bytes::Bytes;
 use http_body_util::BodyExt;
 use nrgs_schemas::Stage;
 use nrgs_schemas::api::{JobSpec, MetricRow};
-use nrgs_worker::eval::metrics::SceneFigures;
-use nrgs_worker::stages::evaluate::{MetricsRow, SceneEvaluation};
-use nrgs_worker::store::Store;
-use nrgs_worker::store::artifact::{ArtifactWriter, CommitDetails};
+use nrgs_schemas::evaluation::{MetricsRow, SceneEvaluation, SceneFigures};
+use nrgs_store::Store;
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
 use tower::ServiceExt;
 
 const TOKEN: &str = "test-token-123";
@@ -266,7 +265,7 @@ async fn user_strings_are_escaped_on_every_page() {
     let spec: JobSpec = serde_json::from_str(&job.spec_json).unwrap();
     let store = Store::open(&f.state.store_url).unwrap();
     let mut writer = ArtifactWriter::begin(&store, spec.output.clone());
-    let png = nrgs_worker::formats::png_mask::write_png_rgb8(2, 2, &[0u8; 12]).unwrap();
+    let png = png_rgb8(2, 2);
     writer
         .put_file("relevancy/frame_00001_0.png", Bytes::from(png.clone()))
         .await
@@ -428,4 +427,18 @@ async fn exports_have_one_row_per_trial_scene_frame_and_query() {
     );
     let (status, _, _) = get(&f.state, "/api/runs/run-nope/results.parquet").await;
     assert_eq!(status, StatusCode::NOT_FOUND);
+}
+
+/// A black `width` × `height` RGB PNG.
+fn png_rgb8(width: u32, height: u32) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().unwrap();
+    writer
+        .write_image_data(&vec![0u8; (width * height * 3) as usize])
+        .unwrap();
+    writer.finish().unwrap();
+    bytes
 }

@@ -52,7 +52,7 @@ pub struct EvaluateArgs {
     pub dump_relevancy: Option<PathBuf>,
 }
 
-async fn read_features_manifest(store: &crate::store::Store, key: &str) -> Result<Manifest> {
+async fn read_features_manifest(store: &nrgs_store::Store, key: &str) -> Result<Manifest> {
     let bytes = store
         .get(key)
         .await
@@ -60,7 +60,7 @@ async fn read_features_manifest(store: &crate::store::Store, key: &str) -> Resul
     let manifest: Manifest = serde_json::from_slice(&bytes)
         .with_context(|| format!("{key}: expected an artifact manifest"))?;
     // Validate it the way every reader does.
-    crate::store::artifact::require_manifest(store, &manifest.location)
+    nrgs_store::artifact::require_manifest(store, &manifest.location)
         .await
         .with_context(|| format!("{key}: not a committed manifest"))
 }
@@ -87,7 +87,7 @@ fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<RegularizeParams>
 /// Runs `stage evaluate`.
 pub async fn run(args: EvaluateArgs) -> Result<()> {
     let scene = &args.scene;
-    let store = crate::store::Store::open(&scene.store)?;
+    let store = nrgs_store::Store::open(&scene.store)?;
     let ctx = StageContext::new(store.clone())
         .with_progress(std::sync::Arc::new(crate::cli::progress::Bars::new()).callback());
     let label = format!("{}/{}", scene.dataset, scene.scene);
@@ -194,7 +194,7 @@ mod tests {
         let root = folder.path().join("store");
         std::fs::create_dir_all(&root).unwrap();
         let url = root.display().to_string();
-        put_scene(&crate::store::Store::open(&url).unwrap()).await;
+        put_scene(&nrgs_store::Store::open(&url).unwrap()).await;
         let dump = folder.path().join("dump");
         run(args(&url, "lifted", Some(dump.clone()))).await.unwrap();
         let results: Vec<serde_json::Value> =
@@ -216,7 +216,7 @@ mod tests {
     async fn a_trial_name_trains_its_regularized_features_once_then_reads_them() {
         let folder = tempfile::tempdir().unwrap();
         let url = folder.path().display().to_string();
-        let store = crate::store::Store::open(&url).unwrap();
+        let store = nrgs_store::Store::open(&url).unwrap();
         put_scene(&store).await;
         let mut trial = args(&url, "g0_l1_independent_unweighted_s4", None);
         trial.regularize.epochs = Some(2);
@@ -270,7 +270,7 @@ mod tests {
         let folder = tempfile::tempdir().unwrap();
         let root = folder.path().join("store");
         let url = root.display().to_string();
-        let store = crate::store::Store::open(&url).unwrap();
+        let store = nrgs_store::Store::open(&url).unwrap();
         let dataset = nrgs_schemas::DatasetName::new("synth").unwrap();
         let params = nrgs_schemas::synth::SynthParams {
             seed: 3,

@@ -16,7 +16,7 @@ pub struct RunArgs {
     )]
     pub coordinator: String,
     /// Object store URL shared with the other workers.
-    #[arg(long, env = "NRGS_STORE", default_value = crate::store::DEFAULT_STORE_PATH)]
+    #[arg(long, env = "NRGS_STORE", default_value = nrgs_store::DEFAULT_STORE_PATH)]
     pub store: String,
     /// The bearer token.
     #[arg(long, env = "NRGS_TOKEN", hide_env_values = true)]

@@ -12,7 +12,7 @@ use std::sync::Arc;
 #[derive(Debug, clap::Args)]
 pub struct SceneArgs {
     /// Object store URL: a folder path, file:///abs, s3://bucket/prefix or memory://.
-    #[arg(long, env = "NRGS_STORE", default_value = crate::store::DEFAULT_STORE_PATH)]
+    #[arg(long, env = "NRGS_STORE", default_value = nrgs_store::DEFAULT_STORE_PATH)]
     pub store: String,
     #[arg(long)]
     pub dataset: DatasetName,
@@ -110,7 +110,7 @@ impl RegularizeArgs {
 pub async fn run(command: StageCommand) -> Result<()> {
     match command {
         StageCommand::Ingest { scene } => {
-            let store = crate::store::Store::open(&scene.store)?;
+            let store = nrgs_store::Store::open(&scene.store)?;
             let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
             let manifest =
                 ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
@@ -119,7 +119,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
             print_manifest(&manifest)?;
         }
         StageCommand::Lift { scene, f32 } => {
-            let store = crate::store::Store::open(&scene.store)?;
+            let store = nrgs_store::Store::open(&scene.store)?;
             let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
             let gaussians =
                 ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
@@ -139,7 +139,7 @@ pub async fn run(command: StageCommand) -> Result<()> {
             print_manifest(&manifest)?;
         }
         StageCommand::Regularize { scene, params } => {
-            let store = crate::store::Store::open(&scene.store)?;
+            let store = nrgs_store::Store::open(&scene.store)?;
             let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
             let name = format!("{}/{}", scene.dataset, scene.scene);
             let gaussians =

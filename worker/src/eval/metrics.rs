@@ -170,15 +170,7 @@ pub fn choose(levels: &[LevelOutcome]) -> QueryOutcome {
     }
 }
 
-/// A scene's figures over all its (frame, query) pairs.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct SceneFigures {
-    /// Mean IoU over the pairs.
-    pub miou: f64,
-    /// Hits / pairs (the paper's "mAcc").
-    pub localization_accuracy: f64,
-    pub num_pairs: usize,
-}
+pub use nrgs_schemas::evaluation::SceneFigures;
 
 /// mIoU and localization accuracy over the pairs; both 0 when there are none.
 pub fn scene_figures(outcomes: &[QueryOutcome]) -> SceneFigures {

@@ -4,10 +4,10 @@
 //! the README shows how to make the file with open_clip.
 
 use super::FormatError;
-use crate::store::columns::{fixed_list_f32, read_fixed_list_f32};
 use arrow_array::{Array, RecordBatch, StringArray};
 use bytes::Bytes;
 use nrgs_schemas::arrow::text_embeddings_schema;
+use nrgs_store::columns::{fixed_list_f32, read_fixed_list_f32};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::sync::Arc;
@@ -167,7 +167,7 @@ pub fn write_text_embeddings(
     let mut writer = ArrowWriter::try_new(
         &mut out,
         schema,
-        Some(crate::store::shards::writer_properties()),
+        Some(nrgs_store::shards::writer_properties()),
     )?;
     writer.write(&batch)?;
     writer.close()?;

@@ -39,6 +39,7 @@ pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};
 pub use subspace::{SUBSPACE_TOLERANCE, Subspace, feature_subspace};
 
 use super::ingest::load_gaussians;
+use super::pipeline::{PipelineStage, StageJob, run_stage_with};
 use super::{StageContext, StageError};
 use crate::eval::heatmap::{heatmap_rgb, quantize};
 use crate::eval::metrics::{
@@ -49,12 +50,13 @@ use crate::formats::npy::{write_npy_f32, write_npy_u8};
 use crate::formats::png_mask::write_png_rgb8;
 use crate::gaussians::Gaussians;
 use crate::splat::{Camera, Projection, project};
-use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
 use bytes::Bytes;
 use nrgs_schemas::Stage;
+use nrgs_schemas::api::{InputRole, MetricRow, StageParams};
 use nrgs_schemas::arrow::metrics_schema;
-use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, Manifest, keys};
+use nrgs_schemas::artifact::Manifest;
 use nrgs_schemas::stage::{EvaluateParams, LEVELS};
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -77,27 +79,37 @@ pub struct EvaluateOptions {
     pub full_render: bool,
 }
 
-/// Where the evaluation of `features` (the lifted artifact itself for the baseline, or a
-/// regularized one) lives.
-pub fn evaluate_location(
-    gaussians: &Manifest,
-    lifted: &Manifest,
-    features: &Manifest,
-    params: &EvaluateParams,
-) -> ArtifactLocation {
-    let (dataset, scene) = (&gaussians.location.dataset, &gaussians.location.scene);
-    ArtifactLocation {
-        dataset: dataset.clone(),
-        scene: scene.clone(),
-        kind: ArtifactKind::Metrics,
-        cache_key: keys::evaluate(
-            dataset,
-            scene,
-            &gaussians.location.cache_key,
-            &lifted.location.cache_key,
-            &features.location.cache_key,
-            params,
-        ),
+/// The evaluate stage: reads the gaussians, the lifted artifact (which Gaussians were
+/// pruned) and the features it renders, plus the dataset's labels and text embeddings.
+pub struct Evaluate;
+
+impl PipelineStage for Evaluate {
+    const STAGE: Stage = Stage::Evaluate;
+    const INPUTS: &'static [InputRole] =
+        &[InputRole::Gaussians, InputRole::Lifted, InputRole::Features];
+    type Params = EvaluateParams;
+
+    fn params(params: &StageParams) -> Option<&EvaluateParams> {
+        match params {
+            StageParams::Evaluate(params) => Some(params),
+            _ => None,
+        }
+    }
+
+    fn job_params(params: &EvaluateParams) -> StageParams {
+        StageParams::Evaluate(params.clone())
+    }
+
+    async fn produce(
+        ctx: &StageContext,
+        job: &StageJob<'_, EvaluateParams>,
+    ) -> Result<Manifest, StageError> {
+        produce_evaluation(ctx, job, &EvaluateOptions::default()).await
+    }
+
+    /// The scene figures and per (frame, query) `iou` and `hit`.
+    fn metrics(manifest: &Manifest) -> Result<Vec<MetricRow>, StageError> {
+        Ok(scene_evaluation(manifest)?.metric_rows())
     }
 }
 
@@ -134,13 +146,42 @@ pub async fn run_evaluate_with(
     params: &EvaluateParams,
     options: &EvaluateOptions,
 ) -> Result<Manifest, StageError> {
-    let location = evaluate_location(gaussians, lifted, features, params);
-    if options.dump_dir.is_none()
-        && let Some(manifest) = read_manifest(&ctx.store, &location).await?
-    {
-        ctx.report(Stage::Evaluate, 1, 1, "already committed (cache hit)");
-        return Ok(manifest);
+    let location = &gaussians.location;
+    let job = StageJob::new::<Evaluate>(
+        &location.dataset,
+        &location.scene,
+        params,
+        vec![
+            (InputRole::Gaussians, gaussians.clone()),
+            (InputRole::Lifted, lifted.clone()),
+            (InputRole::Features, features.clone()),
+        ],
+        Some(trial),
+    )?;
+    let produce = produce_evaluation(ctx, &job, options);
+    if options.dump_dir.is_some() {
+        // The dumps are what is asked for: evaluate even when the evaluation is committed.
+        return produce.await;
     }
+    run_stage_with::<Evaluate, _>(ctx, &job, produce).await
+}
+
+/// Evaluates a job's scene with `options` and commits the metrics artifact at its output.
+async fn produce_evaluation(
+    ctx: &StageContext,
+    job: &StageJob<'_, EvaluateParams>,
+    options: &EvaluateOptions,
+) -> Result<Manifest, StageError> {
+    let (gaussians, lifted, features) = (
+        job.input(InputRole::Gaussians)?,
+        job.input(InputRole::Lifted)?,
+        job.input(InputRole::Features)?,
+    );
+    let (trial, params, location) = (
+        job.trial.unwrap_or(BASELINE_TRIAL),
+        job.params,
+        job.output.clone(),
+    );
     let (evaluation, heatmaps) =
         evaluate_scene(ctx, gaussians, lifted, features, trial, params, options).await?;
     let mut writer = ArtifactWriter::begin(&ctx.store, location);

@@ -3,22 +3,22 @@
 //! and write the gaussians artifact: shards with ids, raw and activated attributes, and the
 //! scene's cameras as `cameras.json`, under one manifest.
 
+use super::pipeline::{PipelineStage, StageJob, run_stage};
 use super::{StageContext, StageError};
 use crate::formats::FormatError;
 use crate::gaussians::GaussianCloud;
-use crate::store::Store;
-use crate::store::artifact::{ArtifactWriter, CommitDetails, read_artifact_file};
-use crate::store::columns::{fixed_list_f32, read_fixed_list_f32};
-use crate::store::shards::for_each_batch;
 use arrow_array::builder::{Float32Builder, ListBuilder};
 use arrow_array::{Array, ArrayRef, Float32Array, RecordBatch, UInt32Array};
 use bytes::Bytes;
+use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::gaussians_schema;
-use nrgs_schemas::artifact::{
-    ArtifactKind, ArtifactLocation, CacheKey, Manifest, dataset_file_key,
-};
+use nrgs_schemas::artifact::{ArtifactLocation, Manifest, dataset_file_key};
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split, Stage};
+use nrgs_store::Store;
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails, read_artifact_file};
+use nrgs_store::columns::{fixed_list_f32, read_fixed_list_f32};
+use nrgs_store::shards::for_each_batch;
 use std::collections::HashSet;
 use std::sync::Arc;
 
@@ -30,33 +30,37 @@ pub const CAMERAS_FILE: &str = "cameras.json";
 /// Rows per record batch when writing.
 const WRITE_BATCH_ROWS: usize = 65_536;
 
-/// The cache key of a scene's ingest: its scope is the dataset and scene names.
-pub fn ingest_cache_key(
-    dataset: &DatasetName,
-    scene: &SceneName,
-    params: &IngestParams,
-) -> CacheKey {
-    nrgs_schemas::artifact::keys::ingest(dataset, scene, params)
-}
+/// The ingest stage: reads the scene's files, no artifact.
+pub struct Ingest;
 
-/// Where a scene's gaussians artifact lives.
-pub fn gaussians_location(
-    dataset: &DatasetName,
-    scene: &SceneName,
-    params: &IngestParams,
-) -> ArtifactLocation {
-    ArtifactLocation {
-        dataset: dataset.clone(),
-        scene: scene.clone(),
-        kind: ArtifactKind::Gaussians,
-        cache_key: ingest_cache_key(dataset, scene, params),
+impl PipelineStage for Ingest {
+    const STAGE: Stage = Stage::Ingest;
+    const INPUTS: &'static [InputRole] = &[];
+    type Params = IngestParams;
+
+    fn params(params: &StageParams) -> Option<&IngestParams> {
+        match params {
+            StageParams::Ingest(params) => Some(params),
+            _ => None,
+        }
+    }
+
+    fn job_params(params: &IngestParams) -> StageParams {
+        StageParams::Ingest(params.clone())
+    }
+
+    async fn produce(
+        ctx: &StageContext,
+        job: &StageJob<'_, IngestParams>,
+    ) -> Result<Manifest, StageError> {
+        produce_gaussians(ctx, job.dataset, job.scene, job.params, job.output.clone()).await
     }
 }
 
 async fn get_optional(store: &Store, key: &str) -> Result<Option<Bytes>, StageError> {
     match store.get(key).await {
         Ok(bytes) => Ok(Some(bytes)),
-        Err(crate::store::StoreError::NotFound { .. }) => Ok(None),
+        Err(nrgs_store::StoreError::NotFound { .. }) => Ok(None),
         Err(error) => Err(error.into()),
     }
 }
@@ -216,11 +220,18 @@ pub async fn run_ingest(
     scene: &SceneName,
     params: &IngestParams,
 ) -> Result<Manifest, StageError> {
-    let location = gaussians_location(dataset, scene, params);
-    if let Some(manifest) = crate::store::artifact::read_manifest(&ctx.store, &location).await? {
-        ctx.report(Stage::Ingest, 1, 1, "already committed (cache hit)");
-        return Ok(manifest);
-    }
+    let job = StageJob::new::<Ingest>(dataset, scene, params, Vec::new(), None)?;
+    run_stage::<Ingest>(ctx, &job).await
+}
+
+/// Reads the scene and commits its gaussians artifact at `location`.
+async fn produce_gaussians(
+    ctx: &StageContext,
+    dataset: &DatasetName,
+    scene: &SceneName,
+    params: &IngestParams,
+    location: ArtifactLocation,
+) -> Result<Manifest, StageError> {
     let ply_key = dataset_file_key(dataset, scene, "point_cloud.ply");
     let ply_bytes = get_optional(&ctx.store, &ply_key).await?.ok_or_else(|| {
         StageError::bad_input(format!(
@@ -329,7 +340,7 @@ pub async fn load_gaussians(
                     batch.column_by_name(name).expect("schema checked"),
                     Some(size),
                 )
-                .map_err(|problem| crate::store::StoreError::Corrupt {
+                .map_err(|problem| nrgs_store::StoreError::Corrupt {
                     key: format!("{} column {name}", manifest.location.prefix()),
                     problem,
                 })

@@ -7,11 +7,11 @@ use crate::formats::colmap::{
 };
 use crate::formats::{cameras_json::write_cameras_json, ply::write_gaussian_ply};
 use crate::gaussians::GaussianCloud;
-use crate::store::Store;
 use bytes::Bytes;
 use nrgs_schemas::artifact::dataset_file_key;
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
+use nrgs_store::Store;
 
 fn names() -> (DatasetName, SceneName) {
     (

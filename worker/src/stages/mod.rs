@@ -8,14 +8,15 @@ pub mod ingest;
 #[cfg(test)]
 mod ingest_tests;
 pub mod lift;
+pub mod pipeline;
 pub mod regularize;
 #[cfg(test)]
 mod regularize_tests;
 pub mod synth;
 
 use crate::formats::FormatError;
-use crate::store::{Store, StoreError};
 use nrgs_schemas::Stage;
+use nrgs_store::{Store, StoreError};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -100,6 +101,11 @@ pub enum StageError {
     /// The store failed; retrying may help.
     #[error("storage: {0}")]
     Storage(#[source] StoreError),
+    /// The worker itself failed (a panic, a tensor-library error, a broken invariant): not
+    /// the input's fault. Retried, since another attempt (or another worker) may not meet
+    /// it; the message says it is ours.
+    #[error("internal error: {0}")]
+    Internal(String),
     /// The job was cancelled.
     #[error("cancelled")]
     Cancelled,
@@ -110,11 +116,16 @@ impl StageError {
         match self {
             StageError::BadInput(_) | StageError::Cancelled => false,
             StageError::Storage(error) => error.is_retryable(),
+            StageError::Internal(_) => true,
         }
     }
 
     pub fn bad_input(message: impl Into<String>) -> StageError {
         StageError::BadInput(message.into())
+    }
+
+    pub fn internal(message: impl Into<String>) -> StageError {
+        StageError::Internal(message.into())
     }
 }
 

@@ -5,21 +5,23 @@
 
 use super::ingest::load_gaussians;
 use super::lift::{level_set, read_lifted_level};
+use super::pipeline::{PipelineStage, StageJob, run_stage};
 use super::{StageContext, StageError, run_cpu};
 use crate::nrgs::candle_error;
 use crate::nrgs::encoding::Encoding;
 use crate::nrgs::loss::variance_weights;
 use crate::nrgs::model::{ResidualMlp, to_safetensors};
 use crate::nrgs::train::{EpochLog, Sample, TrainConfig, TrainingSet, predict, train_model};
-use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
-use crate::store::columns::feature_array;
 use arrow_array::{ArrayRef, RecordBatch, UInt8Array, UInt32Array};
 use bytes::Bytes;
 use half::f16;
+use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::regularized_schema;
-use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, Manifest, keys};
+use nrgs_schemas::artifact::{ArtifactLocation, Manifest};
 use nrgs_schemas::stage::{LEVELS, RegularizeParams, Variant};
 use nrgs_schemas::{ArtifactKind as Kind, Stage};
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
+use nrgs_store::columns::feature_array;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -29,21 +31,41 @@ const PREDICT_BATCH_ROWS: usize = 8_192;
 /// The model weights file of the artifact.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 
-/// Where the regularization of a lift with these params lives.
-pub fn regularized_location(
-    gaussians: &Manifest,
-    lifted: &Manifest,
-    params: &RegularizeParams,
-) -> ArtifactLocation {
-    ArtifactLocation {
-        dataset: lifted.location.dataset.clone(),
-        scene: lifted.location.scene.clone(),
-        kind: ArtifactKind::Regularized,
-        cache_key: keys::regularize(
-            &gaussians.location.cache_key,
-            &lifted.location.cache_key,
-            params,
-        ),
+/// The regularize stage: reads the gaussians and the lifted artifacts.
+pub struct Regularize;
+
+impl PipelineStage for Regularize {
+    const STAGE: Stage = Stage::Regularize;
+    const INPUTS: &'static [InputRole] = &[InputRole::Gaussians, InputRole::Lifted];
+    type Params = RegularizeParams;
+
+    fn params(params: &StageParams) -> Option<&RegularizeParams> {
+        match params {
+            StageParams::Regularize(params) => Some(params),
+            _ => None,
+        }
+    }
+
+    fn job_params(params: &RegularizeParams) -> StageParams {
+        StageParams::Regularize(params.clone())
+    }
+
+    fn check(params: &RegularizeParams) -> Result<(), StageError> {
+        params.validate().map_err(StageError::BadInput)
+    }
+
+    async fn produce(
+        ctx: &StageContext,
+        job: &StageJob<'_, RegularizeParams>,
+    ) -> Result<Manifest, StageError> {
+        produce_regularized(
+            ctx,
+            job.input(InputRole::Gaussians)?,
+            job.input(InputRole::Lifted)?,
+            job.params,
+            job.output.clone(),
+        )
+        .await
     }
 }
 
@@ -141,12 +163,28 @@ pub async fn run_regularize(
     lifted: &Manifest,
     params: &RegularizeParams,
 ) -> Result<Manifest, StageError> {
-    params.validate().map_err(StageError::BadInput)?;
-    let location = regularized_location(gaussians, lifted, params);
-    if let Some(manifest) = read_manifest(&ctx.store, &location).await? {
-        ctx.report(Stage::Regularize, 1, 1, "already committed (cache hit)");
-        return Ok(manifest);
-    }
+    let location = &lifted.location;
+    let job = StageJob::new::<Regularize>(
+        &location.dataset,
+        &location.scene,
+        params,
+        vec![
+            (InputRole::Gaussians, gaussians.clone()),
+            (InputRole::Lifted, lifted.clone()),
+        ],
+        None,
+    )?;
+    run_stage::<Regularize>(ctx, &job).await
+}
+
+/// Trains, predicts and commits a regularization at `location`.
+async fn produce_regularized(
+    ctx: &StageContext,
+    gaussians: &Manifest,
+    lifted: &Manifest,
+    params: &RegularizeParams,
+    location: ArtifactLocation,
+) -> Result<Manifest, StageError> {
     let started = Instant::now();
     let (set, samples) = training_set(ctx, gaussians, lifted, params).await?;
     let config = TrainConfig {

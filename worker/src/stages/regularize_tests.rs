@@ -8,15 +8,15 @@ use super::{StageContext, StageError};
 use crate::formats::cameras_json::write_cameras_json;
 use crate::formats::ply::write_gaussian_ply;
 use crate::gaussians::GaussianCloud;
-use crate::store::Store;
-use crate::store::artifact::{ArtifactWriter, CommitDetails};
-use crate::store::columns::feature_array;
 use arrow_array::{ArrayRef, BooleanArray, Float32Array, RecordBatch, UInt8Array, UInt32Array};
 use bytes::Bytes;
 use nrgs_schemas::arrow::lifted_schema;
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, Manifest, dataset_file_key, keys};
 use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams, RegularizeParams, Variant};
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split, Stage};
+use nrgs_store::Store;
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
+use nrgs_store::columns::feature_array;
 use std::sync::Arc;
 
 const DIM: usize = 16;
@@ -201,13 +201,13 @@ async fn the_shared_mlp_fits_clean_lifted_features() {
 /// lifted layout's).
 async fn read_lifted_like(store: &Store, manifest: &Manifest, level: u8) -> Vec<f32> {
     let mut out = Vec::new();
-    crate::store::shards::for_each_batch(
+    nrgs_store::shards::for_each_batch(
         store,
         manifest.shards_of(&level_set(level)),
         None,
         |_, batch| {
             out.extend(
-                crate::store::columns::read_fixed_list_f32(batch.column(2), Some(DIM)).unwrap(),
+                nrgs_store::columns::read_fixed_list_f32(batch.column(2), Some(DIM)).unwrap(),
             );
             Ok(())
         },

@@ -5,13 +5,13 @@ use crate::formats::lerf_labels::{LerfLabels, PixelBox, read_lerf_labels};
 use crate::formats::text_embeddings::{TextEmbeddings, read_text_embeddings};
 use crate::stages::StageError;
 use crate::stages::lift::level_set;
-use crate::store::columns::read_fixed_list_f32;
-use crate::store::shards::for_each_batch;
-use crate::store::{Store, StoreError};
 use arrow_array::{Array, BooleanArray, UInt32Array};
 use nrgs_schemas::artifact::{ArtifactKind, Manifest, dataset_file_key};
 use nrgs_schemas::stage::CANONICAL_NEGATIVES;
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split};
+use nrgs_store::columns::read_fixed_list_f32;
+use nrgs_store::shards::for_each_batch;
+use nrgs_store::{Store, StoreError};
 
 /// Largest relative difference of the aspect ratios (W_label / W_camera against H_label /
 /// H_camera) for which a label of another size is evaluated on the rescaled camera.
@@ -248,7 +248,7 @@ pub async fn load_text_embeddings(
     store: &Store,
     dataset: &DatasetName,
 ) -> Result<TextEmbeddings, StageError> {
-    let key = format!("datasets/{dataset}/text_embeddings.parquet");
+    let key = nrgs_schemas::artifact::text_embeddings_key(dataset);
     let bytes = match store.get(&key).await {
         Err(StoreError::NotFound { .. }) => {
             return Err(StageError::bad_input(format!(

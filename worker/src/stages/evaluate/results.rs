@@ -1,7 +1,6 @@
-//! The evaluation's results: one row per (scene, trial, frame, query) and the scene figures,
-//! as the metrics artifact stores them (Parquet rows and the manifest summary).
+//! The evaluation's results as the metrics artifact stores them: the rows as Parquet (their
+//! types, and the summary's, are contracts in `nrgs_schemas::evaluation`).
 
-use crate::eval::metrics::SceneFigures;
 use crate::stages::StageError;
 use arrow_array::{
     ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt8Array,
@@ -9,58 +8,12 @@ use arrow_array::{
 };
 use nrgs_schemas::arrow::metrics_schema;
 use nrgs_schemas::artifact::Manifest;
-use serde::{Deserialize, Serialize};
+pub use nrgs_schemas::evaluation::{MetricsRow, SceneEvaluation};
 use std::sync::Arc;
-
-/// One evaluated (scene, trial, frame, query): a row of `arrow::metrics_schema`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MetricsRow {
-    pub scene: String,
-    pub trial: String,
-    pub frame: String,
-    pub query: String,
-    pub query_index: u32,
-    pub seg_level: u8,
-    pub iou: f64,
-    pub loc_level: u8,
-    pub hit: bool,
-    pub max_relevancy: f32,
-}
-
-/// A scene's evaluation: the figures, how it was made, and the rows. The metrics manifest's
-/// summary is this, as JSON.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SceneEvaluation {
-    pub scene: String,
-    pub trial: String,
-    #[serde(flatten)]
-    pub figures: SceneFigures,
-    /// Whether rendered pixels were L2-normalized before the relevancy.
-    pub pixel_norm: bool,
-    pub include_pruned: bool,
-    pub num_frames: usize,
-    /// Test views skipped because they have no label file.
-    pub num_unlabelled_test_views: usize,
-    /// Frames whose camera was rescaled to the label's size.
-    pub num_rescaled_frames: usize,
-    pub num_gaussians_rendered: usize,
-    pub seconds: f64,
-    pub render_seconds: f64,
-    /// Per level, the rank of the features' span when `pixel_norm` rendered its coordinates
-    /// instead of all channels (`evaluate/subspace.rs`); null where all channels were rendered.
-    #[serde(default)]
-    pub subspace_ranks: [Option<usize>; 3],
-    pub rows: Vec<MetricsRow>,
-}
 
 /// The scene evaluation recorded in a metrics manifest's summary.
 pub fn scene_evaluation(manifest: &Manifest) -> Result<SceneEvaluation, StageError> {
-    serde_json::from_value(manifest.summary.clone()).map_err(|e| {
-        StageError::bad_input(format!(
-            "{}: summary is not a scene evaluation: {e}",
-            manifest.location.manifest_key()
-        ))
-    })
+    SceneEvaluation::from_manifest(manifest).map_err(StageError::BadInput)
 }
 
 /// The metrics rows as a record batch of `arrow::metrics_schema`.

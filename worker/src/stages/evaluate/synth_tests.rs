@@ -28,10 +28,10 @@ use crate::stages::ingest::run_ingest;
 use crate::stages::lift::run_lift;
 use crate::stages::synth::scene::synthetic_scene;
 use crate::stages::synth::{run_synth, scene_name};
-use crate::store::Store;
 use nrgs_schemas::DatasetName;
 use nrgs_schemas::stage::{IngestParams, LiftParams};
 use nrgs_schemas::synth::{NoiseParams, SynthParams, SynthPreset};
+use nrgs_store::Store;
 
 /// Generates one synthetic scene with `params` in a `memory://` store, ingests and lifts it and
 /// evaluates the lift-only baseline with the reference constants.

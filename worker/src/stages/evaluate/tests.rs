@@ -10,13 +10,13 @@ use crate::formats::text_embeddings::{TextEmbeddings, write_text_embeddings};
 use crate::gaussians::GaussianCloud;
 use crate::stages::ingest::run_ingest;
 use crate::stages::lift::run_lift;
-use crate::store::Store;
-use crate::store::columns::feature_array;
 use arrow_array::{RecordBatch, UInt8Array, UInt32Array};
 use nrgs_schemas::arrow::regularized_schema;
-use nrgs_schemas::artifact::{CacheKey, dataset_file_key};
+use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, CacheKey, dataset_file_key};
 use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams};
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split};
+use nrgs_store::Store;
+use nrgs_store::columns::feature_array;
 
 const DIM: usize = 512;
 const WIDTH: u32 = 96;

@@ -13,21 +13,21 @@ pub mod accumulate;
 mod tests;
 
 use super::ingest::load_gaussians;
+use super::pipeline::{PipelineStage, StageJob, run_stage};
 use super::{StageContext, StageError};
 use crate::formats::langsplat::{LanguageFeatures, feature_file_names, read_language_features};
 use crate::splat::{Camera, project, rasterize};
-use crate::store::Store;
-use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
-use crate::store::columns::feature_array;
 use accumulate::{LiftAccumulator, LiftResult, NUM_LEVELS};
 use arrow_array::{ArrayRef, BooleanArray, Float32Array, RecordBatch, UInt8Array, UInt32Array};
 use bytes::Bytes;
+use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::lifted_schema;
-use nrgs_schemas::artifact::{
-    ArtifactKind, ArtifactLocation, CacheKey, Manifest, dataset_file_key,
-};
+use nrgs_schemas::artifact::{ArtifactLocation, Manifest, dataset_file_key};
 use nrgs_schemas::stage::{LEVELS, LiftParams};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split, Stage};
+use nrgs_store::Store;
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
+use nrgs_store::columns::feature_array;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -39,18 +39,36 @@ pub fn level_set(level: u8) -> String {
     format!("level_{level}")
 }
 
-/// The cache key of a lift: its params and the gaussians artifact it reads.
-pub fn lift_cache_key(gaussians: &CacheKey, params: &LiftParams) -> CacheKey {
-    nrgs_schemas::artifact::keys::lift(gaussians, params)
-}
+/// The lift stage: reads the gaussians artifact and the scene's LangSplat features.
+pub struct Lift;
 
-/// Where the lift of a gaussians artifact lives.
-pub fn lifted_location(gaussians: &Manifest, params: &LiftParams) -> ArtifactLocation {
-    ArtifactLocation {
-        dataset: gaussians.location.dataset.clone(),
-        scene: gaussians.location.scene.clone(),
-        kind: ArtifactKind::Lifted,
-        cache_key: lift_cache_key(&gaussians.location.cache_key, params),
+impl PipelineStage for Lift {
+    const STAGE: Stage = Stage::Lift;
+    const INPUTS: &'static [InputRole] = &[InputRole::Gaussians];
+    type Params = LiftParams;
+
+    fn params(params: &StageParams) -> Option<&LiftParams> {
+        match params {
+            StageParams::Lift(params) => Some(params),
+            _ => None,
+        }
+    }
+
+    fn job_params(params: &LiftParams) -> StageParams {
+        StageParams::Lift(params.clone())
+    }
+
+    async fn produce(
+        ctx: &StageContext,
+        job: &StageJob<'_, LiftParams>,
+    ) -> Result<Manifest, StageError> {
+        produce_lift(
+            ctx,
+            job.input(InputRole::Gaussians)?,
+            job.params,
+            job.output.clone(),
+        )
+        .await
     }
 }
 
@@ -70,11 +88,11 @@ async fn fetch_view(store: Store, keys: (String, String)) -> Result<(Bytes, Byte
         ))
     };
     let features = match store.get(&keys.0).await {
-        Err(crate::store::StoreError::NotFound { .. }) => return Err(missing(&keys.0)),
+        Err(nrgs_store::StoreError::NotFound { .. }) => return Err(missing(&keys.0)),
         other => other?,
     };
     let segments = match store.get(&keys.1).await {
-        Err(crate::store::StoreError::NotFound { .. }) => return Err(missing(&keys.1)),
+        Err(nrgs_store::StoreError::NotFound { .. }) => return Err(missing(&keys.1)),
         other => other?,
     };
     Ok((features, segments))
@@ -99,11 +117,24 @@ pub async fn run_lift(
     gaussians_manifest: &Manifest,
     params: &LiftParams,
 ) -> Result<Manifest, StageError> {
-    let location = lifted_location(gaussians_manifest, params);
-    if let Some(manifest) = read_manifest(&ctx.store, &location).await? {
-        ctx.report(Stage::Lift, 1, 1, "already committed (cache hit)");
-        return Ok(manifest);
-    }
+    let location = &gaussians_manifest.location;
+    let job = StageJob::new::<Lift>(
+        &location.dataset,
+        &location.scene,
+        params,
+        vec![(InputRole::Gaussians, gaussians_manifest.clone())],
+        None,
+    )?;
+    run_stage::<Lift>(ctx, &job).await
+}
+
+/// Computes a lift and commits it at `location`.
+async fn produce_lift(
+    ctx: &StageContext,
+    gaussians_manifest: &Manifest,
+    params: &LiftParams,
+    location: ArtifactLocation,
+) -> Result<Manifest, StageError> {
     let started = Instant::now();
     let (dataset, scene) = (&location.dataset, &location.scene);
     let (cloud, cameras) = load_gaussians(&ctx.store, gaussians_manifest).await?;
@@ -131,7 +162,7 @@ pub async fn run_lift(
             .take()
             .expect("a fetch is in flight")
             .await
-            .map_err(|e| StageError::bad_input(format!("view fetch task failed: {e}")))??;
+            .map_err(|e| StageError::internal(format!("view fetch task failed: {e}")))??;
         // Prefetch the next view while this one is parsed and rasterized.
         next = keys
             .get(index + 1)
@@ -268,11 +299,11 @@ pub async fn read_lifted_level(
         dim,
         ..Default::default()
     };
-    let corrupt = |problem: String| crate::store::StoreError::Corrupt {
+    let corrupt = |problem: String| nrgs_store::StoreError::Corrupt {
         key: format!("{} set {set}", manifest.location.prefix()),
         problem,
     };
-    crate::store::shards::for_each_batch(
+    nrgs_store::shards::for_each_batch(
         store,
         manifest.shards_of(&set),
         Some(&schema),
@@ -293,7 +324,7 @@ pub async fn read_lifted_level(
                 )));
             }
             out.features.extend(
-                crate::store::columns::read_fixed_list_f32(batch.column(2), Some(dim))
+                nrgs_store::columns::read_fixed_list_f32(batch.column(2), Some(dim))
                     .map_err(corrupt)?,
             );
             let floats = |index: usize| {

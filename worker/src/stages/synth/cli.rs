@@ -7,10 +7,10 @@ use super::labelled::{labelled_scene, read_label_file, run_labelled};
 use super::run_synth;
 use crate::formats::ply::read_gaussian_ply;
 use crate::formats::read_file;
-use crate::store::Store;
 use anyhow::Context;
 use nrgs_schemas::synth::{SynthParams, SynthPreset};
 use nrgs_schemas::{DatasetName, SceneName};
+use nrgs_store::Store;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -27,7 +27,7 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Store URL (file:///abs/path, a folder, s3://bucket/prefix, memory://).
-    #[arg(long, env = "NRGS_STORE", default_value = crate::store::DEFAULT_STORE_PATH)]
+    #[arg(long, env = "NRGS_STORE", default_value = nrgs_store::DEFAULT_STORE_PATH)]
     pub store: String,
     /// Dataset name, e.g. synth-tiny.
     #[arg(long)]

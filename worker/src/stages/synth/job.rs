@@ -3,23 +3,38 @@
 //! records what it wrote. The scene's files are exactly those `nrgs-worker synth` writes.
 
 use super::{run_synth_scene, run_synth_text_embeddings, scene_name};
+use crate::stages::pipeline::{PipelineStage, StageJob, run_stage};
 use crate::stages::{StageContext, StageError};
-use crate::store::artifact::{ArtifactWriter, CommitDetails, read_manifest};
-use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, keys};
+use nrgs_schemas::api::{InputRole, StageParams};
+use nrgs_schemas::artifact::ArtifactLocation;
 use nrgs_schemas::synth::{SynthTarget, SynthTask};
 use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
+use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
 
-/// Where the synth job of `task` for `scene` commits its manifest.
-pub fn synth_location(
-    dataset: &DatasetName,
-    scene: &SceneName,
-    task: &SynthTask,
-) -> ArtifactLocation {
-    ArtifactLocation {
-        dataset: dataset.clone(),
-        scene: scene.clone(),
-        kind: ArtifactKind::Synth,
-        cache_key: keys::synth(dataset, scene, task),
+/// The synth stage: writes dataset files, reads no artifact.
+pub struct Synth;
+
+impl PipelineStage for Synth {
+    const STAGE: Stage = Stage::Synth;
+    const INPUTS: &'static [InputRole] = &[];
+    type Params = SynthTask;
+
+    fn params(params: &StageParams) -> Option<&SynthTask> {
+        match params {
+            StageParams::Synth(task) => Some(task),
+            _ => None,
+        }
+    }
+
+    fn job_params(task: &SynthTask) -> StageParams {
+        StageParams::Synth(task.clone())
+    }
+
+    async fn produce(
+        ctx: &StageContext,
+        job: &StageJob<'_, SynthTask>,
+    ) -> Result<Manifest, StageError> {
+        produce_synth(ctx, job.dataset, job.scene, job.params, job.output.clone()).await
     }
 }
 
@@ -31,11 +46,18 @@ pub async fn run_synth_job(
     scene: &SceneName,
     task: &SynthTask,
 ) -> Result<Manifest, StageError> {
-    let location = synth_location(dataset, scene, task);
-    if let Some(manifest) = read_manifest(&ctx.store, &location).await? {
-        ctx.report(Stage::Synth, 1, 1, "already committed (cache hit)");
-        return Ok(manifest);
-    }
+    let job = StageJob::new::<Synth>(dataset, scene, task, Vec::new(), None)?;
+    run_stage::<Synth>(ctx, &job).await
+}
+
+/// Generates what `task` names and commits the record of it at `location`.
+async fn produce_synth(
+    ctx: &StageContext,
+    dataset: &DatasetName,
+    scene: &SceneName,
+    task: &SynthTask,
+    location: ArtifactLocation,
+) -> Result<Manifest, StageError> {
     let progress = |done: u64, total: u64, message: &str| {
         ctx.report(Stage::Synth, done, total, message);
     };

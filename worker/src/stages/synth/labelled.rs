@@ -14,9 +14,9 @@ use super::{Output, write_embeddings, write_scene};
 use crate::formats::FormatError;
 use crate::gaussians::GaussianCloud;
 use crate::stages::StageError;
-use crate::store::Store;
 use nrgs_schemas::synth::{SynthParams, SynthSummary};
 use nrgs_schemas::{DatasetName, SceneName};
+use nrgs_store::Store;
 use serde::Deserialize;
 
 /// The summary's granularity note without parents.

@@ -40,7 +40,6 @@ use crate::formats::langsplat::feature_file_names;
 use crate::formats::npy::write_npy_f32;
 use crate::formats::ply::write_gaussian_ply;
 use crate::formats::text_embeddings::{TextEmbeddings, write_text_embeddings};
-use crate::store::Store;
 use bytes::Bytes;
 use embedding::EmbeddingSpace;
 use noise::{Hierarchy, noisy_masks};
@@ -48,6 +47,7 @@ use nrgs_schemas::artifact::dataset_file_key;
 use nrgs_schemas::stage::CANONICAL_NEGATIVES;
 use nrgs_schemas::synth::{NoiseCounts, SynthParams, SynthSceneSummary, SynthSummary};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split};
+use nrgs_store::Store;
 use random::{purpose, stream};
 use rayon::prelude::*;
 use render::{GroundTruthRenderer, ViewTruth};
@@ -56,15 +56,8 @@ use scene::Scene;
 /// The granularity note of synthetic datasets.
 pub const SYNTHETIC_GRANULARITY: &str = "three levels from the scene hierarchy: 1 = subpart (the part itself where it has none), 2 = part, 3 = whole";
 
-/// The scene name of scene `index`: `scene_000`, `scene_001`, …
-pub fn scene_name(index: u32) -> SceneName {
-    SceneName::new(format!("scene_{index:03}")).expect("scene names are valid")
-}
-
-/// The store key of a dataset's text embeddings.
-pub fn text_embeddings_key(dataset: &DatasetName) -> String {
-    format!("datasets/{dataset}/text_embeddings.parquet")
-}
+pub use nrgs_schemas::artifact::text_embeddings_key;
+pub use nrgs_schemas::synth::scene_name;
 
 /// Counts what is written.
 struct Output<'a> {

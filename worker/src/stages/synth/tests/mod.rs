@@ -93,7 +93,7 @@ fn same_seed_same_bytes_other_seed_other_bytes() {
     let digest = |files: &BTreeMap<String, Bytes>| -> Vec<(String, String)> {
         files
             .iter()
-            .map(|(k, v)| (k.clone(), crate::store::sha256_hex(v)))
+            .map(|(k, v)| (k.clone(), nrgs_store::sha256_hex(v)))
             .collect()
     };
     assert_eq!(digest(&a), digest(&b));

@@ -5,10 +5,25 @@
 use super::*;
 use crate::stages::StageContext;
 use crate::stages::dispatch::run_job;
-use crate::stages::synth::job::{run_synth_job, synth_location};
+use crate::stages::synth::job::run_synth_job;
 use nrgs_schemas::api::{JobInputs, JobSpec, StageParams};
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::synth::{SynthTarget, SynthTask};
+
+/// Where the synth job of `task` commits, by the plan's rule.
+fn synth_location(
+    dataset: &DatasetName,
+    scene: &SceneName,
+    task: &SynthTask,
+) -> nrgs_schemas::ArtifactLocation {
+    nrgs_schemas::plan::output(
+        dataset,
+        scene,
+        &StageParams::Synth(task.clone()),
+        &JobInputs::default(),
+    )
+    .unwrap()
+}
 
 fn two_scenes() -> SynthParams {
     SynthParams {
