@@ -4,6 +4,7 @@
 
 use crate::config::Timings;
 use crate::db::{DbError, events, jobs, now_ms, results, workers};
+use nrgs_schemas::JobState;
 use nrgs_schemas::api::{
     Completion, Failure, Heartbeat, HeartbeatAction, HeartbeatResponse, JobSpec, Lease, Release,
 };
@@ -120,17 +121,17 @@ pub async fn heartbeat(
     }
     match jobs::state_and_token(pool, job_id).await? {
         None => Err(DbError::NotFound(format!("job {job_id:?}"))),
-        Some((state, Some(token))) if state == "cancelled" && token == beat.lease_token => {
+        Some((state, Some(token))) if state == JobState::Cancelled && token == beat.lease_token => {
             Ok(HeartbeatResponse {
                 action: HeartbeatAction::Cancel,
                 lease_expires_at_ms: now,
             })
         }
-        Some((state, _)) => Err(stale(job_id, &state)),
+        Some((state, _)) => Err(stale(job_id, state)),
     }
 }
 
-fn stale(job_id: &str, state: &str) -> DbError {
+fn stale(job_id: &str, state: JobState) -> DbError {
     DbError::Conflict(format!(
         "job {job_id:?} is {state} and not leased under this token: the lease was lost"
     ))
@@ -138,7 +139,7 @@ fn stale(job_id: &str, state: &str) -> DbError {
 
 async fn conflict_or_missing(pool: &SqlitePool, job_id: &str) -> DbError {
     match jobs::state_and_token(pool, job_id).await {
-        Ok(Some((state, _))) => stale(job_id, &state),
+        Ok(Some((state, _))) => stale(job_id, state),
         Ok(None) => DbError::NotFound(format!("job {job_id:?}")),
         Err(error) => error.into(),
     }
@@ -177,7 +178,7 @@ pub async fn complete(
     results::insert_artifact(
         &mut tx,
         &row.cache_key,
-        &row.stage,
+        row.stage.as_str(),
         (&row.dataset, &row.scene),
         &completion.manifest_key,
         job_id,
@@ -209,7 +210,7 @@ pub async fn fail(
     timings: &Timings,
     job_id: &str,
     failure: &Failure,
-) -> Result<String, DbError> {
+) -> Result<JobState, DbError> {
     let now = now_ms();
     let mut tx = pool.begin().await?;
     let Some(state) = jobs::mark_attempt_failed(
@@ -226,13 +227,13 @@ pub async fn fail(
         tx.rollback().await?;
         return Err(conflict_or_missing(pool, job_id).await);
     };
-    if state == "failed" {
+    if state == JobState::Failed {
         jobs::fail_downstream(&mut tx, job_id, now).await?;
     }
     events::insert(
         &mut tx,
         &events::NewEvent {
-            kind: if state == "failed" {
+            kind: if state == JobState::Failed {
                 "failed"
             } else {
                 "requeued"
@@ -276,7 +277,7 @@ pub async fn reap(pool: &SqlitePool, timings: &Timings) -> Result<usize, DbError
     let mut tx = pool.begin().await?;
     let reaped = jobs::reap_expired(&mut tx, backoff(timings), now).await?;
     for (job_id, state) in &reaped {
-        if state == "failed" {
+        if *state == JobState::Failed {
             jobs::fail_downstream(&mut tx, job_id, now).await?;
         }
         events::insert(
@@ -284,7 +285,7 @@ pub async fn reap(pool: &SqlitePool, timings: &Timings) -> Result<usize, DbError
             &events::NewEvent {
                 kind: "lease_expired",
                 job_id: Some(job_id),
-                message: state,
+                message: state.as_str(),
                 ..Default::default()
             },
             now,

@@ -7,6 +7,7 @@ use crate::scheduler::{
     self,
     tests::{register, request},
 };
+use nrgs_schemas::Stage;
 use nrgs_schemas::api::HeartbeatAction;
 
 async fn worker(pool: &SqlitePool, name: &str) -> String {
@@ -52,7 +53,7 @@ fn done(lease: &Lease) -> Completion {
     }
 }
 
-async fn state(pool: &SqlitePool, id: &str) -> String {
+async fn state(pool: &SqlitePool, id: &str) -> JobState {
     jobs::get(pool, id).await.unwrap().unwrap().state
 }
 
@@ -128,7 +129,7 @@ async fn stale_tokens_are_conflicts_and_the_database_is_unchanged() {
         heartbeat(&pool, &timings(), &id, &beat).await,
         Err(DbError::Conflict(_))
     ));
-    assert_eq!(state(&pool, &id).await, "leased");
+    assert_eq!(state(&pool, &id).await, JobState::Leased);
     complete(&pool, &id, &done(&lease)).await.unwrap();
     // A second completion under the same (now spent) token is refused too.
     assert!(matches!(
@@ -158,7 +159,7 @@ async fn a_completion_must_name_the_expected_manifest() {
             .await
             .is_err()
     );
-    assert_eq!(state(&pool, &lease.job.job_id).await, "leased");
+    assert_eq!(state(&pool, &lease.job.job_id).await, JobState::Leased);
 }
 
 #[tokio::test]
@@ -190,12 +191,20 @@ async fn the_reaper_requeues_expired_leases_until_max_attempts() {
     )
     .await
     .unwrap();
-    let ingest = all.iter().find(|j| j.stage == "ingest").unwrap().clone();
-    assert_eq!(ingest.state, "failed");
+    let ingest = all
+        .iter()
+        .find(|j| j.stage == Stage::Ingest)
+        .unwrap()
+        .clone();
+    assert_eq!(ingest.state, JobState::Failed);
     assert_eq!(ingest.attempt, 3);
     assert!(ingest.error.unwrap().contains("lease expired"));
-    let lift = all.iter().find(|j| j.stage == "lift").unwrap();
-    assert_eq!(lift.state, "failed", "downstream of a failed job fails too");
+    let lift = all.iter().find(|j| j.stage == Stage::Lift).unwrap();
+    assert_eq!(
+        lift.state,
+        JobState::Failed,
+        "downstream of a failed job fails too"
+    );
     assert!(claim(&pool, &short, &w).await.unwrap().is_none());
 }
 
@@ -219,7 +228,7 @@ async fn a_retry_waits_for_its_backoff() {
         fail(&pool, &slow, &lease.job.job_id, &failure)
             .await
             .unwrap(),
-        "queued"
+        JobState::Queued
     );
     assert!(
         claim(&pool, &slow, &w).await.unwrap().is_none(),
@@ -241,7 +250,7 @@ async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back() {
     };
     assert_eq!(
         fail(&pool, &timings(), &id, &failure).await.unwrap(),
-        "failed"
+        JobState::Failed
     );
     let job = jobs::get(&pool, &id).await.unwrap().unwrap();
     assert_eq!(job.attempt, 1);
@@ -251,8 +260,8 @@ async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back() {
     );
     let mut tx = pool.begin().await.unwrap();
     assert_eq!(
-        jobs::retry(&mut tx, &id, 0).await.unwrap().as_deref(),
-        Some("queued")
+        jobs::retry(&mut tx, &id, 0).await.unwrap(),
+        Some(JobState::Queued)
     );
     assert_eq!(jobs::unblock_downstream(&mut tx, &id, 0).await.unwrap(), 1);
     tx.commit().await.unwrap();

@@ -5,12 +5,12 @@
 //! succeeded.
 
 use crate::db::{self, DbError, Tx, events, jobs, now_ms, results, runs};
-use nrgs_schemas::SceneName;
 use nrgs_schemas::api::{BASELINE_TRIAL, JobSpec, RunCreated, RunRequest, SceneSelection};
 use nrgs_schemas::artifact::canonical_json;
 use nrgs_schemas::ids::validate_segment;
 use nrgs_schemas::plan::{self, DatasetFiles, SceneParams};
 use nrgs_schemas::stage::RegularizeParams;
+use nrgs_schemas::{JobState, RunState, SceneName};
 use sha2::{Digest, Sha256};
 use sqlx::SqlitePool;
 use std::collections::BTreeMap;
@@ -211,7 +211,7 @@ pub async fn submit(
             request_hash: plan.request_hash.clone(),
             dataset: dataset.to_string(),
             request_json: serde_json::to_string(request).map_err(DbError::Json)?,
-            state: "active".into(),
+            state: RunState::Active,
             priority: request.priority,
             created_at_ms: now,
         },
@@ -340,7 +340,7 @@ pub(crate) async fn ensure_job_inserted(
     let cache_key = need.spec.output.cache_key.as_str().to_string();
     let (id, inserted) = match jobs::find_by_cache_key(tx, &cache_key).await? {
         Some((id, state)) => {
-            if state == "cancelled" {
+            if state == JobState::Cancelled {
                 jobs::revive_cancelled(tx, &id, context.now).await?;
             }
             jobs::raise_priority(tx, &id, context.priority).await?;
@@ -354,12 +354,12 @@ pub(crate) async fn ensure_job_inserted(
             let mut all_deps_done = true;
             for dependency in need.depends_on {
                 all_deps_done &=
-                    jobs::state_in_tx(tx, dependency).await?.as_deref() == Some("succeeded");
+                    jobs::state_in_tx(tx, dependency).await? == Some(JobState::Succeeded);
             }
             let state = match (&committed, all_deps_done) {
-                (Some(_), _) => "succeeded",
-                (None, true) => "queued",
-                (None, false) => "blocked",
+                (Some(_), _) => JobState::Succeeded,
+                (None, true) => JobState::Queued,
+                (None, false) => JobState::Blocked,
             };
             let spec_json = serde_json::to_string(&spec).map_err(DbError::Json)?;
             let inserted = jobs::insert_if_absent(
@@ -367,7 +367,7 @@ pub(crate) async fn ensure_job_inserted(
                 &jobs::NewJob {
                     id: &id,
                     cache_key: &cache_key,
-                    stage: spec.stage.as_str(),
+                    stage: spec.stage,
                     depth: need.depth,
                     dataset: spec.dataset.as_str(),
                     scene: spec.scene.as_str(),

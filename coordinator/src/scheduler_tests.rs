@@ -37,7 +37,9 @@ async fn jobs_by_stage(pool: &SqlitePool) -> BTreeMap<String, Vec<jobs::JobRow>>
     .await
     .unwrap();
     for job in all {
-        out.entry(job.stage.clone()).or_default().push(job);
+        out.entry(job.stage.as_str().to_string())
+            .or_default()
+            .push(job);
     }
     out
 }
@@ -59,8 +61,8 @@ async fn a_sweep_expands_into_one_ingest_and_lift_per_scene_and_two_jobs_per_tri
     assert_eq!(jobs["regularize"].len(), 8);
     assert_eq!(jobs["evaluate"].len(), 10);
     assert_eq!(created.num_jobs, 22);
-    assert!(jobs["ingest"].iter().all(|j| j.state == "queued"));
-    assert!(jobs["lift"].iter().all(|j| j.state == "blocked"));
+    assert!(jobs["ingest"].iter().all(|j| j.state == JobState::Queued));
+    assert!(jobs["lift"].iter().all(|j| j.state == JobState::Blocked));
     // Every job's spec names the cache key the stages compute.
     for job in jobs.values().flatten() {
         let spec: JobSpec = serde_json::from_str(&job.spec_json).unwrap();
@@ -154,9 +156,10 @@ async fn a_committed_artifact_makes_its_job_start_succeeded() {
     let run = request(serde_json::json!({"dataset": "synth", "baseline": false}));
     submit(&pool, &run, 3).await.unwrap();
     let jobs = jobs_by_stage(&pool).await;
-    assert_eq!(jobs["ingest"][0].state, "succeeded");
+    assert_eq!(jobs["ingest"][0].state, JobState::Succeeded);
     assert_eq!(
-        jobs["lift"][0].state, "queued",
+        jobs["lift"][0].state,
+        JobState::Queued,
         "its input is already there"
     );
 }

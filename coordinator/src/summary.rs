@@ -96,7 +96,7 @@ impl RunSummary {
         let mut runtimes: Vec<StageRuntime> = times
             .into_iter()
             .map(|t| StageRuntime {
-                stage: t.stage,
+                stage: t.stage.as_str().to_string(),
                 scene: t.scene,
                 jobs: t.jobs as u64,
                 seconds: t.total_ms.max(0) as f64 / 1000.0,

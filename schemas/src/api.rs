@@ -4,6 +4,7 @@
 use crate::artifact::ArtifactLocation;
 use crate::ids::{DatasetName, SceneName};
 use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage, Variant};
+use crate::state::{JobState, RunState};
 use crate::synth::{SynthParams, SynthTask};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -192,7 +193,8 @@ pub struct RunInfo {
     pub id: String,
     pub dataset: String,
     /// `active`, `succeeded`, `failed` or `cancelled`.
-    pub state: String,
+    #[schema(value_type = String)]
+    pub state: RunState,
     pub created_at_ms: i64,
     pub scenes: Vec<String>,
     pub trials: Vec<String>,
@@ -455,7 +457,8 @@ pub struct JobInfo {
     pub stage: Stage,
     pub dataset: String,
     pub scene: String,
-    pub state: String,
+    #[schema(value_type = String)]
+    pub state: JobState,
     pub cache_key: String,
     pub attempt: u32,
     pub max_attempts: u32,

@@ -9,6 +9,8 @@ use std::fmt;
 /// A per-scene stage of the pipeline (docs/architecture.md §Data flow).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "sqlx", derive(sqlx::Type))]
+#[cfg_attr(feature = "sqlx", sqlx(rename_all = "snake_case"))]
 pub enum Stage {
     /// Generate one scene of a synthetic dataset (or the dataset's text embeddings) into the
     /// store, in the layout of a real one.

@@ -112,7 +112,7 @@ fn parse<T: Copy>(
 impl std::str::FromStr for JobState {
     type Err = String;
     fn from_str(text: &str) -> Result<Self, String> {
-        parse(text, "job state", &JobState::ALL, JobState::as_str)
+        parse(text, "state", &JobState::ALL, JobState::as_str)
     }
 }
 

@@ -147,7 +147,11 @@ async fn every_page_renders_the_rest_results_in_headless_chromium() -> Result<()
     let runs: Vec<RunInfo> = api.get("/api/runs").await?;
     ensure!(runs.len() == 1, "one demo run, got {}", runs.len());
     let run = &runs[0];
-    ensure!(run.state == "succeeded", "the demo run is {}", run.state);
+    ensure!(
+        run.state == nrgs_schemas::RunState::Succeeded,
+        "the demo run is {}",
+        run.state
+    );
     let id = &run.id;
 
     // The runs list and the run page.

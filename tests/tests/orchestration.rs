@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use nrgs_schemas::api::{JobInfo, ResultRow, RunCreated, RunInfo, WorkerInfo};
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation};
 use nrgs_schemas::synth::{SynthParams, SynthPreset};
-use nrgs_schemas::{DatasetName, SceneName};
+use nrgs_schemas::{DatasetName, JobState, RunState, SceneName};
 use nrgs_store::Store;
 use nrgs_store::artifact::read_manifest;
 use nrgs_tests::scene::{SceneSize, write_scene};
@@ -173,8 +173,12 @@ impl Cluster {
     async fn wait_for_success(&self, run_id: &str, timeout: Duration) -> Result<()> {
         wait_until("the run to succeed", timeout, || async {
             let run = self.run(run_id).await?;
-            anyhow::ensure!(run.state != "failed", "the run failed: {:?}", run.jobs);
-            Ok(run.state == "succeeded")
+            anyhow::ensure!(
+                run.state != RunState::Failed,
+                "the run failed: {:?}",
+                run.jobs
+            );
+            Ok(run.state == RunState::Succeeded)
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}\n{}", self.logs()))
@@ -208,7 +212,7 @@ async fn assert_every_job_ran_once(
     let jobs = cluster.jobs(run_id).await?;
     assert_eq!(jobs.len(), 2 * num_scenes);
     for job in &jobs {
-        assert_eq!(job.state, "succeeded", "{job:?}");
+        assert_eq!(job.state, JobState::Succeeded, "{job:?}");
         assert_eq!(job.num_completions, 1, "{job:?}");
         assert_eq!(job.num_leases, 1, "{} ran more than once", job.id);
         let key = job.manifest_key.as_deref().unwrap();
@@ -271,7 +275,7 @@ impl Cluster {
                 let jobs: Vec<JobInfo> = self.api.get(&path).await?;
                 Ok(jobs
                     .into_iter()
-                    .find(|job| job.state == "leased" && job.progress_done >= 1))
+                    .find(|job| job.state == JobState::Leased && job.progress_done >= 1))
             },
         )
         .await
@@ -364,7 +368,7 @@ async fn assert_taken_over(
     token: &str,
 ) -> Result<()> {
     let after: JobInfo = cluster.api.get(&format!("/api/jobs/{}", killed.id)).await?;
-    assert_eq!(after.state, "succeeded");
+    assert_eq!(after.state, JobState::Succeeded);
     assert_eq!(after.num_leases, 2, "leased again after the expiry");
     assert_eq!(after.num_completions, 1);
     assert!(
@@ -459,7 +463,7 @@ async fn results_of_a_fault_free_run(
     let jobs = cluster.jobs(&run.run_id).await?;
     assert_eq!(jobs.len() as u64, run.num_jobs);
     for job in &jobs {
-        assert_eq!(job.state, "succeeded", "{job:?}");
+        assert_eq!(job.state, JobState::Succeeded, "{job:?}");
         assert_eq!(job.num_leases, 1, "{} ran more than once", job.id);
         assert_eq!(job.num_completions, 1, "{job:?}");
     }
@@ -568,7 +572,7 @@ async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Re
             let jobs = cluster.jobs(&run.run_id).await?;
             let finished: Vec<JobInfo> = jobs
                 .into_iter()
-                .filter(|j| j.state == "succeeded")
+                .filter(|j| j.state == JobState::Succeeded)
                 .collect();
             Ok(finished
                 .iter()
@@ -613,7 +617,7 @@ async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Re
     }
     assert!(
         jobs.iter()
-            .all(|j| j.state == "succeeded" && j.num_completions == 1)
+            .all(|j| j.state == JobState::Succeeded && j.num_completions == 1)
     );
     // A worker stops on SIGTERM.
     let status = cluster.workers[0].terminate(Duration::from_secs(20))?;
@@ -639,7 +643,7 @@ async fn cancelling_a_run_stops_the_running_lift_within_seconds() -> Result<()> 
             let jobs: Vec<JobInfo> = api.get("/api/jobs?stage=lift").await?;
             Ok(jobs
                 .first()
-                .filter(|job| job.state == "leased" && job.progress_done >= 1)
+                .filter(|job| job.state == JobState::Leased && job.progress_done >= 1)
                 .cloned())
         },
     )
@@ -676,6 +680,6 @@ async fn cancelling_a_run_stops_the_running_lift_within_seconds() -> Result<()> 
         "the cancelled lift committed nothing"
     );
     let info = cluster.run(&run.run_id).await?;
-    assert_eq!(info.state, "cancelled");
+    assert_eq!(info.state, RunState::Cancelled);
     Ok(())
 }

@@ -19,13 +19,19 @@ pub struct JobQuery {
     pub limit: Option<i64>,
 }
 
+/// A filter value parsed as a state or a stage; an unknown one is a 400 naming the choices.
+pub fn parse_filter<T: std::str::FromStr<Err = String>>(
+    value: Option<&str>,
+) -> Result<Option<T>, AppError> {
+    value
+        .map(|value| value.parse().map_err(AppError::BadRequest))
+        .transpose()
+}
+
 /// A stored job as the API shows it.
 pub fn job_info(row: db::jobs::JobRow) -> Result<JobInfo, AppError> {
     Ok(JobInfo {
-        stage: row
-            .stage
-            .parse()
-            .map_err(|e: String| AppError::Internal(e))?,
+        stage: row.stage,
         id: row.id,
         dataset: row.dataset,
         scene: row.scene,
@@ -62,8 +68,8 @@ pub async fn list(
     }
     let filter = db::jobs::JobFilter {
         run_id: query.run,
-        state: query.state,
-        stage: query.stage,
+        state: parse_filter(query.state.as_deref())?,
+        stage: parse_filter(query.stage.as_deref())?,
         scene: query.scene,
         limit,
     };
@@ -112,7 +118,7 @@ pub async fn retry(
         &events::NewEvent {
             kind: "retried",
             job_id: Some(&id),
-            message: &new_state,
+            message: new_state.as_str(),
             ..Default::default()
         },
         now,

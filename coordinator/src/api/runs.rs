@@ -6,10 +6,10 @@ use crate::db::{self, DbError, events, now_ms};
 use crate::scheduler;
 use axum::Json;
 use axum::extract::{Path, Query, State};
-use nrgs_schemas::Stage;
 use nrgs_schemas::api::{
     ErrorBody, JobCounts, ResultRow, RunCreated, RunInfo, RunRequest, StageCounts,
 };
+use nrgs_schemas::{JobState, RunState, Stage};
 use sqlx::SqlitePool;
 
 /// Submits a run; the same request again returns the same run and creates no work.
@@ -52,14 +52,14 @@ async fn find(state: &AppState, id: &str) -> Result<db::runs::RunRow, AppError> 
 }
 
 /// Adds `count` jobs in `state` to the counts.
-pub fn add_count(counts: &mut JobCounts, state: &str, count: u64) {
+pub fn add_count(counts: &mut JobCounts, state: JobState, count: u64) {
     match state {
-        "blocked" => counts.blocked += count,
-        "queued" => counts.queued += count,
-        "leased" => counts.leased += count,
-        "succeeded" => counts.succeeded += count,
-        "failed" => counts.failed += count,
-        _ => counts.cancelled += count,
+        JobState::Blocked => counts.blocked += count,
+        JobState::Queued => counts.queued += count,
+        JobState::Leased => counts.leased += count,
+        JobState::Succeeded => counts.succeeded += count,
+        JobState::Failed => counts.failed += count,
+        JobState::Cancelled => counts.cancelled += count,
     }
 }
 
@@ -82,20 +82,20 @@ pub async fn run_info(pool: &SqlitePool, run: db::runs::RunRow) -> Result<RunInf
         })
         .collect();
     for (stage, job_state, count) in db::jobs::counts_for_run(pool, &run.id).await? {
-        add_count(&mut total, &job_state, count as u64);
-        if let Some(entry) = stages.iter_mut().find(|s| s.stage.as_str() == stage) {
-            add_count(&mut entry.jobs, &job_state, count as u64);
+        add_count(&mut total, job_state, count as u64);
+        if let Some(entry) = stages.iter_mut().find(|s| s.stage == stage) {
+            add_count(&mut entry.jobs, job_state, count as u64);
         }
     }
     stages.retain(|s| s.jobs.total() > 0);
-    let run_state = if run.state == "cancelled" {
-        "cancelled"
+    let run_state = if run.state == RunState::Cancelled {
+        RunState::Cancelled
     } else if !total.is_finished() {
-        "active"
+        RunState::Active
     } else if total.failed > 0 || total.cancelled > 0 {
-        "failed"
+        RunState::Failed
     } else {
-        "succeeded"
+        RunState::Succeeded
     };
     let trials = db::runs::trials(pool, &run.id)
         .await?
@@ -106,7 +106,7 @@ pub async fn run_info(pool: &SqlitePool, run: db::runs::RunRow) -> Result<RunInf
         scenes: db::runs::scenes(pool, &run.id).await?,
         id: run.id,
         dataset: run.dataset,
-        state: run_state.to_string(),
+        state: run_state,
         created_at_ms: run.created_at_ms,
         trials,
         jobs: total,

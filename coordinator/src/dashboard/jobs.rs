@@ -6,20 +6,11 @@ use crate::api::AppState;
 use crate::db::{self, now_ms};
 use axum::extract::{Query, State};
 use maud::html;
-use nrgs_schemas::Stage;
+use nrgs_schemas::{JobState, Stage};
 use serde::Deserialize;
 
 /// How many jobs one page shows.
 const JOBS_SHOWN: i64 = 500;
-
-const STATES: [&str; 6] = [
-    "blocked",
-    "queued",
-    "leased",
-    "succeeded",
-    "failed",
-    "cancelled",
-];
 
 /// The jobs page's filters (empty fields match everything).
 #[derive(Debug, Default, Deserialize)]
@@ -35,37 +26,37 @@ fn non_empty(value: &Option<String>) -> Option<String> {
     value.clone().filter(|v| !v.trim().is_empty())
 }
 
+/// A state or stage filter; unknown names are a 400 that lists the choices.
+fn parse<T: std::str::FromStr<Err = String>>(
+    value: &Option<String>,
+) -> Result<Option<T>, PageError> {
+    non_empty(value)
+        .map(|v| v.parse().map_err(PageError::BadRequest))
+        .transpose()
+}
+
 /// `GET /jobs`: the newest jobs matching the filters.
 pub async fn jobs(State(state): State<AppState>, Query(query): Query<JobsQuery>) -> PageResult {
     let filter = db::jobs::JobFilter {
         run_id: non_empty(&query.run),
-        state: non_empty(&query.state),
-        stage: non_empty(&query.stage),
+        state: parse(&query.state)?,
+        stage: parse(&query.stage)?,
         scene: non_empty(&query.scene),
         limit: JOBS_SHOWN,
     };
-    if let Some(s) = &filter.state
-        && !STATES.contains(&s.as_str())
-    {
-        return Err(PageError::BadRequest(format!(
-            "unknown state {s:?}: expected one of {}",
-            STATES.join(", ")
-        )));
-    }
     let rows = db::jobs::list_page(&state.pool, &filter).await?;
     let now = now_ms();
-    let any_running = rows.iter().any(|r| r.state == "leased");
-    let selected = |field: &Option<String>, value: &str| field.as_deref() == Some(value);
+    let any_running = rows.iter().any(|r| r.state == JobState::Leased);
     let body = html! {
         form class="filters" method="get" action="/jobs" {
             label { "run" input name="run" value=[filter.run_id.as_deref()] size="24"; }
             label { "state" select name="state" {
                 option value="" { "any" }
-                @for s in STATES { option value=(s) selected[selected(&filter.state, s)] { (s) } }
+                @for s in JobState::ALL { option value=(s) selected[filter.state == Some(s)] { (s) } }
             } }
             label { "stage" select name="stage" {
                 option value="" { "any" }
-                @for s in Stage::ALL { option value=(s.as_str()) selected[selected(&filter.stage, s.as_str())] { (s.as_str()) } }
+                @for s in Stage::ALL { option value=(s) selected[filter.stage == Some(s)] { (s) } }
             } }
             label { "scene" input name="scene" value=[filter.scene.as_deref()] size="14"; }
             button type="submit" { "filter" }
@@ -77,12 +68,12 @@ pub async fn jobs(State(state): State<AppState>, Query(query): Query<JobsQuery>)
             tbody {
                 @for row in &rows {
                     @let job = row;
-                    @let leased = job.state == "leased";
+                    @let leased = job.state == JobState::Leased;
                     tr data-job=(job.id) data-state=(job.state) {
                         td class="text" { a href={"/api/jobs/" (job.id)} { (job.id) } }
                         td { (job.stage) }
                         td class="text" { (job.scene) }
-                        td { (state_tag(&job.state)) }
+                        td { (state_tag(job.state)) }
                         td { (job.attempt) "/" (job.max_attempts) }
                         td class="text" { (job.worker_id.as_deref().unwrap_or("–")) }
                         td { @if leased { (row.leased_at_ms.map(|t| duration(now - t)).unwrap_or_default()) } @else { "–" } }
@@ -113,7 +104,7 @@ pub async fn workers(State(state): State<AppState>) -> PageResult {
     let running = db::jobs::list_page(
         &state.pool,
         &db::jobs::JobFilter {
-            state: Some("leased".into()),
+            state: Some(JobState::Leased),
             limit: 10_000,
             ..Default::default()
         },

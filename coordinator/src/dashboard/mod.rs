@@ -18,6 +18,7 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use maud::{DOCTYPE, Markup, PreEscaped, html};
+use nrgs_schemas::JobState;
 use nrgs_schemas::api::JobCounts;
 
 /// The dashboard's routes (merged into the app by [`crate::api::app`]).
@@ -161,12 +162,12 @@ pub fn layout(title: &str, poll: Option<&str>, body: Markup) -> Markup {
 pub fn progress_bar(label: &str, counts: &JobCounts) -> Markup {
     let total = counts.total().max(1) as f64;
     let parts = [
-        ("succeeded", counts.succeeded),
-        ("leased", counts.leased),
-        ("queued", counts.queued),
-        ("blocked", counts.blocked),
-        ("failed", counts.failed),
-        ("cancelled", counts.cancelled),
+        (JobState::Succeeded, counts.succeeded),
+        (JobState::Leased, counts.leased),
+        (JobState::Queued, counts.queued),
+        (JobState::Blocked, counts.blocked),
+        (JobState::Failed, counts.failed),
+        (JobState::Cancelled, counts.cancelled),
     ];
     html! {
         div class="progress" data-stage=(label) data-succeeded=(counts.succeeded) data-total=(counts.total()) {
@@ -185,8 +186,8 @@ pub fn progress_bar(label: &str, counts: &JobCounts) -> Markup {
     }
 }
 
-/// A job state as a coloured tag.
-pub fn state_tag(state: &str) -> Markup {
+/// A job or run state as a coloured tag.
+pub fn state_tag(state: impl std::fmt::Display) -> Markup {
     html! { span class={"state " (state)} { (state) } }
 }
 

@@ -13,6 +13,7 @@ use maud::html;
 use nrgs_schemas::api::JobSpec;
 use nrgs_schemas::artifact::Manifest;
 use nrgs_schemas::evaluation::SceneEvaluation;
+use nrgs_schemas::{JobState, Stage};
 use nrgs_store::Store;
 use nrgs_store::artifact::{read_artifact_file, read_manifest};
 use serde::Deserialize;
@@ -30,7 +31,7 @@ async fn evaluate_manifest(state: &AppState, job_id: &str) -> Result<Manifest, P
     let job = db::jobs::get(&state.pool, job_id)
         .await?
         .ok_or_else(|| PageError::NotFound(format!("unknown job {job_id:?}")))?;
-    if job.stage != "evaluate" || job.state != "succeeded" {
+    if job.stage != Stage::Evaluate || job.state != JobState::Succeeded {
         return Err(PageError::NotFound(format!(
             "job {job_id} is a {} job in state {}: pictures come from succeeded evaluate jobs",
             job.stage, job.state

@@ -7,13 +7,14 @@ use crate::db::{self, now_ms};
 use crate::summary::{METRICS, Rank, RunSummary, SceneTable};
 use axum::extract::{Path, State};
 use maud::{Markup, html};
+use nrgs_schemas::RunState;
 
 /// How many runs the list shows.
 const RUNS_SHOWN: i64 = 200;
 
 /// Elapsed time and, while active, a linear ETA from the jobs finished so far.
 fn timing(summary: &RunSummary, now: i64) -> (Option<i64>, Option<i64>) {
-    let active = summary.info.state == "active";
+    let active = summary.info.state == RunState::Active;
     // A run with nothing finished yet counts from its creation.
     let Some(started) = summary
         .started_ms
@@ -42,7 +43,7 @@ pub async fn list(State(state): State<AppState>) -> PageResult {
             summaries.push(summary);
         }
     }
-    let any_active = summaries.iter().any(|s| s.info.state == "active");
+    let any_active = summaries.iter().any(|s| s.info.state == RunState::Active);
     let body = html! {
         @if summaries.is_empty() {
             p class="muted" { "No runs yet. Submit one with " code { "nrgs-coordinator submit" }
@@ -57,7 +58,7 @@ pub async fn list(State(state): State<AppState>) -> PageResult {
                         tr data-run=(s.info.id) {
                             td { a href={"/runs/" (s.info.id)} { (s.info.id) } }
                             td class="text" { (s.info.dataset) }
-                            td { (super::state_tag(&s.info.state)) }
+                            td { (super::state_tag(s.info.state)) }
                             td { @for stage in &s.info.stages { (progress_bar(stage.stage.as_str(), &stage.jobs)) } }
                             td { (s.info.scenes.len()) }
                             td { (s.info.trials.len()) }
@@ -117,7 +118,7 @@ pub async fn page(State(state): State<AppState>, Path(id): Path<String>) -> Page
     let runtime = summary.runtime_table();
     let body = html! {
         p {
-            "Dataset " b { (info.dataset) } " · " (super::state_tag(&info.state))
+            "Dataset " b { (info.dataset) } " · " (super::state_tag(info.state))
             " · created " (timestamp(info.created_at_ms))
             @if let Some(e) = elapsed { " · elapsed " (duration(e)) }
             @if let Some(e) = eta { " · ETA ≈ " (duration(e)) }
@@ -170,7 +171,7 @@ pub async fn page(State(state): State<AppState>, Path(id): Path<String>) -> Page
     let poll = format!("/api/runs/{}", info.id);
     Ok(layout(
         &format!("Run {}", info.id),
-        (info.state == "active").then_some(poll.as_str()),
+        (info.state == RunState::Active).then_some(poll.as_str()),
         body,
     ))
 }

@@ -7,6 +7,7 @@ use crate::charts::heatmap_svg;
 use crate::summary::METRICS;
 use axum::extract::{Path, Query, State};
 use maud::html;
+use nrgs_schemas::RunState;
 use serde::Deserialize;
 
 /// Which scene's heatmaps to draw (the mean over scenes when absent).
@@ -64,7 +65,7 @@ pub async fn page(
     let poll = format!("/api/sweeps/{}/grid", info.id);
     Ok(layout(
         &format!("Sweep {}", info.id),
-        (info.state == "active").then_some(poll.as_str()),
+        (info.state == RunState::Active).then_some(poll.as_str()),
         body,
     ))
 }

@@ -1,7 +1,11 @@
 //! Job rows and their transitions. States: `blocked → queued → leased → succeeded | failed |
-//! cancelled`; each transition below is one guarded statement.
+//! cancelled`; each transition below is one guarded statement. Rows hold the stage and the
+//! state typed ([`Stage`], [`JobState`]): a value the enums do not know fails to decode. The
+//! SQL names states by their stored text (`JobState::as_str`); a test checks every state
+//! literal in these statements against the enum.
 
 use super::Tx;
+use nrgs_schemas::{JobState, Stage};
 use sqlx::SqlitePool;
 
 /// The columns every job query returns (a macro so that queries stay `&'static str`).
@@ -19,12 +23,12 @@ macro_rules! job_columns {
 pub struct JobRow {
     pub id: String,
     pub cache_key: String,
-    pub stage: String,
+    pub stage: Stage,
     pub depth: i64,
     pub dataset: String,
     pub scene: String,
     pub spec_json: String,
-    pub state: String,
+    pub state: JobState,
     pub priority: i64,
     pub attempt: i64,
     pub max_attempts: i64,
@@ -48,12 +52,12 @@ pub struct JobRow {
 pub struct NewJob<'a> {
     pub id: &'a str,
     pub cache_key: &'a str,
-    pub stage: &'a str,
+    pub stage: Stage,
     pub depth: i64,
     pub dataset: &'a str,
     pub scene: &'a str,
     pub spec_json: &'a str,
-    pub state: &'a str,
+    pub state: JobState,
     pub priority: i64,
     pub max_attempts: i64,
     pub manifest_key: Option<&'a str>,
@@ -100,7 +104,7 @@ pub async fn raise_priority(tx: &mut Tx<'_>, id: &str, priority: i64) -> Result<
 pub async fn find_by_cache_key(
     tx: &mut Tx<'_>,
     cache_key: &str,
-) -> Result<Option<(String, String)>, sqlx::Error> {
+) -> Result<Option<(String, JobState)>, sqlx::Error> {
     sqlx::query_as("SELECT id, state FROM jobs WHERE cache_key = ?")
         .bind(cache_key)
         .fetch_optional(&mut **tx)
@@ -108,7 +112,7 @@ pub async fn find_by_cache_key(
 }
 
 /// The state of a job, inside a transaction.
-pub async fn state_in_tx(tx: &mut Tx<'_>, id: &str) -> Result<Option<String>, sqlx::Error> {
+pub async fn state_in_tx(tx: &mut Tx<'_>, id: &str) -> Result<Option<JobState>, sqlx::Error> {
     sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?")
         .bind(id)
         .fetch_optional(&mut **tx)
@@ -204,7 +208,7 @@ pub async fn heartbeat(
 pub async fn state_and_token(
     pool: &SqlitePool,
     id: &str,
-) -> Result<Option<(String, Option<String>)>, sqlx::Error> {
+) -> Result<Option<(JobState, Option<String>)>, sqlx::Error> {
     sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = ?")
         .bind(id)
         .fetch_optional(pool)
@@ -245,7 +249,7 @@ pub async fn mark_attempt_failed(
     retryable: bool,
     backoff: (i64, i64),
     now_ms: i64,
-) -> Result<Option<String>, sqlx::Error> {
+) -> Result<Option<JobState>, sqlx::Error> {
     sqlx::query_scalar(
         "UPDATE jobs SET state = CASE WHEN ?4 AND attempt + 1 < max_attempts THEN 'queued' \
          ELSE 'failed' END, attempt = attempt + 1, error = ?3, lease_expires_at_ms = NULL, \
@@ -288,7 +292,7 @@ pub async fn reap_expired(
     tx: &mut Tx<'_>,
     backoff: (i64, i64),
     now_ms: i64,
-) -> Result<Vec<(String, String)>, sqlx::Error> {
+) -> Result<Vec<(String, JobState)>, sqlx::Error> {
     sqlx::query_as(
         "UPDATE jobs SET state = CASE WHEN attempt + 1 < max_attempts THEN 'queued' \
          ELSE 'failed' END, attempt = attempt + 1, \
@@ -340,7 +344,11 @@ pub async fn fail_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u
 }
 
 /// `failed | cancelled → queued | blocked` with a fresh attempt count (an operator's retry).
-pub async fn retry(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
+pub async fn retry(
+    tx: &mut Tx<'_>,
+    id: &str,
+    now_ms: i64,
+) -> Result<Option<JobState>, sqlx::Error> {
     sqlx::query_scalar(
         "UPDATE jobs SET state = CASE WHEN EXISTS (SELECT 1 FROM job_dependencies d \
          JOIN jobs u ON u.id = d.depends_on WHERE d.job_id = jobs.id AND u.state != 'succeeded') \
@@ -411,8 +419,8 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, sqlx::Er
 #[derive(Debug, Clone, Default)]
 pub struct JobFilter {
     pub run_id: Option<String>,
-    pub state: Option<String>,
-    pub stage: Option<String>,
+    pub state: Option<JobState>,
+    pub stage: Option<Stage>,
     pub scene: Option<String>,
     pub limit: i64,
 }
@@ -428,8 +436,8 @@ pub async fn list(pool: &SqlitePool, filter: &JobFilter) -> Result<Vec<JobRow>, 
          ORDER BY created_at_ms, rowid LIMIT ?5"
     ))
     .bind(&filter.run_id)
-    .bind(&filter.state)
-    .bind(&filter.stage)
+    .bind(filter.state)
+    .bind(filter.stage)
     .bind(&filter.scene)
     .bind(filter.limit)
     .fetch_all(pool)
@@ -440,7 +448,7 @@ pub async fn list(pool: &SqlitePool, filter: &JobFilter) -> Result<Vec<JobRow>, 
 pub async fn counts_for_run(
     pool: &SqlitePool,
     run_id: &str,
-) -> Result<Vec<(String, String, i64)>, sqlx::Error> {
+) -> Result<Vec<(Stage, JobState, i64)>, sqlx::Error> {
     sqlx::query_as(
         "SELECT j.stage, j.state, count(*) FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
          WHERE rj.run_id = ? GROUP BY j.stage, j.state",
@@ -451,7 +459,7 @@ pub async fn counts_for_run(
 }
 
 /// `(stage, state, count)` over all jobs (for `/metrics`).
-pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(String, String, i64)>, sqlx::Error> {
+pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(Stage, JobState, i64)>, sqlx::Error> {
     sqlx::query_as("SELECT stage, state, count(*) FROM jobs GROUP BY stage, state")
         .fetch_all(pool)
         .await
@@ -461,7 +469,7 @@ pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(String, String, i64)>,
 /// completion time, with the first lease and the last completion (from the event log).
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct StageTimes {
-    pub stage: String,
+    pub stage: Stage,
     pub scene: String,
     pub jobs: i64,
     pub total_ms: i64,
@@ -496,9 +504,9 @@ pub async fn run_stage_times(
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct JobPageRow {
     pub id: String,
-    pub stage: String,
+    pub stage: Stage,
     pub scene: String,
-    pub state: String,
+    pub state: JobState,
     pub attempt: i64,
     pub max_attempts: i64,
     pub worker_id: Option<String>,
@@ -530,14 +538,14 @@ pub async fn list_page(
             .push_bind(run_id)
             .push(")");
     }
-    for (column, value) in [
-        ("state", &filter.state),
-        ("stage", &filter.stage),
-        ("scene", &filter.scene),
-    ] {
-        if let Some(value) = value {
-            query.push(format!(" AND {column} = ")).push_bind(value);
-        }
+    if let Some(state) = filter.state {
+        query.push(" AND state = ").push_bind(state);
+    }
+    if let Some(stage) = filter.stage {
+        query.push(" AND stage = ").push_bind(stage);
+    }
+    if let Some(scene) = &filter.scene {
+        query.push(" AND scene = ").push_bind(scene);
     }
     query
         .push(" ORDER BY updated_at_ms DESC LIMIT ")

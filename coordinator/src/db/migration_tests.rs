@@ -1,5 +1,6 @@
-//! Migration 0003 rebuilds `jobs` (to let its stage be `synth`): a database made by 0001 and
-//! 0002 that holds rows keeps every one of them, its indexes and its foreign keys.
+//! Migrations 0003 and 0004 rebuild `jobs` (to let its stage be `synth`, then to leave the set
+//! of stages to Rust): a database that holds rows keeps every one of them, its indexes and its
+//! foreign keys.
 
 use super::jobs::JobRow;
 use sqlx::SqlitePool;
@@ -114,7 +115,7 @@ async fn migration_0003_keeps_every_row_index_and_reference() {
         ["jobs_claim", "jobs_lease", "jobs_scene", "jobs_updated"]
     );
 
-    migrator.run(&pool).await.unwrap();
+    migrator.run_to(3, &pool).await.unwrap();
 
     assert_eq!(jobs(&pool).await, jobs_before);
     assert_eq!(other_tables(&pool).await, others_before);
@@ -152,4 +153,76 @@ async fn migration_0003_keeps_every_row_index_and_reference() {
         .await
         .unwrap();
     assert_eq!(foreign_keys, 1);
+}
+
+/// A database at 0003 with rows, one connection (the PRAGMAs checked are the migration's own).
+async fn database_at_0003(folder: &std::path::Path) -> SqlitePool {
+    let url = format!("sqlite://{}/old.db", folder.display());
+    let options = SqliteConnectOptions::from_str(&url)
+        .unwrap()
+        .create_if_missing(true)
+        .foreign_keys(true);
+    let pool = SqlitePoolOptions::new()
+        .max_connections(1)
+        .connect_with(options)
+        .await
+        .unwrap();
+    let migrator = sqlx::migrate!("../migrations");
+    migrator.run_to(2, &pool).await.unwrap();
+    sqlx::raw_sql(OLD_ROWS).execute(&pool).await.unwrap();
+    migrator.run_to(3, &pool).await.unwrap();
+    sqlx::query(SYNTH_JOB).execute(&pool).await.unwrap();
+    pool
+}
+
+#[tokio::test]
+async fn migration_0004_keeps_every_row_and_leaves_the_stages_to_rust() {
+    let folder = tempfile::tempdir().unwrap();
+    let pool = database_at_0003(folder.path()).await;
+    let (jobs_before, others_before) = (jobs(&pool).await, other_tables(&pool).await);
+    assert_eq!(jobs_before.len(), 4);
+    sqlx::migrate!("../migrations").run(&pool).await.unwrap();
+    assert_eq!(jobs(&pool).await, jobs_before);
+    assert_eq!(other_tables(&pool).await, others_before);
+    let indexes: Vec<String> = sqlx::query_scalar(
+        "SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = 'jobs' \
+         AND name NOT LIKE 'sqlite_autoindex%' ORDER BY name",
+    )
+    .fetch_all(&pool)
+    .await
+    .unwrap();
+    assert_eq!(
+        indexes,
+        ["jobs_claim", "jobs_lease", "jobs_scene", "jobs_updated"]
+    );
+    let violations = sqlx::query("PRAGMA foreign_key_check")
+        .fetch_all(&pool)
+        .await
+        .unwrap();
+    assert!(violations.is_empty());
+    let foreign_keys: i64 = sqlx::query_scalar("PRAGMA foreign_keys")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(foreign_keys, 1);
+
+    // SQL no longer names the stages; Rust does: a stage it does not know is stored (by an
+    // older or newer coordinator, or by hand) but fails to decode instead of being misread.
+    sqlx::query(
+        "INSERT INTO jobs (id, cache_key, stage, depth, dataset, scene, spec_json, state, \
+         max_attempts, created_at_ms, updated_at_ms) \
+         VALUES ('x', 'k8', 'train', 0, 'd', 's', '{}', 'queued', 3, 20, 20)",
+    )
+    .execute(&pool)
+    .await
+    .unwrap();
+    let error = super::jobs::get(&pool, "x").await.unwrap_err().to_string();
+    assert!(error.contains("train"), "{error}");
+    // The job states keep their CHECK.
+    assert!(
+        sqlx::query("UPDATE jobs SET state = 'paused' WHERE id = 'ingest-1'")
+            .execute(&pool)
+            .await
+            .is_err()
+    );
 }

@@ -90,3 +90,5 @@ pub async fn open_temp() -> (tempfile::TempDir, SqlitePool) {
 
 #[cfg(test)]
 mod migration_tests;
+#[cfg(test)]
+mod state_sql_tests;

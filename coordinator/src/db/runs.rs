@@ -1,6 +1,7 @@
 //! Runs, their trials, the jobs they need, and the evaluate job of each (trial, scene).
 
 use super::Tx;
+use nrgs_schemas::RunState;
 use sqlx::SqlitePool;
 
 /// A run as stored.
@@ -10,7 +11,7 @@ pub struct RunRow {
     pub request_hash: String,
     pub dataset: String,
     pub request_json: String,
-    pub state: String,
+    pub state: RunState,
     pub priority: i64,
     pub created_at_ms: i64,
 }
@@ -31,7 +32,7 @@ pub async fn insert_if_absent(tx: &mut Tx<'_>, run: &RunRow) -> Result<bool, sql
     .bind(&run.request_hash)
     .bind(&run.dataset)
     .bind(&run.request_json)
-    .bind(&run.state)
+    .bind(run.state)
     .bind(run.priority)
     .bind(run.created_at_ms)
     .execute(&mut **tx)

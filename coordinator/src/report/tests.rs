@@ -139,3 +139,55 @@ async fn the_reports_numbers_equal_the_rest_results() {
         .unwrap();
     assert!(error.to_string().contains("no run \"run-nope\""), "{error}");
 }
+
+/// The demo prints `summary`'s tables from what REST returns; they must be the dashboard's
+/// (from the database) and hold exactly the scene-level result rows.
+#[tokio::test]
+async fn the_tables_built_from_rest_equal_the_dashboards_and_the_results() {
+    let f = fixture().await;
+    let (_, _, body) = get(&f.state, &format!("/api/runs/{}", f.run_id)).await;
+    let info: nrgs_schemas::api::RunInfo = serde_json::from_slice(&body).unwrap();
+    let (_, _, body) = get(
+        &f.state,
+        &format!("/api/runs/{}/results?limit=100000", f.run_id),
+    )
+    .await;
+    let rows: Vec<ResultRow> = serde_json::from_slice(&body).unwrap();
+    let from_rest = RunSummary::from_results(info.clone(), &rows).unwrap();
+    let loaded = RunSummary::load(&f.state.pool, &f.run_id)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(from_rest.trials, loaded.trials);
+    for (metric, _) in METRICS {
+        let table = from_rest.scene_table(metric);
+        assert_eq!(table, loaded.scene_table(metric), "{metric}");
+        assert_eq!(
+            markdown_table(&table, "trial"),
+            markdown_table(&loaded.scene_table(metric), "trial")
+        );
+        assert_eq!(table.rows.len(), info.trials.len());
+        for row in &table.rows {
+            let mut present = Vec::new();
+            for (column, scene) in info.scenes.iter().enumerate() {
+                let expected = rows
+                    .iter()
+                    .find(|r| {
+                        r.trial == row.trial
+                            && r.scene == *scene
+                            && r.metric == metric
+                            && r.frame.is_none()
+                    })
+                    .map(|r| r.value);
+                assert_eq!(
+                    row.values[column], expected,
+                    "{metric} {} {scene}",
+                    row.trial
+                );
+                present.extend(expected);
+            }
+            let mean = present.iter().sum::<f64>() / present.len() as f64;
+            assert_eq!(row.values[info.scenes.len()], Some(mean));
+        }
+    }
+}

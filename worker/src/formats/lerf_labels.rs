@@ -220,7 +220,7 @@ const XY_SHIFT: u32 = 16;
 /// 4.11, the filler of LangSplat's evaluation (docs/protocol.md §7), pixel for pixel wherever the
 /// vertices lie in the image. Its rules:
 /// - every edge of the closed polygon (the last vertex back to the first) is drawn as
-///   OpenCV's 8-connected line ([`draw_line`]);
+///   OpenCV's 8-connected line (`draw_line`);
 /// - an edge from (x0, y0) to (x1, y1), y0 < y1, is active on rows y0 ≤ y < y1; its x is kept
 ///   in 16-bit fixed point, starting at x0 + ½ and stepping by (x1 − x0) / (y1 − y0) rounded
 ///   down (an edge with an end outside the image starts from its clipped ends);

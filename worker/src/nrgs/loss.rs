@@ -31,7 +31,7 @@ pub fn variance_weights(variance_norms: &[f32], gamma: f64) -> Vec<f32> {
 /// The loss of a batch (Eq. 8): `predicted` and `target` are B × D, `weights` is B.
 ///
 /// The per-sample term ‖f − f̂‖² + λ_cos (1 − cos) and its gradient are one fused operation
-/// ([`SampleTerms`]): composed from candle's element-wise ops they took about 20 passes over
+/// (`SampleTerms`): composed from candle's element-wise ops they took about 20 passes over
 /// B × 512 values per step, more time than the MLP's matmuls at batch 1024.
 pub fn weighted_loss(
     predicted: &Tensor,

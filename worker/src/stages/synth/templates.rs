@@ -57,7 +57,7 @@ pub struct Leaf {
 /// An object kind.
 #[derive(Debug, Clone, Copy)]
 pub struct Template {
-    /// The kind, e.g. `mug`; the whole's query is "<colour> <kind>" when `coloured`.
+    /// The kind, e.g. `mug`; the whole's query is "`<colour> <kind>`" when `coloured`.
     pub kind: &'static str,
     /// Whether the whole's name carries its colour.
     pub coloured: bool,
