@@ -3,10 +3,8 @@
 
 use super::*;
 use crate::db::{self, open_temp};
-use crate::scheduler::{
-    self,
-    tests::{register, request},
-};
+use crate::scheduler;
+use crate::test_support::{register, request};
 use nrgs_schemas::Stage;
 use nrgs_schemas::api::HeartbeatAction;
 

@@ -2,6 +2,7 @@
 //! scheduler that expands runs into jobs keyed by cache key, leases, and the REST API.
 
 pub mod api;
+pub mod app;
 pub mod charts;
 pub mod config;
 pub mod dashboard;
@@ -10,7 +11,11 @@ pub mod leases;
 pub mod progress;
 pub mod report;
 pub mod rest;
+pub mod runs;
 pub mod scheduler;
 pub mod server;
+pub mod state;
 pub mod summary;
 pub mod synth;
+#[cfg(test)]
+pub(crate) mod test_support;

@@ -403,4 +403,4 @@ async fn ensure_job(
 
 #[cfg(test)]
 #[path = "scheduler_tests.rs"]
-pub(crate) mod tests;
+mod tests;

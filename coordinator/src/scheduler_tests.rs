@@ -3,27 +3,11 @@
 
 use super::*;
 use crate::db::open_temp;
+use crate::test_support::{register, request};
 use nrgs_schemas::DatasetName;
 use nrgs_schemas::api::{InputRole, SweepGrid};
 use nrgs_schemas::artifact::keys;
 use nrgs_schemas::stage::LiftParams;
-
-pub(crate) async fn register(pool: &SqlitePool, dataset: &str, scenes: &[&str]) {
-    let mut tx = pool.begin().await.unwrap();
-    db::datasets::insert_dataset(&mut tx, dataset, 0)
-        .await
-        .unwrap();
-    for scene in scenes {
-        db::datasets::insert_scene(&mut tx, dataset, scene)
-            .await
-            .unwrap();
-    }
-    tx.commit().await.unwrap();
-}
-
-pub(crate) fn request(json: serde_json::Value) -> RunRequest {
-    serde_json::from_value(json).unwrap()
-}
 
 async fn jobs_by_stage(pool: &SqlitePool) -> BTreeMap<String, Vec<jobs::JobRow>> {
     let mut out: BTreeMap<String, Vec<jobs::JobRow>> = BTreeMap::new();

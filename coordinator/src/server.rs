@@ -1,8 +1,9 @@
 //! Starting the coordinator: open the database, bind, serve the API and run the reaper. Used by
 //! `serve` and by anything that needs a coordinator in-process (the demo, tests).
 
-use crate::api::{AppState, app};
+use crate::app::app;
 use crate::config::ServeConfig;
+use crate::state::AppState;
 use crate::{db, leases};
 use std::net::SocketAddr;
 use tokio::sync::oneshot;

@@ -69,7 +69,7 @@ pub struct RunSummary {
 impl RunSummary {
     /// Loads a run's summary; `None` for an unknown run.
     pub async fn load(pool: &SqlitePool, run_id: &str) -> Result<Option<RunSummary>, DbError> {
-        let Some(info) = crate::api::runs::run_info_by_id(pool, run_id).await? else {
+        let Some(info) = crate::runs::run_info_by_id(pool, run_id).await? else {
             return Ok(None);
         };
         let mut trials = Vec::new();

@@ -199,26 +199,9 @@ impl Variant {
 
 /// Parameters of the regularize stage (docs/protocol.md §5).
 ///
-/// Defaults chosen on the synthetic `small` suite (scene_000: 100k Gaussians, 60 training
-/// views, default noise; trained on the training views, evaluated on the 8 test views, 182
-/// (frame, query) pairs; γ = 3, λ_cos = 1, one change from the defaults at a time). Lift-only
-/// baseline: mIoU 0.527, localization 0.692.
-///
-/// | change | mIoU | localization | regularize, 1 thread |
-/// |---|---|---|---|
-/// | none: 128 wide × 2 blocks, 6 PE frequencies, 30 epochs, batch 1024, lr 3e-3 | **0.502** | **0.665** | ≈ 6 min |
-/// | 10 epochs | 0.478 | 0.577 | ≈ 2 min |
-/// | 60 epochs | 0.493 | 0.621 | 11.5 min |
-/// | 0 PE frequencies | 0.461 | 0.544 | ≈ 6 min |
-/// | 10 PE frequencies | 0.499 | 0.643 | ≈ 6 min |
-/// | 256 wide | 0.354 | 0.445 | 12.3 min |
-/// | batch 4096 | 0.475 | 0.588 | 5.2 min |
-///
-/// On `tiny` (20k Gaussians), batch 4096 with 8 epochs barely told Gaussians apart (mIoU 0.04
-/// against the baseline's 0.48); batch 1024, 30 epochs reached the baseline. No setting tried
-/// beats the baseline on `small` (docs/benchmarks.md claim 1). With the defaults one `small` scene
-/// regularizes in 4.8 min on 2 threads (277 s of training). Times are from a loaded 2-core
-/// Xeon; docs/benchmarks.md §Regularize defaults has the details.
+/// The defaults were chosen on the synthetic `small` suite, one change at a time against the
+/// lift-only baseline; the sweep, its figures and its timings are in docs/benchmarks.md
+/// §Regularize defaults (no setting tried beats the baseline there, claim 1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegularizeParams {

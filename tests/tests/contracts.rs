@@ -11,8 +11,9 @@
 use axum::body::Body;
 use axum::http::Request;
 use http_body_util::BodyExt;
-use nrgs_coordinator::api::{AppState, app};
+use nrgs_coordinator::app::app;
 use nrgs_coordinator::config::Timings;
+use nrgs_coordinator::state::AppState;
 use nrgs_schemas::artifact::keys;
 use nrgs_schemas::stage::{
     EvaluateParams, FeaturePrecision, IngestParams, LiftParams, RegularizeParams,

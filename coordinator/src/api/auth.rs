@@ -1,7 +1,8 @@
 //! Bearer-token auth: required for every mutating call and for workers; GETs may go without
 //! it only when the coordinator listens on loopback. The comparison is constant-time.
 
-use super::{AppError, AppState};
+use super::AppError;
+use crate::state::AppState;
 use axum::extract::{Request, State};
 use axum::http::{Method, header};
 use axum::middleware::Next;

@@ -1,7 +1,8 @@
 //! `/api/datasets`: register a dataset and its scenes, list them, or generate a synthetic one.
 
-use super::{ApiJson, AppError, AppState};
+use super::{ApiJson, AppError};
 use crate::db::{self, now_ms};
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::{Path, State};
 use nrgs_schemas::DatasetName;

@@ -2,8 +2,9 @@
 //! scene, frame, query) and one column per metric (the scene figures are the rows without
 //! frame and query). For pandas, polars, DuckDB or a spreadsheet.
 
-use super::{AppError, AppState};
+use super::AppError;
 use crate::db;
+use crate::state::AppState;
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use axum::extract::{Path, State};

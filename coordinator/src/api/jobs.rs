@@ -1,7 +1,8 @@
 //! `/api/jobs`: list and filter, get, retry.
 
-use super::{AppError, AppState};
+use super::AppError;
 use crate::db::{self, events, now_ms};
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::{Path, Query, State};
 use nrgs_schemas::api::{ErrorBody, JobInfo};

@@ -1,8 +1,9 @@
 //! The worker protocol: `POST /api/leases` (long poll), and per job `heartbeat`, `complete`,
 //! `fail`, `release`, each under the lease token (a stale one gets 409).
 
-use super::{ApiJson, AppError, AppState};
+use super::{ApiJson, AppError};
 use crate::leases;
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::{Path, State};
 use nrgs_schemas::api::{

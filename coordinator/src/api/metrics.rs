@@ -1,7 +1,8 @@
 //! `/metrics` (Prometheus text format) and `/healthz`.
 
-use super::{AppError, AppState};
+use super::AppError;
 use crate::db;
+use crate::state::AppState;
 use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;

@@ -1,8 +1,9 @@
 //! `/api/results`: result rows filtered by run, trial, scene and metric, as JSON or CSV.
 
+use super::AppError;
 use super::export::csv_field;
-use super::{AppError, AppState};
 use crate::db;
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::{Query, State};
 use axum::http::header;

@@ -1,16 +1,14 @@
 //! `/api/runs`: create (idempotent), list, get, cancel, results.
 
 use super::results::{ResultQuery, query_results};
-use super::{ApiJson, AppError, AppState};
-use crate::db::{self, DbError, events, now_ms};
+use super::{ApiJson, AppError};
+use crate::db::{self, events, now_ms};
+use crate::runs::run_info;
 use crate::scheduler;
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::{Path, Query, State};
-use nrgs_schemas::api::{
-    ErrorBody, JobCounts, ResultRow, RunCreated, RunInfo, RunRequest, StageCounts,
-};
-use nrgs_schemas::{JobState, RunState, Stage};
-use sqlx::SqlitePool;
+use nrgs_schemas::api::{ErrorBody, ResultRow, RunCreated, RunInfo, RunRequest};
 
 /// Submits a run; the same request again returns the same run and creates no work.
 #[utoipa::path(post, path = "/api/runs", request_body = RunRequest,
@@ -49,70 +47,6 @@ async fn find(state: &AppState, id: &str) -> Result<db::runs::RunRow, AppError> 
     db::runs::get(&state.pool, id)
         .await?
         .ok_or_else(|| AppError::NotFound(format!("unknown run {id:?}")))
-}
-
-/// Adds `count` jobs in `state` to the counts.
-pub fn add_count(counts: &mut JobCounts, state: JobState, count: u64) {
-    match state {
-        JobState::Blocked => counts.blocked += count,
-        JobState::Queued => counts.queued += count,
-        JobState::Leased => counts.leased += count,
-        JobState::Succeeded => counts.succeeded += count,
-        JobState::Failed => counts.failed += count,
-        JobState::Cancelled => counts.cancelled += count,
-    }
-}
-
-/// A run's info by id; `None` for an unknown run.
-pub async fn run_info_by_id(pool: &SqlitePool, id: &str) -> Result<Option<RunInfo>, DbError> {
-    match db::runs::get(pool, id).await? {
-        Some(run) => Ok(Some(run_info(pool, run).await?)),
-        None => Ok(None),
-    }
-}
-
-/// A run's info: its state and job counts per stage.
-pub async fn run_info(pool: &SqlitePool, run: db::runs::RunRow) -> Result<RunInfo, DbError> {
-    let mut total = JobCounts::default();
-    let mut stages: Vec<StageCounts> = Stage::ALL
-        .iter()
-        .map(|&stage| StageCounts {
-            stage,
-            jobs: JobCounts::default(),
-        })
-        .collect();
-    for (stage, job_state, count) in db::jobs::counts_for_run(pool, &run.id).await? {
-        add_count(&mut total, job_state, count as u64);
-        if let Some(entry) = stages.iter_mut().find(|s| s.stage == stage) {
-            add_count(&mut entry.jobs, job_state, count as u64);
-        }
-    }
-    stages.retain(|s| s.jobs.total() > 0);
-    let run_state = if run.state == RunState::Cancelled {
-        RunState::Cancelled
-    } else if !total.is_finished() {
-        RunState::Active
-    } else if total.failed > 0 || total.cancelled > 0 {
-        RunState::Failed
-    } else {
-        RunState::Succeeded
-    };
-    let trials = db::runs::trials(pool, &run.id)
-        .await?
-        .into_iter()
-        .map(|t| t.name)
-        .collect();
-    Ok(RunInfo {
-        scenes: db::runs::scenes(pool, &run.id).await?,
-        id: run.id,
-        dataset: run.dataset,
-        state: run_state,
-        created_at_ms: run.created_at_ms,
-        trials,
-        jobs: total,
-        stages,
-        request: serde_json::from_str(&run.request_json).map_err(DbError::Json)?,
-    })
 }
 
 /// Cancels a run: its open jobs that no other active run needs become `cancelled`, and the

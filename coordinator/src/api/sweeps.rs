@@ -1,9 +1,10 @@
 //! `/api/sweeps`: a run from a grid, its results grid (mean over scenes per trial and
 //! metric) and its best trial.
 
-use super::{ApiJson, AppError, AppState};
+use super::{ApiJson, AppError};
 use crate::db;
 use crate::scheduler;
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::{Path, Query, State};
 use nrgs_schemas::api::{BASELINE_TRIAL, ErrorBody, GridCell, RunCreated, RunRequest};

@@ -1,8 +1,10 @@
 //! In-process API tests with `oneshot` (no socket): auth, bad requests (4xx with a clear
 //! message, database unchanged), and the happy path of the resources.
 
-use super::*;
+use crate::app::app;
+use crate::config::Timings;
 use crate::db::open_temp;
+use crate::state::AppState;
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;

@@ -1,7 +1,8 @@
 //! `/api/workers`: register, list.
 
-use super::{ApiJson, AppError, AppState};
+use super::{ApiJson, AppError};
 use crate::db::{self, now_ms};
+use crate::state::AppState;
 use axum::Json;
 use axum::extract::State;
 use nrgs_schemas::Stage;

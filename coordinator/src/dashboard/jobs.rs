@@ -2,8 +2,8 @@
 //! workers page.
 
 use super::{PageError, PageResult, duration, layout, state_tag, timestamp};
-use crate::api::AppState;
 use crate::db::{self, now_ms};
+use crate::state::AppState;
 use axum::extract::{Query, State};
 use maud::html;
 use nrgs_schemas::{JobState, Stage};

@@ -11,8 +11,8 @@ mod relevancy;
 mod runs;
 mod sweep;
 
-use crate::api::AppState;
 use crate::db::DbError;
+use crate::state::AppState;
 use axum::Router;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
@@ -21,7 +21,7 @@ use maud::{DOCTYPE, Markup, PreEscaped, html};
 use nrgs_schemas::JobState;
 use nrgs_schemas::api::JobCounts;
 
-/// The dashboard's routes (merged into the app by [`crate::api::app`]).
+/// The dashboard's routes (merged into the app by [`crate::app::app`]).
 pub fn routes() -> Router<AppState> {
     Router::new()
         .route("/", get(runs::list))
@@ -223,4 +223,4 @@ pub fn figure(value: Option<f64>) -> String {
 }
 
 #[cfg(test)]
-pub(crate) mod tests;
+mod tests;

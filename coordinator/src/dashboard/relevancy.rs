@@ -3,8 +3,8 @@
 //! object store through the committed manifest (size and checksum checked).
 
 use super::{PageError, PageResult, figure, layout};
-use crate::api::AppState;
 use crate::db;
+use crate::state::AppState;
 use crate::summary::BASELINE_TRIAL;
 use axum::extract::{Path, Query, State};
 use axum::http::header;

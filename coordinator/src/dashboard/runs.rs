@@ -1,9 +1,9 @@
 //! The runs list and a run's page (the paper's tables, the ablation, runtimes).
 
 use super::{PageResult, duration, figure, layout, progress_bar, timestamp};
-use crate::api::AppState;
 use crate::charts::heatmap_svg;
 use crate::db::{self, now_ms};
+use crate::state::AppState;
 use crate::summary::{METRICS, Rank, RunSummary, SceneTable};
 use axum::extract::{Path, State};
 use maud::{Markup, html};

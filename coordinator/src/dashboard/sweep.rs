@@ -2,8 +2,8 @@
 //! and of one scene's figures on demand (`?scene=`).
 
 use super::{PageError, PageResult, layout};
-use crate::api::AppState;
 use crate::charts::heatmap_svg;
+use crate::state::AppState;
 use crate::summary::METRICS;
 use axum::extract::{Path, Query, State};
 use maud::html;

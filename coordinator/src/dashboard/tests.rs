@@ -2,123 +2,16 @@
 //! committed into a folder store): the tables against the stored values, the best/second
 //! marks, the heatmap cells, the exports, escaping of user strings, filters and errors.
 
-use crate::api::{AppState, app};
-use crate::config::Timings;
-use crate::db::{self, open_temp};
-use crate::scheduler;
-use crate::scheduler::tests::{register, request};
-use axum::body::Body;
-use axum::http::{Request, StatusCode};
+use crate::db::{self};
+use crate::state::AppState;
+use crate::test_support::{EVIL, fixture, get, value};
+use axum::http::StatusCode;
 use bytes::Bytes;
-use http_body_util::BodyExt;
 use nrgs_schemas::Stage;
-use nrgs_schemas::api::{JobSpec, MetricRow};
+use nrgs_schemas::api::JobSpec;
 use nrgs_schemas::evaluation::{MetricsRow, SceneEvaluation, SceneFigures};
 use nrgs_store::Store;
 use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
-use tower::ServiceExt;
-
-const TOKEN: &str = "test-token-123";
-const EVIL: &str = "<script>alert(1)</script>";
-
-pub(crate) struct Fixture {
-    pub(crate) _dir: tempfile::TempDir,
-    pub(crate) state: AppState,
-    pub(crate) run_id: String,
-}
-
-/// A run over two scenes: the baseline, a 2 × 2 grid and one equal-weights trial, with
-/// made-up scene figures `value(trial, scene)` and per-pair rows whose query is [`EVIL`].
-pub(crate) async fn fixture() -> Fixture {
-    let (dir, pool) = open_temp().await;
-    let store_dir = dir.path().join("store");
-    std::fs::create_dir_all(&store_dir).unwrap();
-    let mut state = AppState::new(
-        pool.clone(),
-        Timings::for_tests(60_000),
-        TOKEN,
-        store_dir.to_str().unwrap(),
-    );
-    state.open_reads = true;
-    register(&pool, "synth", &["scene_a", "scene_b"]).await;
-    let created = scheduler::submit(
-        &pool,
-        &request(serde_json::json!({
-            "dataset": "synth",
-            "grid": {"gamma": [0, 3], "lambda_cos": [0.5, 1]},
-            "trials": [{"params": {"gamma": 3, "lambda_cos": 1, "variance_weighted": false}}],
-        })),
-        3,
-    )
-    .await
-    .unwrap();
-    let mut tx = pool.begin().await.unwrap();
-    let trial_jobs: Vec<(String, String, String)> =
-        sqlx::query_as("SELECT trial, scene, job_id FROM trial_jobs WHERE run_id = ?")
-            .bind(&created.run_id)
-            .fetch_all(&mut *tx)
-            .await
-            .unwrap();
-    for (trial, scene, job) in &trial_jobs {
-        let rows = vec![
-            MetricRow {
-                frame: None,
-                query: None,
-                metric: "miou".into(),
-                value: value(trial, scene),
-            },
-            MetricRow {
-                frame: None,
-                query: None,
-                metric: "localization_accuracy".into(),
-                value: 1.0 - value(trial, scene),
-            },
-            MetricRow {
-                frame: Some("frame_00001".into()),
-                query: Some(EVIL.into()),
-                metric: "iou".into(),
-                value: 0.25,
-            },
-        ];
-        db::results::insert_metrics(&mut tx, job, scene, &rows)
-            .await
-            .unwrap();
-    }
-    tx.commit().await.unwrap();
-    Fixture {
-        _dir: dir,
-        state,
-        run_id: created.run_id,
-    }
-}
-
-/// A made-up figure per (trial, scene), distinct across trials.
-pub(crate) fn value(trial: &str, scene: &str) -> f64 {
-    let t = trial.bytes().map(u64::from).sum::<u64>() % 97;
-    let s = if scene == "scene_a" { 0.0 } else { 0.01 };
-    0.3 + t as f64 / 200.0 + s
-}
-
-pub(crate) async fn get(state: &AppState, uri: &str) -> (StatusCode, String, Vec<u8>) {
-    let response = app(state.clone())
-        .oneshot(Request::get(uri).body(Body::empty()).unwrap())
-        .await
-        .unwrap();
-    let status = response.status();
-    let content_type = response
-        .headers()
-        .get("content-type")
-        .map(|v| v.to_str().unwrap().to_string())
-        .unwrap_or_default();
-    let bytes = response
-        .into_body()
-        .collect()
-        .await
-        .unwrap()
-        .to_bytes()
-        .to_vec();
-    (status, content_type, bytes)
-}
 
 async fn page(state: &AppState, uri: &str) -> String {
     let (status, content_type, bytes) = get(state, uri).await;

@@ -1,7 +1,7 @@
 //! The report against the REST results of the same run.
 
 use super::*;
-use crate::dashboard::tests::{fixture, get};
+use crate::test_support::{fixture, get};
 use nrgs_schemas::api::{GridCell, ResultRow};
 
 /// The cells of the Markdown table that follows `heading`, by row label.

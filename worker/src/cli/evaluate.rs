@@ -166,7 +166,7 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::stages::evaluate::tests::{names, put_scene};
+    use crate::stages::evaluate::test_support::{names, put_scene};
 
     fn args(store: &str, features: &str, dump: Option<PathBuf>) -> EvaluateArgs {
         let (dataset, scene) = names();

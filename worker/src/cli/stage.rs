@@ -1,11 +1,19 @@
 //! `nrgs-worker stage <ingest|lift|regularize|evaluate> --store URL --dataset D --scene S`: runs
-//! one stage of one scene locally, without a coordinator, and prints the manifest's key and summary.
+//! one stage of one scene locally, without a coordinator, and prints the manifest's key and
+//! summary. The stages it needs first come from the scene's plan, as a coordinator would run
+//! them.
 
 use crate::cli::progress::Bars;
-use crate::stages::{StageContext, ingest, lift, regularize};
-use anyhow::{Context, Result};
-use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams, RegularizeParams, Variant};
-use nrgs_schemas::{DatasetName, SceneName};
+use crate::stages::StageContext;
+use crate::stages::dispatch::run_job;
+use anyhow::{Context, Result, bail};
+use nrgs_schemas::api::BASELINE_TRIAL;
+use nrgs_schemas::plan::{self, PlannedTrial, SceneParams};
+use nrgs_schemas::stage::{
+    EvaluateParams, FeaturePrecision, IngestParams, LiftParams, RegularizeParams, Variant,
+};
+use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
+use nrgs_store::Store;
 use std::sync::Arc;
 
 /// Where a stage reads and writes.
@@ -110,21 +118,10 @@ impl RegularizeArgs {
 pub async fn run(command: StageCommand) -> Result<()> {
     match command {
         StageCommand::Ingest { scene } => {
-            let store = nrgs_store::Store::open(&scene.store)?;
-            let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
-            let manifest =
-                ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
-                    .await
-                    .with_context(|| format!("ingest {}/{}", scene.dataset, scene.scene))?;
+            let manifest = run_planned(&scene, &LiftParams::default(), None, Stage::Ingest).await?;
             print_manifest(&manifest)?;
         }
         StageCommand::Lift { scene, f32 } => {
-            let store = nrgs_store::Store::open(&scene.store)?;
-            let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
-            let gaussians =
-                ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
-                    .await
-                    .with_context(|| format!("ingest {}/{}", scene.dataset, scene.scene))?;
             let params = LiftParams {
                 precision: if f32 {
                     FeaturePrecision::F32
@@ -133,25 +130,17 @@ pub async fn run(command: StageCommand) -> Result<()> {
                 },
                 ..Default::default()
             };
-            let manifest = lift::run_lift(&ctx, &gaussians, &params)
-                .await
-                .with_context(|| format!("lift {}/{}", scene.dataset, scene.scene))?;
+            let manifest = run_planned(&scene, &params, None, Stage::Lift).await?;
             print_manifest(&manifest)?;
         }
         StageCommand::Regularize { scene, params } => {
-            let store = nrgs_store::Store::open(&scene.store)?;
-            let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
-            let name = format!("{}/{}", scene.dataset, scene.scene);
-            let gaussians =
-                ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
-                    .await
-                    .with_context(|| format!("ingest {name}"))?;
-            let lifted = lift::run_lift(&ctx, &gaussians, &LiftParams::default())
-                .await
-                .with_context(|| format!("lift {name}"))?;
-            let manifest = regularize::run_regularize(&ctx, &gaussians, &lifted, &params.params())
-                .await
-                .with_context(|| format!("regularize {name}"))?;
+            let manifest = run_planned(
+                &scene,
+                &LiftParams::default(),
+                Some(params.params()),
+                Stage::Regularize,
+            )
+            .await?;
             println!("{}", manifest.location.manifest_key());
             let mut summary = manifest.summary.clone();
             if let Some(object) = summary.as_object_mut() {
@@ -162,6 +151,39 @@ pub async fn run(command: StageCommand) -> Result<()> {
         StageCommand::Evaluate(args) => crate::cli::evaluate::run(args).await?,
     }
     Ok(())
+}
+
+/// Runs the jobs the plan of a scene (`nrgs_schemas::plan`, the coordinator's) gives, in its
+/// order and through the runner a worker uses, up to the first job of `target`; returns that
+/// job's manifest. Committed artifacts are cache hits.
+async fn run_planned(
+    scene: &SceneArgs,
+    lift: &LiftParams,
+    regularize: Option<RegularizeParams>,
+    target: Stage,
+) -> Result<Manifest> {
+    let store = Store::open(&scene.store)?;
+    let ctx = StageContext::new(store).with_progress(Arc::new(Bars::new()).callback());
+    let trial = PlannedTrial {
+        name: regularize
+            .as_ref()
+            .map_or_else(|| BASELINE_TRIAL.to_string(), RegularizeParams::trial_name),
+        params: regularize,
+    };
+    let params = SceneParams {
+        ingest: &IngestParams::default(),
+        lift,
+        evaluate: &EvaluateParams::default(),
+    };
+    for job in plan::scene_jobs(&scene.dataset, &scene.scene, params, &[trial]) {
+        let output = run_job(&ctx, &job.spec)
+            .await
+            .with_context(|| format!("{} {}/{}", job.spec.stage, scene.dataset, scene.scene))?;
+        if job.spec.stage == target {
+            return Ok(output.manifest);
+        }
+    }
+    bail!("the plan of a scene has no {target} job")
 }
 
 fn print_manifest(manifest: &nrgs_schemas::Manifest) -> Result<()> {

@@ -28,7 +28,9 @@ mod subspace;
 #[cfg(test)]
 mod synth_tests;
 #[cfg(test)]
-pub(crate) mod tests;
+pub(crate) mod test_support;
+#[cfg(test)]
+mod tests;
 
 pub use inputs::{
     ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, query_directions, read_feature_level,

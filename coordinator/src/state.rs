@@ -1,0 +1,55 @@
+//! What every handler of the API and the dashboard shares: the database pool, the timings,
+//! the token, the store the workers use, the long-poll notifier, the counters of `/metrics`
+//! and the cache of run summaries.
+
+use crate::config::Timings;
+use sqlx::SqlitePool;
+use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
+use tokio::sync::Notify;
+
+/// Counters shown by `/metrics`.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub leases_granted: AtomicU64,
+    pub heartbeats: AtomicU64,
+    pub completions: AtomicU64,
+    pub failures: AtomicU64,
+    pub conflicts: AtomicU64,
+}
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct AppState {
+    pub pool: SqlitePool,
+    pub timings: Timings,
+    /// The bearer token workers and mutating calls must send.
+    pub token: Arc<str>,
+    /// Whether GET requests may come without a token (only when listening on loopback).
+    pub open_reads: bool,
+    /// The object store the workers share, shown to clients.
+    pub store_url: Arc<str>,
+    pub max_body_bytes: usize,
+    /// Wakes waiting lease requests when work may have become runnable.
+    pub work_available: Arc<Notify>,
+    pub counters: Arc<Counters>,
+    /// Run summaries the dashboard reuses while nothing changed.
+    pub summaries: Arc<crate::summary::SummaryCache>,
+}
+
+impl AppState {
+    /// State over a pool with the given timings and token; reads need the token too.
+    pub fn new(pool: SqlitePool, timings: Timings, token: &str, store_url: &str) -> AppState {
+        AppState {
+            pool,
+            timings,
+            token: Arc::from(token),
+            open_reads: false,
+            store_url: Arc::from(store_url),
+            max_body_bytes: crate::config::DEFAULT_MAX_BODY_BYTES,
+            work_available: Arc::new(Notify::new()),
+            counters: Arc::new(Counters::default()),
+            summaries: Arc::default(),
+        }
+    }
+}
