@@ -7,6 +7,7 @@ pub mod charts;
 pub mod config;
 pub mod dashboard;
 pub mod db;
+pub mod enqueue;
 pub mod leases;
 pub mod progress;
 pub mod report;

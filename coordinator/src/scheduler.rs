@@ -4,13 +4,14 @@
 //! baseline evaluates the lifted features. A job whose key has a committed artifact starts
 //! succeeded.
 
-use crate::db::{self, DbError, Tx, events, jobs, now_ms, results, runs};
-use nrgs_schemas::api::{BASELINE_TRIAL, JobSpec, RunCreated, RunRequest, SceneSelection};
+use crate::db::{self, DbError, Tx, events, now_ms, runs};
+use crate::enqueue::{EnqueueContext, JobNeed, ensure_job};
+use nrgs_schemas::api::{BASELINE_TRIAL, RunCreated, RunRequest, SceneSelection};
 use nrgs_schemas::artifact::canonical_json;
 use nrgs_schemas::ids::validate_segment;
 use nrgs_schemas::plan::{self, DatasetFiles, SceneParams};
 use nrgs_schemas::stage::RegularizeParams;
-use nrgs_schemas::{JobState, RunState, SceneName};
+use nrgs_schemas::{RunState, SceneName};
 use sha2::{Digest, Sha256};
 use sqlx::SqlitePool;
 use std::collections::BTreeMap;
@@ -241,13 +242,6 @@ pub async fn submit(
     })
 }
 
-/// What `ensure_job` needs to know about a job.
-pub(crate) struct JobNeed<'a> {
-    pub spec: JobSpec,
-    pub depth: i64,
-    pub depends_on: &'a [&'a str],
-}
-
 /// Inserts the plan's trials and the jobs of every scene, as `nrgs_schemas::plan` plans them.
 async fn expand(
     tx: &mut Tx<'_>,
@@ -279,7 +273,7 @@ async fn expand(
         )
         .await?;
     }
-    let context = ExpandContext {
+    let context = EnqueueContext {
         run_id: Some(run_id),
         priority: request.priority,
         max_attempts: i64::from(max_attempts),
@@ -319,86 +313,6 @@ async fn expand(
         }
     }
     Ok(())
-}
-
-/// What every job inserted by one request shares.
-pub(crate) struct ExpandContext<'a> {
-    /// The run the jobs are linked to; none for a dataset's synth jobs.
-    pub run_id: Option<&'a str>,
-    pub priority: i64,
-    pub max_attempts: i64,
-    pub now: i64,
-}
-
-/// Returns the job of the spec's cache key, creating it (or reviving a cancelled one), and
-/// links it to the run; whether it was inserted comes second.
-pub(crate) async fn ensure_job_inserted(
-    tx: &mut Tx<'_>,
-    context: &ExpandContext<'_>,
-    need: JobNeed<'_>,
-) -> Result<(String, bool), ScheduleError> {
-    let cache_key = need.spec.output.cache_key.as_str().to_string();
-    let (id, inserted) = match jobs::find_by_cache_key(tx, &cache_key).await? {
-        Some((id, state)) => {
-            if state == JobState::Cancelled {
-                jobs::revive_cancelled(tx, &id, context.now).await?;
-            }
-            jobs::raise_priority(tx, &id, context.priority).await?;
-            (id, false)
-        }
-        None => {
-            let id = plan::job_id(need.spec.stage, &need.spec.output.cache_key);
-            let mut spec = need.spec.clone();
-            spec.job_id = id.clone();
-            let committed = results::artifact_manifest(tx, &cache_key).await?;
-            let mut all_deps_done = true;
-            for dependency in need.depends_on {
-                all_deps_done &=
-                    jobs::state_in_tx(tx, dependency).await? == Some(JobState::Succeeded);
-            }
-            let state = match (&committed, all_deps_done) {
-                (Some(_), _) => JobState::Succeeded,
-                (None, true) => JobState::Queued,
-                (None, false) => JobState::Blocked,
-            };
-            let spec_json = serde_json::to_string(&spec).map_err(DbError::Json)?;
-            let inserted = jobs::insert_if_absent(
-                tx,
-                &jobs::NewJob {
-                    id: &id,
-                    cache_key: &cache_key,
-                    stage: spec.stage,
-                    depth: need.depth,
-                    dataset: spec.dataset.as_str(),
-                    scene: spec.scene.as_str(),
-                    spec_json: &spec_json,
-                    state,
-                    priority: context.priority,
-                    max_attempts: context.max_attempts,
-                    manifest_key: committed.as_deref(),
-                    now_ms: context.now,
-                },
-            )
-            .await?;
-            for dependency in need.depends_on {
-                jobs::insert_dependency(tx, &id, dependency).await?;
-            }
-            (id, inserted)
-        }
-    };
-    if let Some(run_id) = context.run_id {
-        runs::link_job(tx, run_id, &id).await?;
-    }
-    Ok((id, inserted))
-}
-
-/// [`ensure_job_inserted`] without the flag.
-async fn ensure_job(
-    tx: &mut Tx<'_>,
-    context: &ExpandContext<'_>,
-    need: JobNeed<'_>,
-) -> Result<String, ScheduleError> {
-    Ok(ensure_job_inserted(tx, context, need).await?.0)
 }
 
 #[cfg(test)]

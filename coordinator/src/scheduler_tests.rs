@@ -2,12 +2,12 @@
 //! cache, the DAG's shape and the request validation.
 
 use super::*;
-use crate::db::open_temp;
+use crate::db::{jobs, open_temp, results};
 use crate::test_support::{register, request};
-use nrgs_schemas::DatasetName;
-use nrgs_schemas::api::{InputRole, SweepGrid};
+use nrgs_schemas::api::{InputRole, JobSpec, SweepGrid};
 use nrgs_schemas::artifact::keys;
 use nrgs_schemas::stage::LiftParams;
+use nrgs_schemas::{DatasetName, JobState};
 
 async fn jobs_by_stage(pool: &SqlitePool) -> BTreeMap<String, Vec<jobs::JobRow>> {
     let mut out: BTreeMap<String, Vec<jobs::JobRow>> = BTreeMap::new();

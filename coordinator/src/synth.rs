@@ -12,7 +12,8 @@
 //! ingest job of the dataset does.
 
 use crate::db::{self, DbError, Tx, events, now_ms};
-use crate::scheduler::{ExpandContext, JobNeed, ScheduleError, ensure_job_inserted};
+use crate::enqueue::{EnqueueContext, JobNeed, ensure_job_inserted};
+use crate::scheduler::ScheduleError;
 use nrgs_schemas::SceneName;
 use nrgs_schemas::api::{JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest};
 use nrgs_schemas::plan;
@@ -101,7 +102,7 @@ pub async fn submit_synth(
     for scene in &scenes {
         db::datasets::insert_scene(&mut tx, dataset.as_str(), scene.as_str()).await?;
     }
-    let context = ExpandContext {
+    let context = EnqueueContext {
         run_id: None,
         priority: request.priority,
         max_attempts: i64::from(max_attempts),

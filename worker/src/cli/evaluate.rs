@@ -3,7 +3,7 @@
 //! (running ingest, lift and, for a trial, regularize first when their artifacts are missing)
 //! and prints the figures.
 
-use crate::cli::stage::{RegularizeArgs, SceneArgs};
+use crate::cli::args::{RegularizeArgs, SceneArgs};
 use crate::stages::evaluate::{
     BASELINE_TRIAL, EvaluateOptions, run_evaluate_with, scene_evaluation,
 };

@@ -1,5 +1,6 @@
 //! The `nrgs-worker` command line: one file per command.
 
+pub mod args;
 pub mod evaluate;
 pub mod inspect;
 pub mod progress;

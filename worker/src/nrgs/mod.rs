@@ -6,9 +6,3 @@ pub mod encoding;
 pub mod loss;
 pub mod model;
 pub mod train;
-
-/// Errors of the candle computations. Shapes are built by this module, so a candle error is
-/// a bug, reported with its text.
-pub fn candle_error(error: candle_core::Error) -> crate::stages::StageError {
-    crate::stages::StageError::Internal(format!("candle: {error}"))
-}

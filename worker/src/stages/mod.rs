@@ -129,9 +129,11 @@ impl StageError {
     }
 }
 
+/// The candle computations build their own shapes, so a candle error is a bug of ours,
+/// reported with its text.
 impl From<candle_core::Error> for StageError {
     fn from(error: candle_core::Error) -> StageError {
-        crate::nrgs::candle_error(error)
+        StageError::Internal(format!("candle: {error}"))
     }
 }
 

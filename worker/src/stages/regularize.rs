@@ -7,7 +7,6 @@ use super::ingest::load_gaussians;
 use super::lift::{level_set, read_lifted_level};
 use super::pipeline::{PipelineStage, StageJob, run_stage};
 use super::{StageContext, StageError, run_cpu};
-use crate::nrgs::candle_error;
 use crate::nrgs::encoding::Encoding;
 use crate::nrgs::loss::variance_weights;
 use crate::nrgs::model::{ResidualMlp, to_safetensors};
@@ -262,7 +261,7 @@ async fn produce_regularized(
             for start in (0..set.num_gaussians).step_by(PREDICT_BATCH_ROWS) {
                 let end = (start + PREDICT_BATCH_ROWS).min(set.num_gaussians);
                 let predicted = run_cpu(|| predict(model_for(level), &set, level, start..end))
-                    .map_err(candle_error)?;
+                    .map_err(StageError::from)?;
                 let columns: Vec<ArrayRef> = vec![
                     Arc::new(UInt32Array::from_iter_values(start as u32..end as u32)),
                     Arc::new(UInt8Array::from(vec![level; end - start])),
@@ -281,7 +280,7 @@ async fn produce_regularized(
         writer
             .put_file(
                 WEIGHTS_FILE,
-                Bytes::from(to_safetensors(&named).map_err(candle_error)?),
+                Bytes::from(to_safetensors(&named).map_err(StageError::from)?),
             )
             .await?;
         Ok::<_, StageError>(())
