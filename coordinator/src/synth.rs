@@ -110,7 +110,7 @@ pub async fn submit_synth(
     };
     let mut job_ids = Vec::new();
     let mut created = false;
-    for (spec, _writes) in plan::synth_jobs(dataset, &params) {
+    for spec in plan::synth_jobs(dataset, &params) {
         let need = JobNeed {
             spec,
             depth: 0,

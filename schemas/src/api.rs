@@ -278,11 +278,6 @@ impl JobInputs {
         self.0.insert(role, location);
         self
     }
-
-    /// The inputs the job has, in role order.
-    pub fn iter(&self) -> impl Iterator<Item = (InputRole, &ArtifactLocation)> {
-        self.0.iter().map(|(role, location)| (*role, location))
-    }
 }
 
 impl Serialize for JobInputs {

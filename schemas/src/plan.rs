@@ -198,23 +198,16 @@ pub fn scene_jobs(
 
 /// The synth jobs of a synthetic dataset with `params.num_scenes` scenes: one per scene, in
 /// scene order, then the one that writes the dataset's text embeddings (recorded under the
-/// first scene). None reads another's output. Each comes with the files it writes.
-pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<(JobSpec, DatasetFiles)> {
+/// first scene). None reads another's output.
+pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<JobSpec> {
     let targets = (0..params.num_scenes)
-        .map(|index| {
-            (
-                synth_scene_name(index),
-                SynthTarget::Scene(index),
-                DatasetFiles::Scene,
-            )
-        })
+        .map(|index| (synth_scene_name(index), SynthTarget::Scene(index)))
         .chain(std::iter::once((
             synth_scene_name(0),
             SynthTarget::TextEmbeddings,
-            DatasetFiles::TextEmbeddings,
         )));
     targets
-        .map(|(scene, target, writes)| {
+        .map(|(scene, target)| {
             let params = StageParams::Synth(SynthTask {
                 params: params.clone(),
                 target,
@@ -222,7 +215,7 @@ pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<(JobSpec, 
             let inputs = JobInputs::default();
             let output =
                 output(dataset, &scene, &params, &inputs).expect("synth jobs read no artifact");
-            let spec = JobSpec {
+            JobSpec {
                 job_id: job_id(Stage::Synth, &output.cache_key),
                 stage: Stage::Synth,
                 dataset: dataset.clone(),
@@ -231,8 +224,7 @@ pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<(JobSpec, 
                 inputs,
                 output,
                 trial: None,
-            };
-            (spec, writes)
+            }
         })
         .collect()
 }
@@ -324,14 +316,19 @@ mod tests {
             ..Default::default()
         };
         let jobs = synth_jobs(&dataset, &params);
-        let scenes: Vec<(&str, DatasetFiles)> =
-            jobs.iter().map(|(s, w)| (s.scene.as_str(), *w)).collect();
+        let scenes: Vec<(&str, SynthTarget)> = jobs
+            .iter()
+            .map(|spec| match &spec.params {
+                StageParams::Synth(task) => (spec.scene.as_str(), task.target),
+                other => panic!("a synth job with {other:?}"),
+            })
+            .collect();
         assert_eq!(
             scenes,
             [
-                ("scene_000", DatasetFiles::Scene),
-                ("scene_001", DatasetFiles::Scene),
-                ("scene_000", DatasetFiles::TextEmbeddings),
+                ("scene_000", SynthTarget::Scene(0)),
+                ("scene_001", SynthTarget::Scene(1)),
+                ("scene_000", SynthTarget::TextEmbeddings),
             ]
         );
     }

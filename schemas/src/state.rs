@@ -48,14 +48,6 @@ impl JobState {
             JobState::Cancelled => "cancelled",
         }
     }
-
-    /// Whether nothing more happens to the job unless a user retries it.
-    pub fn is_final(self) -> bool {
-        matches!(
-            self,
-            JobState::Succeeded | JobState::Failed | JobState::Cancelled
-        )
-    }
 }
 
 /// Where a run is: `active` while any of its jobs is open, then `succeeded` (every job
