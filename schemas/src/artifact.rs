@@ -203,6 +203,13 @@ pub fn text_embeddings_key(dataset: &DatasetName) -> String {
     format!("datasets/{dataset}/text_embeddings.parquet")
 }
 
+/// The key of the params a synthetic dataset was generated with (`SynthParams` as JSON):
+/// `datasets/<dataset>/synth_params.json`. `nrgs-worker calibrate` regenerates the ground
+/// truth from it.
+pub fn synth_params_key(dataset: &DatasetName) -> String {
+    format!("datasets/{dataset}/synth_params.json")
+}
+
 /// The key of a raw dataset file: `datasets/<dataset>/<scene>/<relative path>`.
 pub fn dataset_file_key(dataset: &DatasetName, scene: &SceneName, relative: &str) -> String {
     format!("datasets/{dataset}/{scene}/{relative}")

@@ -108,11 +108,21 @@ pub struct SynthSizes {
 /// "red mug" is normalize(t(mug) + `colour_spread` · r(red)); a part is
 /// normalize(t(whole kind) + `part_spread` · r(part)); a subpart normalize(t(part) +
 /// `subpart_spread` · r(subpart)); the canonical negatives normalize(`text_common_weight` ·
-/// c_text + r(negative)). Each r is a random unit vector seeded by the dataset seed and the
-/// name, so a name has one embedding across the dataset.
-/// Image feature of a mask showing node n: normalize(t(n) + `image_shared_weight` · c_image +
-/// `view_noise` · ε), ε a random unit vector per (view, level, mask), c_image the shared
-/// "modality" direction of CLIP image features.
+/// c_text + r(negative) + `negative_image_weight` · c_image). Each r is a random unit vector
+/// seeded by the dataset seed and the name, so a name has one embedding across the dataset.
+///
+/// Image feature of a mask showing node n: normalize(`image_text_weight` · (t(n) −
+/// `image_text_centring` · c_text) + `image_shared_weight` · c_image + `image_node_weight` ·
+/// e(n) + `view_noise` · ε), ε a random unit vector per (view, level, mask), c_image the shared
+/// "modality" direction of CLIP image features (made orthogonal to c_text when
+/// `orthogonal_modalities`), e(n) the node's own image direction (what an image shows of an
+/// object beyond its name: e(whole) = r(image:name), e(child) = normalize(e(parent) +
+/// `image_node_spread` · r(image:name))).
+///
+/// The default is the calibrated model (docs/benchmarks.md §Embedding geometry): matched
+/// image–text cosine ≈ 0.30, image–image and text–text cosines far higher, relevancy not
+/// saturated, as CLIP ViT-B/16 measures. [`EmbeddingParams::legacy`] is the model before that
+/// calibration (matched cosine ≈ 0.75), kept so old figures can be reproduced.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EmbeddingParams {
@@ -127,23 +137,226 @@ pub struct EmbeddingParams {
     pub part_spread: f64,
     /// Spread of a subpart around its part.
     pub subpart_spread: f64,
+    /// Weight of the node's text embedding in its image features.
+    pub image_text_weight: f64,
+    /// How much of the common text direction image features lack (the modality gap: the text
+    /// cone's centre is not where the image features are).
+    pub image_text_centring: f64,
     /// Weight of the direction shared by all image features.
     pub image_shared_weight: f64,
+    /// Weight of the node's own image direction e(n) (0: none).
+    pub image_node_weight: f64,
+    /// Spread of a child's image direction around its parent's.
+    pub image_node_spread: f64,
     /// Norm of the per-mask noise of image features.
     pub view_noise: f64,
+    /// Weight of the shared image direction in the canonical negatives ("object", "things",
+    /// … are close to every image in CLIP).
+    pub negative_image_weight: f64,
+    /// Whether c_image is made orthogonal to c_text.
+    pub orthogonal_modalities: bool,
 }
 
 impl Default for EmbeddingParams {
     fn default() -> Self {
+        Self::calibrated()
+    }
+}
+
+impl EmbeddingParams {
+    /// The calibrated model, the default: its statistics meet the targets of
+    /// docs/benchmarks.md §Embedding geometry (`nrgs-worker calibrate` measures them).
+    pub fn calibrated() -> Self {
+        Self {
+            dim: 512,
+            text_common_weight: 2.5,
+            colour_spread: 0.5,
+            part_spread: 0.34,
+            subpart_spread: 0.33,
+            image_text_weight: 0.38,
+            image_text_centring: 0.49,
+            image_shared_weight: 0.556,
+            image_node_weight: 0.34,
+            image_node_spread: 0.3,
+            view_noise: 0.27,
+            negative_image_weight: 0.059,
+            orthogonal_modalities: true,
+        }
+    }
+
+    /// The model before calibration (`--embedding legacy`): the same bytes as the generator
+    /// had then. Matched image–text cosine ≈ 0.75, relevancy saturated.
+    pub fn legacy() -> Self {
         Self {
             dim: 512,
             text_common_weight: 1.0,
             colour_spread: 0.5,
             part_spread: 0.7,
             subpart_spread: 0.6,
+            image_text_weight: 1.0,
+            image_text_centring: 0.0,
             image_shared_weight: 0.8,
+            image_node_weight: 0.0,
+            image_node_spread: 0.0,
             view_noise: 0.35,
+            negative_image_weight: 0.0,
+            orthogonal_modalities: false,
         }
+    }
+}
+
+/// The geometry model of the Gaussians written to the PLY (docs/benchmarks.md §Geometry).
+///
+/// The scene's "world" is always the surface discs sampled on the templates (small, flat,
+/// opaque, on the surface); the 2D masks and the test labels are rendered from it, as SAM and
+/// the annotators see the real objects. With `trained` (the default) the PLY holds what a 3DGS
+/// optimisation makes of that world instead: the same Gaussians with the opacity, size and
+/// elongation distributions of real trained scenes (deciles measured on `donut_3dgs.ply` by
+/// `nrgs-worker calibrate`), a normal jitter of every position, and a fraction pushed off the
+/// surface, into the object or out of it. Their lifted features then mix what several masks
+/// say, which is the multi-view inconsistency the paper regularizes. Without `trained`
+/// ([`GeometryParams::legacy`]) the PLY is the world itself, the generator before calibration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeometryParams {
+    /// Whether the PLY holds trained-3DGS-like Gaussians (else the surface discs).
+    pub trained: bool,
+    /// Opacity deciles (0 %, 10 %, …, 100 %); drawn by linear interpolation between them.
+    pub opacity_deciles: [f64; 11],
+    /// Deciles of the largest scale ÷ the local spacing; interpolated on a log scale. The
+    /// default's last (the largest) is 6, not the real file's 20.8: a Gaussian of 20 spacings
+    /// that no optimisation placed blankets the views (docs/benchmarks.md §Geometry).
+    pub scale_deciles: [f64; 11],
+    /// Deciles of the anisotropy (largest ÷ smallest scale); interpolated on a log scale.
+    pub anisotropy_deciles: [f64; 11],
+    /// Deciles of where the middle scale sits between the largest and the smallest:
+    /// ln(largest ÷ middle) ÷ ln(largest ÷ smallest), in [0, 1].
+    pub middle_deciles: [f64; 11],
+    /// Correlation of the normal scores of the size and the anisotropy draws (a Gaussian
+    /// copula): large Gaussians of trained scenes are the elongated ones.
+    pub size_anisotropy_correlation: f64,
+    /// Standard deviation of every position's offset along the surface normal, in local
+    /// spacings.
+    pub normal_jitter: f64,
+    /// Fraction of the surface Gaussians moved off the surface (half into the object, half
+    /// out of it).
+    pub off_surface_fraction: f64,
+    /// Median distance of an off-surface Gaussian from the surface, in local spacings
+    /// (log-normal, `off_surface_log_sd`).
+    pub off_surface_median: f64,
+    /// Log-scale standard deviation of that distance.
+    pub off_surface_log_sd: f64,
+    /// Standard deviation of the rotation's tilt away from the surface frame, in radians.
+    pub tilt: f64,
+}
+
+impl Default for GeometryParams {
+    fn default() -> Self {
+        Self::calibrated()
+    }
+}
+
+impl GeometryParams {
+    /// Trained-3DGS statistics, the default (deciles of `donut_3dgs.ply`, 45,624 Gaussians;
+    /// the off-surface model fitted to its off-plane residuals, docs/benchmarks.md §Geometry).
+    pub fn calibrated() -> Self {
+        Self {
+            trained: true,
+            opacity_deciles: [
+                0.0014, 0.0721, 0.2095, 0.3793, 0.5252, 0.6493, 0.7597, 0.8571, 0.9245, 0.9776,
+                0.9999,
+            ],
+            scale_deciles: [
+                0.027, 0.635, 0.884, 1.126, 1.387, 1.682, 2.024, 2.457, 3.054, 4.137, 6.0,
+            ],
+            anisotropy_deciles: [
+                1.067, 3.657, 6.185, 8.929, 12.076, 15.858, 20.338, 25.998, 34.332, 48.694, 243.495,
+            ],
+            middle_deciles: [
+                0.0, 0.17, 0.25, 0.314, 0.375, 0.439, 0.511, 0.584, 0.665, 0.779, 1.0,
+            ],
+            size_anisotropy_correlation: 0.64,
+            normal_jitter: 0.3,
+            off_surface_fraction: 0.15,
+            off_surface_median: 0.8,
+            off_surface_log_sd: 0.5,
+            tilt: 0.25,
+        }
+    }
+
+    /// The generator before calibration (`--geometry legacy`): the PLY is the surface discs.
+    pub fn legacy() -> Self {
+        Self {
+            trained: false,
+            ..Self::calibrated()
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        for (name, deciles, positive) in [
+            ("geometry.opacity_deciles", &self.opacity_deciles, false),
+            ("geometry.scale_deciles", &self.scale_deciles, true),
+            (
+                "geometry.anisotropy_deciles",
+                &self.anisotropy_deciles,
+                true,
+            ),
+        ] {
+            let ordered = deciles.windows(2).all(|w| w[0] <= w[1]);
+            let finite = deciles.iter().all(|v| v.is_finite());
+            let low = if positive {
+                deciles[0] > 0.0
+            } else {
+                deciles[0] >= 0.0
+            };
+            if !ordered || !finite || !low {
+                return Err(format!(
+                    "{name} must be 11 finite non-decreasing values{}, got {deciles:?}",
+                    if positive { " > 0" } else { " >= 0" }
+                ));
+            }
+        }
+        if self.opacity_deciles[10] >= 1.0 {
+            return Err(format!(
+                "geometry.opacity_deciles must stay below 1, got {}",
+                self.opacity_deciles[10]
+            ));
+        }
+        if self.anisotropy_deciles[0] < 1.0 {
+            return Err(format!(
+                "geometry.anisotropy_deciles must be >= 1, got {}",
+                self.anisotropy_deciles[0]
+            ));
+        }
+        let middle = &self.middle_deciles;
+        if !middle.windows(2).all(|w| w[0] <= w[1]) || middle[0] < 0.0 || middle[10] > 1.0 {
+            return Err(format!(
+                "geometry.middle_deciles must be 11 non-decreasing values in [0, 1], got {middle:?}"
+            ));
+        }
+        if !(-1.0..=1.0).contains(&self.size_anisotropy_correlation) {
+            return Err(format!(
+                "geometry.size_anisotropy_correlation must be in [-1, 1], got {}",
+                self.size_anisotropy_correlation
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.off_surface_fraction) {
+            return Err(format!(
+                "geometry.off_surface_fraction must be in [0, 1], got {}",
+                self.off_surface_fraction
+            ));
+        }
+        for (name, value) in [
+            ("geometry.normal_jitter", self.normal_jitter),
+            ("geometry.off_surface_median", self.off_surface_median),
+            ("geometry.off_surface_log_sd", self.off_surface_log_sd),
+            ("geometry.tilt", self.tilt),
+        ] {
+            if !value.is_finite() || value < 0.0 {
+                return Err(format!("{name} must be a finite number >= 0, got {value}"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -189,6 +402,20 @@ impl Default for NoiseParams {
 }
 
 impl NoiseParams {
+    /// Every rate multiplied by `factor` (capped at 1), the largest boundary shift too
+    /// (rounded): the noise study's 2× noise is `scaled(2.0)`.
+    pub fn scaled(&self, factor: f64) -> Self {
+        let rate = |r: f64| (r * factor).clamp(0.0, 1.0);
+        Self {
+            wrong_node_rate: rate(self.wrong_node_rate),
+            granularity_rate: rate(self.granularity_rate),
+            boundary_rate: rate(self.boundary_rate),
+            boundary_max_px: (f64::from(self.boundary_max_px) * factor).round().max(0.0) as u32,
+            occlusion_merge_rate: rate(self.occlusion_merge_rate),
+            missing_rate: rate(self.missing_rate),
+        }
+    }
+
     /// Every rate at zero: the 2D features are exactly the rendered ground truth.
     pub fn none() -> Self {
         Self {
@@ -243,6 +470,7 @@ pub struct SynthParams {
     pub min_label_fraction: f64,
     pub embedding: EmbeddingParams,
     pub noise: NoiseParams,
+    pub geometry: GeometryParams,
 }
 
 impl Default for SynthParams {
@@ -266,6 +494,7 @@ impl Default for SynthParams {
             min_label_fraction: 0.0005,
             embedding: EmbeddingParams::default(),
             noise: NoiseParams::default(),
+            geometry: GeometryParams::default(),
         }
     }
 }
@@ -318,6 +547,7 @@ impl SynthParams {
         if sizes.sh_degree > 1 {
             return Err(format!("sh_degree must be 0 or 1, got {}", sizes.sh_degree));
         }
+        self.geometry.validate()?;
         let noise = &self.noise;
         for (name, value) in [
             ("table_fraction", self.table_fraction),
@@ -365,8 +595,13 @@ impl SynthParams {
             ("embedding.colour_spread", e.colour_spread),
             ("embedding.part_spread", e.part_spread),
             ("embedding.subpart_spread", e.subpart_spread),
+            ("embedding.image_text_weight", e.image_text_weight),
+            ("embedding.image_text_centring", e.image_text_centring),
             ("embedding.image_shared_weight", e.image_shared_weight),
+            ("embedding.image_node_weight", e.image_node_weight),
+            ("embedding.image_node_spread", e.image_node_spread),
             ("embedding.view_noise", e.view_noise),
+            ("embedding.negative_image_weight", e.negative_image_weight),
         ] {
             if !value.is_finite() || value < 0.0 {
                 return Err(format!("{name} must be a finite number >= 0, got {value}"));

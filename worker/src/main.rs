@@ -32,6 +32,9 @@ enum Command {
     Render(cli::render::RenderArgs),
     /// Generate a synthetic dataset in the real on-disk formats, with known ground truth.
     Synth(nrgs_worker::stages::synth::cli::SynthArgs),
+    /// Measure a dataset (or a PLY) against the targets of CLIP's embedding geometry and of
+    /// real trained 3DGS scenes.
+    Calibrate(nrgs_worker::calibrate::CalibrateArgs),
     /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
     #[command(alias = "work")]
     Run(cli::run::RunArgs),
@@ -72,6 +75,9 @@ fn main() -> Result<()> {
         }
         Command::Synth(args) => {
             tokio::runtime::Runtime::new()?.block_on(nrgs_worker::stages::synth::cli::run_cli(args))
+        }
+        Command::Calibrate(args) => {
+            tokio::runtime::Runtime::new()?.block_on(nrgs_worker::calibrate::run_cli(args))
         }
         Command::Run(_) => unreachable!("handled above"),
     }

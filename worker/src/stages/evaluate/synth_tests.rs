@@ -1,5 +1,8 @@
 //! The whole chain synth → ingest → lift → evaluate on the synthetic `tiny` preset with every
-//! 2D noise rate at zero (seed 0), with the figures split by the granularity of the query.
+//! 2D noise rate at zero (seed 0), with the figures split by the granularity of the query, on
+//! the legacy generator (`EmbeddingParams::legacy`, `GeometryParams::legacy`): these tests also
+//! hold that the legacy generator still reproduces its recorded figures. The calibrated
+//! generator's figures are in docs/benchmarks.md §Claims.
 //!
 //! Measured (reference constants, 160×120): mIoU 0.511, localization 0.532 over 62 pairs in
 //! all; the 16 pairs of whole objects alone reach mIoU 0.921 and localization 0.875, the 35 of
@@ -30,7 +33,7 @@ use crate::stages::synth::scene::synthetic_scene;
 use crate::stages::synth::{run_synth, scene_name};
 use nrgs_schemas::DatasetName;
 use nrgs_schemas::stage::{IngestParams, LiftParams};
-use nrgs_schemas::synth::{NoiseParams, SynthParams, SynthPreset};
+use nrgs_schemas::synth::{EmbeddingParams, GeometryParams, NoiseParams, SynthParams, SynthPreset};
 use nrgs_store::Store;
 
 /// Generates one synthetic scene with `params` in a `memory://` store, ingests and lifts it and
@@ -68,6 +71,8 @@ async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
         preset: SynthPreset::Tiny,
         num_scenes: 1,
         noise: NoiseParams::none(),
+        embedding: EmbeddingParams::legacy(),
+        geometry: GeometryParams::legacy(),
         ..Default::default()
     };
     let (ctx, gaussians, lifted, evaluation) = baseline_of(&params).await;
@@ -82,6 +87,18 @@ async fn tiny_synthetic_scene_without_noise_is_segmented_and_localized() {
     );
     assert!(evaluation.figures.num_pairs >= 20, "{evaluation:?}");
     assert!(evaluation.figures.miou > 0.4, "{:?}", evaluation.figures);
+    // The figures recorded before the calibrated generator existed (module doc).
+    assert_eq!(evaluation.figures.num_pairs, 62);
+    assert!(
+        (evaluation.figures.miou - 0.5111).abs() < 5e-4,
+        "{:?}",
+        evaluation.figures
+    );
+    assert!(
+        (evaluation.figures.localization_accuracy - 33.0 / 62.0).abs() < 1e-9,
+        "{:?}",
+        evaluation.figures
+    );
     assert!(
         evaluation.figures.localization_accuracy > 0.4,
         "{:?}",
@@ -151,6 +168,8 @@ async fn clean_tiny_scene_at_480_px_is_localized_with_the_reference_constants() 
         width: Some(480),
         height: Some(360),
         noise: NoiseParams::none(),
+        embedding: EmbeddingParams::legacy(),
+        geometry: GeometryParams::legacy(),
         ..Default::default()
     };
     let (_, _, _, evaluation) = baseline_of(&params).await;

@@ -8,7 +8,7 @@ use super::run_synth;
 use crate::formats::ply::read_gaussian_ply;
 use crate::formats::read_file;
 use anyhow::Context;
-use nrgs_schemas::synth::{SynthParams, SynthPreset};
+use nrgs_schemas::synth::{EmbeddingParams, GeometryParams, SynthParams, SynthPreset};
 use nrgs_schemas::{DatasetName, SceneName};
 use nrgs_store::Store;
 use std::path::PathBuf;
@@ -74,12 +74,31 @@ pub struct SynthArgs {
     /// Sets every noise rate to 0 (before the rate flags apply).
     #[arg(long)]
     pub clean: bool,
+    /// Multiplies every noise rate (capped at 1) and the largest boundary shift, before the
+    /// rate flags apply: 2 is the noise study's "2× noise".
+    #[arg(long)]
+    pub noise_scale: Option<f64>,
+    /// Embedding model: calibrated (CLIP's geometry, the default) or legacy (the generator
+    /// before calibration, to reproduce old figures).
+    #[arg(long, value_enum)]
+    pub embedding: Option<Model>,
+    /// Geometry of the PLY: calibrated (trained-3DGS statistics, the default) or legacy (the
+    /// surface discs the ground truth is rendered from).
+    #[arg(long, value_enum)]
+    pub geometry: Option<Model>,
     /// Labelled mode: a 3DGS PLY.
     #[arg(long, requires = "labels")]
     pub from_ply: Option<PathBuf>,
     /// Labelled mode: `{"names": [...], "labels": [...], "parents": optional}`.
     #[arg(long, requires = "from_ply")]
     pub labels: Option<PathBuf>,
+}
+
+/// A named model of the generator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Model {
+    Calibrated,
+    Legacy,
 }
 
 impl SynthArgs {
@@ -101,8 +120,21 @@ impl SynthArgs {
         params.num_test_views = self.test_views.or(params.num_test_views);
         params.width = self.width.or(params.width);
         params.height = self.height.or(params.height);
+        match self.embedding {
+            Some(Model::Calibrated) => params.embedding = EmbeddingParams::calibrated(),
+            Some(Model::Legacy) => params.embedding = EmbeddingParams::legacy(),
+            None => {}
+        }
+        match self.geometry {
+            Some(Model::Calibrated) => params.geometry = GeometryParams::calibrated(),
+            Some(Model::Legacy) => params.geometry = GeometryParams::legacy(),
+            None => {}
+        }
         if self.clean {
             params.noise = nrgs_schemas::synth::NoiseParams::none();
+        }
+        if let Some(scale) = self.noise_scale {
+            params.noise = params.noise.scaled(scale);
         }
         let noise = &mut params.noise;
         let rates = [

@@ -1,6 +1,7 @@
-//! The embedding model (docs/benchmarks.md §Synthetic dataset generator): unit "text" embeddings
-//! per node, hierarchically related, generic canonical negatives, and noisy image features per mask
-//! with a shared component, as CLIP image features have. Formulas on `EmbeddingParams`.
+//! The embedding model (docs/benchmarks.md §Embedding geometry): unit "text" embeddings per node,
+//! hierarchically related, generic canonical negatives, and noisy image features per mask with a
+//! shared component and a modality gap, as CLIP image features have. Formulas on
+//! `EmbeddingParams`.
 
 use super::random::{blend, name_key, normalized, purpose, stream, unit_vector};
 use super::scene::{Node, TextRecipe};
@@ -22,7 +23,20 @@ impl EmbeddingSpace {
     pub fn new(seed: u64, params: &EmbeddingParams) -> Self {
         let dim = params.dim as usize;
         let common_text = unit_vector(&mut stream(seed, &[purpose::TEXT]), dim);
-        let shared_image = unit_vector(&mut stream(seed, &[purpose::IMAGE_SHARED]), dim);
+        let mut shared_image = unit_vector(&mut stream(seed, &[purpose::IMAGE_SHARED]), dim);
+        if params.orthogonal_modalities {
+            let overlap: f64 = shared_image
+                .iter()
+                .zip(&common_text)
+                .map(|(s, c)| s * c)
+                .sum();
+            let rest: Vec<f64> = shared_image
+                .iter()
+                .zip(&common_text)
+                .map(|(s, c)| s - overlap * c)
+                .collect();
+            shared_image = normalized(&rest);
+        }
         Self {
             seed,
             params: params.clone(),
@@ -54,7 +68,60 @@ impl EmbeddingSpace {
 
     /// A canonical negative ("object", "things", …): a generic text embedding.
     pub fn negative(&self, name: &str) -> Vec<f32> {
-        to_f32(&self.root(&format!("negative:{name}")))
+        let root = self.root(&format!("negative:{name}"));
+        if self.params.negative_image_weight > 0.0 {
+            to_f32(&blend(
+                &root,
+                self.params.negative_image_weight,
+                &self.shared_image,
+            ))
+        } else {
+            to_f32(&root)
+        }
+    }
+
+    /// The text embeddings and image directions of a scene's nodes.
+    pub fn nodes(&self, nodes: &[Node]) -> NodeEmbeddings {
+        NodeEmbeddings {
+            texts: self.node_texts(nodes),
+            images: self.node_images(nodes),
+        }
+    }
+
+    /// e(n), the own image direction of every node; empty vectors when the model has none
+    /// (`image_node_weight` 0).
+    pub fn node_images(&self, nodes: &[Node]) -> Vec<Vec<f64>> {
+        if self.params.image_node_weight == 0.0 {
+            return vec![Vec::new(); nodes.len()];
+        }
+        let mut images: Vec<Option<Vec<f64>>> = vec![None; nodes.len()];
+        for index in 0..nodes.len() {
+            self.resolve_image(nodes, index, &mut images, 0);
+        }
+        images.into_iter().map(Option::unwrap_or_default).collect()
+    }
+
+    fn resolve_image(
+        &self,
+        nodes: &[Node],
+        index: usize,
+        images: &mut Vec<Option<Vec<f64>>>,
+        depth: usize,
+    ) -> Vec<f64> {
+        if let Some(image) = &images[index] {
+            return image.clone();
+        }
+        let own = self.direction(&format!("image:{}", nodes[index].name));
+        let image = match nodes[index].parent {
+            // A cycle cannot come from the generator; labelled files are checked for one.
+            Some(parent) if parent < nodes.len() && depth < nodes.len() => {
+                let base = self.resolve_image(nodes, parent, images, depth + 1);
+                blend(&base, self.params.image_node_spread, &own)
+            }
+            _ => own,
+        };
+        images[index] = Some(image.clone());
+        image
     }
 
     /// The unit text embedding of every node (children after parents or not).
@@ -117,15 +184,30 @@ impl EmbeddingSpace {
         text
     }
 
-    /// The image feature of a mask showing a node with text embedding `text`:
-    /// normalize(t + w · c_image + σ · ε), ε a unit vector drawn from `rng`.
-    pub fn image_feature(&self, text: &[f64], rng: &mut impl Rng) -> Vec<f32> {
+    /// The image feature of a mask showing node `node` of `embeddings`:
+    /// normalize(g · (t − β · c_text) + w · c_image + v · e + σ · ε), ε a unit vector drawn
+    /// from `rng` (the names on `EmbeddingParams`).
+    pub fn image_feature(
+        &self,
+        embeddings: &NodeEmbeddings,
+        node: usize,
+        rng: &mut impl Rng,
+    ) -> Vec<f32> {
         let p = &self.params;
+        let text = &embeddings.texts[node];
         let mut sum: Vec<f64> = text
             .iter()
+            .zip(&self.common_text)
             .zip(&self.shared_image)
-            .map(|(t, s)| t + p.image_shared_weight * s)
+            .map(|((t, c), s)| {
+                p.image_text_weight * (t - p.image_text_centring * c) + p.image_shared_weight * s
+            })
             .collect();
+        if p.image_node_weight > 0.0 {
+            for (value, e) in sum.iter_mut().zip(&embeddings.images[node]) {
+                *value += p.image_node_weight * e;
+            }
+        }
         if p.view_noise > 0.0 {
             let noise = unit_vector(rng, self.dim());
             for (value, e) in sum.iter_mut().zip(noise) {
@@ -134,6 +216,14 @@ impl EmbeddingSpace {
         }
         to_f32(&normalized(&sum))
     }
+}
+
+/// The text embeddings and the own image directions of a scene's nodes, by node index.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeEmbeddings {
+    pub texts: Vec<Vec<f64>>,
+    /// Empty vectors when the model has no own image directions.
+    pub images: Vec<Vec<f64>>,
 }
 
 /// f64 → f32, renormalized in f32 so that the stored rows are unit within f32 rounding.
@@ -200,13 +290,14 @@ mod tests {
                 },
             ),
         ];
-        let t = space.node_texts(&nodes);
+        let embeddings = space.nodes(&nodes);
+        let t = &embeddings.texts;
         assert!(cosine(&t[1], &t[2]) > cosine(&t[3], &t[2]));
         assert!(cosine(&t[0], &t[1]) > cosine(&t[0], &t[3]));
         // Same name, same embedding, in any scene of the dataset.
         assert_eq!(space.node_texts(&nodes[..2]), t[..2].to_vec());
         let mut rng = stream(0, &[1]);
-        let feature = space.image_feature(&t[2], &mut rng);
+        let feature = space.image_feature(&embeddings, 2, &mut rng);
         let norm: f32 = feature.iter().map(|x| x * x).sum();
         assert!((norm - 1.0).abs() < 1e-5);
     }

@@ -195,9 +195,12 @@ pub fn labelled_scene(
     for (node, used) in queried_nodes.iter_mut().zip(used) {
         node.queried = used;
     }
+    let placement = vec![super::scene::Placement::Surface; cloud.len()];
     Ok(Scene {
         cloud,
+        world: None,
         labels: per_gaussian,
+        placement,
         nodes: queried_nodes,
         layout: CameraLayout::Sphere {
             target,

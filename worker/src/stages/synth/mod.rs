@@ -41,9 +41,9 @@ use crate::formats::npy::write_npy_f32;
 use crate::formats::ply::write_gaussian_ply;
 use crate::formats::text_embeddings::{TextEmbeddings, write_text_embeddings};
 use bytes::Bytes;
-use embedding::EmbeddingSpace;
+use embedding::{EmbeddingSpace, NodeEmbeddings};
 use noise::{Hierarchy, noisy_masks};
-use nrgs_schemas::artifact::dataset_file_key;
+use nrgs_schemas::artifact::{dataset_file_key, synth_params_key};
 use nrgs_schemas::stage::CANONICAL_NEGATIVES;
 use nrgs_schemas::synth::{NoiseCounts, SynthParams, SynthSceneSummary, SynthSummary};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split};
@@ -122,6 +122,9 @@ pub async fn run_synth(
         scenes.push(summary);
     }
     write_embeddings(&mut output, dataset, &space, queries.clone()).await?;
+    output
+        .put(synth_params_key(dataset), synth_params_bytes(params))
+        .await?;
     progress(total, total, "text embeddings written");
     Ok(SynthSummary {
         dataset: dataset.to_string(),
@@ -172,7 +175,7 @@ fn merge_queries(queries: &mut Vec<(String, Vec<f32>)>, scene_queries: Vec<(Stri
 }
 
 /// Scene `index` of a synthetic dataset and its cameras.
-fn scene_and_cameras(params: &SynthParams, index: u32) -> (Scene, Vec<CameraRecord>) {
+pub fn scene_and_cameras(params: &SynthParams, index: u32) -> (Scene, Vec<CameraRecord>) {
     let sizes = params.sizes();
     let scene = scene::synthetic_scene(params, &sizes, u64::from(index));
     let cameras = cameras::scene_cameras(&scene.layout, &sizes, params.seed, u64::from(index));
@@ -300,17 +303,29 @@ pub async fn run_synth_text_embeddings(
     let space = EmbeddingSpace::new(params.seed, &params.embedding);
     let num_queries = queries.len() as u32;
     let bytes = Bytes::from(embeddings_bytes(&space, queries)?);
-    let key = text_embeddings_key(dataset);
-    if !store.put_if_absent(&key, bytes.clone()).await? {
-        let existing = store.get(&key).await?;
-        if existing != bytes {
-            return Err(StageError::bad_input(format!(
-                "{key} exists with other contents: the dataset was generated with other params"
-            )));
+    let params_bytes = Bytes::from(synth_params_bytes(params));
+    for (key, bytes) in [
+        (text_embeddings_key(dataset), bytes),
+        (synth_params_key(dataset), params_bytes),
+    ] {
+        if !store.put_if_absent(&key, bytes.clone()).await? {
+            let existing = store.get(&key).await?;
+            if existing != bytes {
+                return Err(StageError::bad_input(format!(
+                    "{key} exists with other contents: the dataset was generated with other params"
+                )));
+            }
         }
     }
     progress(total, total, "text embeddings written");
     Ok(num_queries)
+}
+
+/// `synth_params.json`: the params, pretty JSON, so the dataset says how it was made.
+fn synth_params_bytes(params: &SynthParams) -> Vec<u8> {
+    let mut bytes = serde_json::to_vec_pretty(params).expect("params serialize");
+    bytes.push(b'\n');
+    bytes
 }
 
 fn embeddings_bytes(
@@ -340,22 +355,45 @@ async fn write_embeddings(
     output.put(text_embeddings_key(dataset), bytes).await
 }
 
+/// The LangSplat rows of one training view and what the noise model did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewFeatures {
+    /// `_f.npy`: `num_rows` × dim feature rows, levels 1, 2, 3 in turn.
+    pub rows: Vec<f32>,
+    pub num_rows: usize,
+    /// `_s.npy`: (4, H, W) row index, −1 none.
+    pub segments: Vec<f32>,
+    pub counts: NoiseCounts,
+    /// Per row, the ground truth: its level (1..=3), the node its mask shows and the node
+    /// whose feature it took.
+    pub row_nodes: Vec<RowTruth>,
+}
+
+/// The ground truth of one `_f.npy` row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RowTruth {
+    pub level: u8,
+    pub shown: usize,
+    pub feature: usize,
+}
+
 /// The LangSplat files of one training view: `_f.npy` rows and `_s.npy` (4, H, W), and what
 /// the noise model did.
 pub fn training_view_features(
     truth: &ViewTruth,
     hierarchy: &Hierarchy,
-    texts: &[Vec<f64>],
+    embeddings: &NodeEmbeddings,
     space: &EmbeddingSpace,
     params: &SynthParams,
     (scene_index, view_index): (u64, u64),
-) -> (Vec<f32>, usize, Vec<f32>, NoiseCounts) {
+) -> ViewFeatures {
     let (width, height) = (truth.width, truth.height);
     let pixels = width * height;
     let mut rows: Vec<f32> = Vec::new();
     let mut num_rows = 0usize;
     let mut segments = vec![-1.0f32; 4 * pixels];
     let mut counts = NoiseCounts::default();
+    let mut row_nodes = Vec::new();
     for g in 0..3 {
         let mut rng = stream(
             params.seed,
@@ -380,7 +418,12 @@ pub fn training_view_features(
                 shown as u64,
             ];
             let mut rng = stream(params.seed, &key);
-            rows.extend(space.image_feature(&texts[feature], &mut rng));
+            rows.extend(space.image_feature(embeddings, feature, &mut rng));
+            row_nodes.push(RowTruth {
+                level: g as u8 + 1,
+                shown,
+                feature,
+            });
         }
         let channel = &mut segments[(g + 1) * pixels..(g + 2) * pixels];
         for (value, &mask) in channel.iter_mut().zip(&masks.map) {
@@ -391,7 +434,13 @@ pub fn training_view_features(
         num_rows += masks.mask_nodes.len();
     }
     segments.copy_within(3 * pixels..4 * pixels, 0);
-    (rows, num_rows, segments, counts)
+    ViewFeatures {
+        rows,
+        num_rows,
+        segments,
+        counts,
+        row_nodes,
+    }
 }
 
 /// Writes one scene (PLY, COLMAP, test.txt, training features, test labels, previews) and
@@ -415,7 +464,7 @@ async fn write_scene(
     output.put(key("test.txt"), test_txt.into_bytes()).await?;
     report(1, &format!("{scene_name}: {} gaussians", scene.cloud.len()));
 
-    let texts = space.node_texts(&scene.nodes);
+    let embeddings = space.nodes(&scene.nodes);
     let renderer = GroundTruthRenderer::new(scene, params.min_alpha);
     let hierarchy = Hierarchy::new(scene);
     let train: Vec<(u64, &CameraRecord)> = cameras
@@ -433,17 +482,17 @@ async fn write_scene(
             .par_iter()
             .map(|&(view_index, record)| {
                 let truth = renderer.view(record, false).map_err(splat_error)?;
-                let (rows, num_rows, segments, view_counts) = training_view_features(
+                let view = training_view_features(
                     &truth,
                     &hierarchy,
-                    &texts,
+                    &embeddings,
                     space,
                     params,
                     (scene_index, view_index),
                 );
-                let f = write_npy_f32(&[num_rows, space.dim()], &rows)?;
-                let s = write_npy_f32(&[4, truth.height, truth.width], &segments)?;
-                Ok((record.name.clone(), f, s, view_counts))
+                let f = write_npy_f32(&[view.num_rows, space.dim()], &view.rows)?;
+                let s = write_npy_f32(&[4, truth.height, truth.width], &view.segments)?;
+                Ok((record.name.clone(), f, s, view.counts))
             })
             .collect();
         for file in files {
@@ -495,7 +544,7 @@ async fn write_scene(
         done += 1;
         report(done, &format!("{scene_name}: test labels"));
     }
-    let queries = annotated_queries(scene, &texts, &annotated);
+    let queries = annotated_queries(scene, &embeddings.texts, &annotated);
     let summary = SynthSceneSummary {
         scene: scene_name.to_string(),
         num_gaussians: scene.cloud.len() as u64,

@@ -15,6 +15,7 @@ pub mod purpose {
     pub const TEXT: u64 = 6;
     pub const QUERIES: u64 = 7;
     pub const IMAGE_SHARED: u64 = 8;
+    pub const TRAINED_GEOMETRY: u64 = 9;
 }
 
 /// SplitMix64 finalizer: a bijective 64-bit mixer.

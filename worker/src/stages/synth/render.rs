@@ -42,7 +42,7 @@ pub struct ViewTruth {
 impl GroundTruthRenderer {
     /// Prepares the one-hot classes of a scene.
     pub fn new(scene: &Scene, min_alpha: f32) -> Self {
-        let gaussians = scene.cloud.activate();
+        let gaussians = scene.world_cloud().activate();
         let mut levels: [(usize, Vec<usize>); 3] = Default::default();
         let mut num_channels = 0;
         for (g, level) in levels.iter_mut().enumerate() {

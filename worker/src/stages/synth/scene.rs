@@ -1,17 +1,24 @@
 //! The scene model: a table and objects (wholes → parts → subparts) as pre-activation 3DGS
 //! Gaussians with ground-truth node ids per level, plus floaters.
 //!
-//! Gaussians are sampled uniformly in area on the template surfaces; each is a flat disc in
+//! The world: Gaussians sampled uniformly in area on the template surfaces; each a flat disc in
 //! the surface (log-normal tangent scales around the local spacing, normal scale 5-25%
 //! of the smaller one), rotated to the surface frame with a random in-plane angle and a small
 //! jitter, mostly opaque (80% in [0.6, 0.99], 20% in [0.05, 0.5]), coloured per leaf with
-//! noise. Floaters are misplaced Gaussians at random positions above the table with random
-//! colours and no node (−1). The PLY order is a seeded shuffle, as in a trained scene.
+//! noise. The ground truth (2D masks, test labels) is rendered from the world.
+//!
+//! The PLY: with `GeometryParams::trained` each world Gaussian becomes what a 3DGS optimisation
+//! leaves (`trained_gaussian`: real-scene deciles of opacity, size and anisotropy, a normal
+//! jitter, a fraction off the surface); else the world itself. Floaters are misplaced
+//! Gaussians at random positions above the table with random colours and no node (−1), in the
+//! PLY only. The PLY order is a seeded shuffle, as in a trained scene.
 
 use super::geometry::{apply, area, axis_angle, compose, quaternion, sample, surface_frame};
 use super::random::{normal, purpose, stream, unit_vector};
 use super::templates::{Colour, PALETTE, SIDES, Shape, TEMPLATES, TOP, Template, footprint_radius};
+use crate::calibrate::geometry::{NeighbourGrid, SPACING_NEIGHBOURS};
 use crate::gaussians::{GaussianCloud, SH_C0, num_rest_coefficients};
+use nrgs_schemas::synth::GeometryParams;
 use nrgs_schemas::synth::{SynthParams, SynthSizes};
 use rand::Rng;
 use rand::seq::SliceRandom;
@@ -66,12 +73,29 @@ pub enum CameraLayout {
     },
 }
 
+/// Where a Gaussian of the PLY sits relative to the world's surfaces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Placement {
+    /// On its surface (within the normal jitter).
+    Surface,
+    /// Moved off the surface, into the object or out of it.
+    OffSurface,
+    /// A floater: no node, not in the world.
+    Floater,
+}
+
 /// A generated or labelled scene.
 #[derive(Debug, Clone)]
 pub struct Scene {
+    /// The Gaussians of the PLY.
     pub cloud: GaussianCloud,
+    /// The world the ground truth is rendered from, Gaussian for Gaussian the same nodes as
+    /// `cloud`, when it differs from `cloud` (trained geometry; floaters have opacity 0 there).
+    pub world: Option<GaussianCloud>,
     /// Per Gaussian the node at levels 1, 2, 3 (index 0 = subpart level), −1 for none.
     pub labels: Vec<[i32; 3]>,
+    /// Per Gaussian of the PLY, where it sits (all `Surface` in labelled mode, unknown there).
+    pub placement: Vec<Placement>,
     pub nodes: Vec<Node>,
     pub layout: CameraLayout,
 }
@@ -253,7 +277,8 @@ pub fn synthetic_scene(params: &SynthParams, sizes: &SynthSizes, scene_index: u6
         .max(20);
 
     let sh_degree = sizes.sh_degree;
-    let samples: Vec<Vec<GaussianSample>> = leaves
+    let geometry = &params.geometry;
+    let mut samples: Vec<Vec<GaussianSample>> = leaves
         .par_iter()
         .zip(counts.par_iter())
         .enumerate()
@@ -262,31 +287,150 @@ pub fn synthetic_scene(params: &SynthParams, sizes: &SynthSizes, scene_index: u6
             sample_leaf(leaf, count, sh_degree, &mut rng)
         })
         .collect();
+    // The floaters, the last group (the stream goes on to shuffle the PLY order).
     let mut rng = stream(seed, &[scene_index, purpose::GAUSSIANS, u64::MAX]);
-    let floaters: Vec<GaussianSample> = (0..num_floaters)
-        .map(|_| floater(disc, sh_degree, &mut rng))
-        .collect();
-    let mut all: Vec<GaussianSample> = samples.into_iter().flatten().chain(floaters).collect();
+    samples.push(
+        (0..num_floaters)
+            .map(|_| floater(disc, sh_degree, &mut rng))
+            .collect(),
+    );
+    if geometry.trained {
+        // Positions move first (by the world's local spacing); sizes then follow the local
+        // spacing of the moved Gaussians, as a trained scene's do.
+        let world_positions: Vec<[f64; 3]> = samples
+            .iter()
+            .flatten()
+            .map(|g| g.position.map(f64::from))
+            .collect();
+        let world_spacing = local_spacing(&world_positions);
+        let ranges = leaf_ranges(&samples);
+        samples
+            .par_iter_mut()
+            .zip(ranges.clone())
+            .enumerate()
+            .for_each(|(index, (leaf, range))| {
+                let key = [scene_index, purpose::TRAINED_GEOMETRY, index as u64, 0];
+                let mut rng = stream(seed, &key);
+                for (sample, &spacing) in leaf.iter_mut().zip(&world_spacing[range]) {
+                    if spacing > 0.0 {
+                        sample.spacing = spacing;
+                    }
+                    sample.trained = Some(if sample.floater {
+                        // Floaters stay where they are; only their shape is trained.
+                        TrainedGaussian {
+                            position: sample.position,
+                            opacity_raw: sample.opacity_raw,
+                            scale_raw: sample.scale_raw,
+                            rotation: sample.rotation,
+                            off_surface: false,
+                        }
+                    } else {
+                        trained_position(sample, geometry, &mut rng)
+                    });
+                }
+            });
+        let trained_positions: Vec<[f64; 3]> = samples
+            .iter()
+            .flatten()
+            .map(|g| {
+                g.trained
+                    .as_ref()
+                    .map_or(g.position, |t| t.position)
+                    .map(f64::from)
+            })
+            .collect();
+        let mut trained_spacing = local_spacing(&trained_positions);
+        // Floaters keep their place, faint opacity and random rotation; their size follows
+        // the deciles at their own spacing, at most 6× the median spacing of the surface
+        // Gaussians (a lone floater's neighbourhood is empty space and would make it a
+        // blanket over the views).
+        let floater_range = ranges[ranges.len() - 1].clone();
+        let mut surface: Vec<f64> = trained_spacing[..floater_range.start].to_vec();
+        surface.sort_by(f64::total_cmp);
+        let median = surface.get(surface.len() / 2).copied().unwrap_or(0.0);
+        for spacing in &mut trained_spacing[floater_range] {
+            *spacing = spacing.min(6.0 * median);
+        }
+        samples
+            .par_iter_mut()
+            .zip(ranges)
+            .enumerate()
+            .for_each(|(index, (leaf, range))| {
+                let key = [scene_index, purpose::TRAINED_GEOMETRY, index as u64, 1];
+                let mut rng = stream(seed, &key);
+                for (sample, &spacing) in leaf.iter_mut().zip(&trained_spacing[range]) {
+                    let spacing = if spacing > 0.0 {
+                        spacing
+                    } else {
+                        sample.spacing
+                    };
+                    let normal = sample.normal;
+                    let floater = sample.floater;
+                    if let Some(trained) = &mut sample.trained {
+                        let (opacity_raw, rotation) = (trained.opacity_raw, trained.rotation);
+                        trained_shape(trained, normal, spacing, geometry, &mut rng);
+                        if floater {
+                            trained.opacity_raw = opacity_raw;
+                            trained.rotation = rotation;
+                        }
+                    }
+                }
+            });
+    }
+    let mut all: Vec<GaussianSample> = samples.into_iter().flatten().collect();
     all.shuffle(&mut rng);
 
     let mut cloud = GaussianCloud {
         sh_degree,
         ..Default::default()
     };
+    let mut world = geometry.trained.then(|| cloud.clone());
     let mut labels = Vec::with_capacity(all.len());
+    let mut placement = Vec::with_capacity(all.len());
     for g in all {
-        cloud.positions.push(g.position);
+        if let Some(world) = &mut world {
+            world.positions.push(g.position);
+            world.f_dc.push(g.f_dc);
+            world.f_rest.extend_from_slice(&g.f_rest);
+            // Floaters are not in the world.
+            world.opacity_raw.push(if g.floater {
+                WORLD_FLOATER_OPACITY_RAW
+            } else {
+                g.opacity_raw
+            });
+            world.scale_raw.push(g.scale_raw);
+            world.rotation_raw.push(g.rotation);
+        }
+        let trained = g.trained.as_ref();
+        cloud
+            .positions
+            .push(trained.map_or(g.position, |t| t.position));
         cloud.f_dc.push(g.f_dc);
         cloud.f_rest.extend_from_slice(&g.f_rest);
-        cloud.opacity_raw.push(g.opacity_raw);
-        cloud.scale_raw.push(g.scale_raw);
-        cloud.rotation_raw.push(g.rotation);
+        cloud
+            .opacity_raw
+            .push(trained.map_or(g.opacity_raw, |t| t.opacity_raw));
+        cloud
+            .scale_raw
+            .push(trained.map_or(g.scale_raw, |t| t.scale_raw));
+        cloud
+            .rotation_raw
+            .push(trained.map_or(g.rotation, |t| t.rotation));
         labels.push(g.labels);
+        placement.push(if g.floater {
+            Placement::Floater
+        } else if trained.is_some_and(|t| t.off_surface) {
+            Placement::OffSurface
+        } else {
+            Placement::Surface
+        });
     }
     let distance = [1.9 * disc + 0.1, 2.3 * disc + 0.2];
     Scene {
         cloud,
+        world,
         labels,
+        placement,
         nodes,
         layout: CameraLayout::Orbit {
             target: [0.0, 0.0, 0.06],
@@ -295,7 +439,10 @@ pub fn synthetic_scene(params: &SynthParams, sizes: &SynthSizes, scene_index: u6
     }
 }
 
-/// One Gaussian, pre-activation.
+/// Pre-activation opacity of floaters in the world (σ ≈ 1e-6: never rendered).
+const WORLD_FLOATER_OPACITY_RAW: f32 = -14.0;
+
+/// One world Gaussian, pre-activation, and what the PLY holds for it when trained.
 struct GaussianSample {
     position: [f32; 3],
     f_dc: [f32; 3],
@@ -304,6 +451,140 @@ struct GaussianSample {
     scale_raw: [f32; 3],
     rotation: [f32; 4],
     labels: [i32; 3],
+    /// Surface normal and local spacing (for the trained geometry).
+    normal: [f64; 3],
+    spacing: f64,
+    floater: bool,
+    trained: Option<TrainedGaussian>,
+}
+
+/// What a 3DGS optimisation leaves of a world Gaussian.
+struct TrainedGaussian {
+    position: [f32; 3],
+    opacity_raw: f32,
+    scale_raw: [f32; 3],
+    rotation: [f32; 4],
+    off_surface: bool,
+}
+
+/// A value drawn from a distribution given by its 11 deciles: `u` ∈ [0, 1) picks the
+/// quantile, linear between deciles (on a log scale when `log`).
+pub fn from_deciles(deciles: &[f64; 11], u: f64, log: bool) -> f64 {
+    let position = (u.clamp(0.0, 1.0) * 10.0).min(10.0 - 1e-12);
+    let index = position.floor() as usize;
+    let t = position - index as f64;
+    let (a, b) = (deciles[index], deciles[index + 1]);
+    if log {
+        (a.ln() + t * (b.ln() - a.ln())).exp()
+    } else {
+        a + t * (b - a)
+    }
+}
+
+/// The index range of each leaf's samples in the flattened list.
+fn leaf_ranges(samples: &[Vec<GaussianSample>]) -> Vec<std::ops::Range<usize>> {
+    let mut first = 0;
+    samples
+        .iter()
+        .map(|leaf| {
+            first += leaf.len();
+            first - leaf.len()..first
+        })
+        .collect()
+}
+
+/// The mean distance of each point to its 6 nearest others.
+fn local_spacing(positions: &[[f64; 3]]) -> Vec<f64> {
+    let grid = NeighbourGrid::new(positions, SPACING_NEIGHBOURS);
+    (0..positions.len())
+        .into_par_iter()
+        .map(|i| {
+            let near = grid.nearest(positions, i, SPACING_NEIGHBOURS);
+            near.iter().map(|(d2, _)| d2.sqrt()).sum::<f64>() / near.len().max(1) as f64
+        })
+        .collect()
+}
+
+/// The trained position of a world Gaussian (`GeometryParams`): jittered along the normal by
+/// N(0, `normal_jitter`) local spacings, and for `off_surface_fraction` of them moved by a
+/// log-normal distance into the object or out of it. The shape is the world's until
+/// [`trained_shape`].
+fn trained_position(
+    sample: &GaussianSample,
+    geometry: &GeometryParams,
+    rng: &mut impl Rng,
+) -> TrainedGaussian {
+    let off_surface = rng.random::<f64>() < geometry.off_surface_fraction;
+    let mut offset = geometry.normal_jitter * normal(rng);
+    if off_surface {
+        let distance =
+            geometry.off_surface_median * (geometry.off_surface_log_sd * normal(rng)).exp();
+        let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+        offset += side * distance;
+    }
+    let n = sample.normal;
+    let spacing = sample.spacing;
+    let position =
+        [0, 1, 2].map(|k| (f64::from(sample.position[k]) + offset * spacing * n[k]) as f32);
+    TrainedGaussian {
+        position,
+        opacity_raw: sample.opacity_raw,
+        scale_raw: sample.scale_raw,
+        rotation: sample.rotation,
+        off_surface,
+    }
+}
+
+/// Φ(z), the standard normal CDF (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7).
+pub fn normal_cdf(z: f64) -> f64 {
+    let x = z.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let erf = 1.0 - poly * (-x * x).exp();
+    if z >= 0.0 {
+        0.5 * (1.0 + erf)
+    } else {
+        0.5 * (1.0 - erf)
+    }
+}
+
+/// The trained shape: the opacity, the largest scale (× the local spacing of the trained
+/// positions) and the anisotropy drawn from the deciles, size and anisotropy through a
+/// Gaussian copula of correlation `size_anisotropy_correlation`; the middle scale from its
+/// deciles between the largest and the smallest; the largest two axes in the surface frame (random in-plane
+/// angle) tilted by N(0, `tilt`) radians.
+fn trained_shape(
+    trained: &mut TrainedGaussian,
+    surface_normal: [f64; 3],
+    spacing: f64,
+    geometry: &GeometryParams,
+    rng: &mut impl Rng,
+) {
+    let opacity = from_deciles(&geometry.opacity_deciles, rng.random(), false).clamp(1e-4, 0.9999);
+    let rho = geometry.size_anisotropy_correlation;
+    let size_score = normal(rng);
+    let anisotropy_score = rho * size_score + (1.0 - rho * rho).max(0.0).sqrt() * normal(rng);
+    let largest = spacing * from_deciles(&geometry.scale_deciles, normal_cdf(size_score), true);
+    let anisotropy = from_deciles(
+        &geometry.anisotropy_deciles,
+        normal_cdf(anisotropy_score),
+        true,
+    )
+    .max(1.0);
+    let smallest = largest / anisotropy;
+    let middle_at = from_deciles(&geometry.middle_deciles, rng.random(), false);
+    let middle = largest / anisotropy.powf(middle_at);
+    let frame = surface_frame(surface_normal, rng.random_range(0.0..TAU));
+    let tilt = axis_angle(
+        [normal(rng), normal(rng), normal(rng)],
+        geometry.tilt * normal(rng),
+    );
+    trained.rotation = quaternion(&compose(&tilt, &frame)).map(|v| v as f32);
+    trained.opacity_raw = logit(opacity);
+    trained.scale_raw = [largest, middle, smallest].map(|s| s.ln() as f32);
 }
 
 fn logit(p: f64) -> f32 {
@@ -376,6 +657,10 @@ fn sample_leaf(
                 scale_raw: [s1, s2, s3].map(|s| s.ln() as f32),
                 rotation,
                 labels: leaf.labels,
+                normal: n,
+                spacing,
+                floater: false,
+                trained: None,
             }
         })
         .collect()
@@ -398,10 +683,19 @@ fn floater(disc: f64, sh_degree: u32, rng: &mut impl Rng) -> GaussianSample {
         scale_raw,
         rotation: [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32],
         labels: [-1; 3],
+        normal: [0.0, 0.0, 1.0],
+        spacing: 0.0,
+        floater: true,
+        trained: None,
     }
 }
 
 impl Scene {
+    /// The Gaussians the ground truth is rendered from.
+    pub fn world_cloud(&self) -> &GaussianCloud {
+        self.world.as_ref().unwrap_or(&self.cloud)
+    }
+
     /// The nodes referenced at level `level` ∈ {1, 2, 3}, in node order.
     pub fn level_nodes(&self, level: u8) -> Vec<usize> {
         let mut used = vec![false; self.nodes.len()];

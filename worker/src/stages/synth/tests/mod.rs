@@ -123,7 +123,7 @@ pub(super) fn dominant_nodes(
     record: &CameraRecord,
     min_alpha: f32,
 ) -> [Vec<i32>; 3] {
-    let gaussians = scene.cloud.activate();
+    let gaussians = scene.world_cloud().activate();
     std::array::from_fn(|g| {
         let nodes: Vec<i32> = {
             let mut v: Vec<i32> = scene
@@ -168,11 +168,10 @@ fn without_noise_each_masked_pixel_has_its_dominant_nodes_feature() {
     let (store, _) = generate(&params);
     let (scene, cameras) = cameras_of(&params);
     let space = EmbeddingSpace::new(params.seed, &params.embedding);
-    let texts = space.node_texts(&scene.nodes);
+    let embeddings = space.nodes(&scene.nodes);
     let mut rng = random::stream(0, &[]);
-    let expected: Vec<Vec<f32>> = texts
-        .iter()
-        .map(|t| space.image_feature(t, &mut rng))
+    let expected: Vec<Vec<f32>> = (0..scene.nodes.len())
+        .map(|node| space.image_feature(&embeddings, node, &mut rng))
         .collect();
     let mut masked = 0;
     for record in cameras.iter().filter(|c| c.split == Split::Train) {

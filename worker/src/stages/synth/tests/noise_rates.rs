@@ -56,10 +56,9 @@ fn paired(noise: NoiseParams) -> Paired {
     let (scene, cameras) = cameras_of(&params);
     let space = EmbeddingSpace::new(params.seed, &params.embedding);
     let mut rng = random::stream(0, &[]);
-    let expected: Vec<Vec<f32>> = space
-        .node_texts(&scene.nodes)
-        .iter()
-        .map(|t| space.image_feature(t, &mut rng))
+    let embeddings = space.nodes(&scene.nodes);
+    let expected: Vec<Vec<f32>> = (0..scene.nodes.len())
+        .map(|node| space.image_feature(&embeddings, node, &mut rng))
         .collect();
     let train = cameras.iter().filter(|c| c.split == Split::Train);
     let (clean, noisy) = train
