@@ -100,3 +100,35 @@ async fn a_dataset_whose_files_disagree_with_its_params_is_refused() {
         "{error}"
     );
 }
+
+#[test]
+fn the_truth_export_has_one_row_per_gaussian_and_marks_boundaries() {
+    let params = SynthParams::default();
+    let dir = tempfile::tempdir().unwrap();
+    write_truth(dir.path(), &params, 0).unwrap();
+    let bytes = std::fs::read(dir.path().join("scene_000/truth.npy")).unwrap();
+    let truth = crate::formats::npy::read_npy(&bytes, "truth.npy").unwrap();
+    let n = params.sizes().num_gaussians as usize;
+    assert_eq!(truth.shape, vec![n, 5]);
+    let rows = truth.to_f32_vec();
+    let count =
+        |column: usize, value: f32| (0..n).filter(|&i| rows[i * 5 + column] == value).count();
+    // 2 % floaters, about 15 % of the others off the surface, some on boundaries.
+    assert_eq!(
+        count(0, 2.0),
+        (n as f64 * params.floater_fraction).round() as usize
+    );
+    let off = count(0, 1.0) as f64 / n as f64;
+    assert!((0.12..0.18).contains(&off), "{off}");
+    let boundary = count(1, 1.0) as f64 / n as f64;
+    assert!((0.02..0.5).contains(&boundary), "{boundary}");
+    // Floaters have no node; everything else has one at every level.
+    for i in 0..n {
+        let floater = rows[i * 5] == 2.0;
+        assert_eq!(rows[i * 5 + 2] < 0.0, floater, "row {i}");
+    }
+    let names: Vec<String> =
+        serde_json::from_slice(&std::fs::read(dir.path().join("scene_000/nodes.json")).unwrap())
+            .unwrap();
+    assert_eq!(names[0], "wooden table");
+}

@@ -5,4 +5,5 @@
 pub mod encoding;
 pub mod loss;
 pub mod model;
+pub mod replay;
 pub mod train;

@@ -87,6 +87,38 @@ impl TrainingSet {
     }
 }
 
+/// The learning rate of step `step` of `total_steps` as a fraction of the initial one: cosine
+/// from 1 to [`FINAL_LEARNING_RATE_FRACTION`].
+pub fn decay(step: usize, total_steps: usize) -> f64 {
+    let progress = step as f64 / total_steps.max(1) as f64;
+    FINAL_LEARNING_RATE_FRACTION
+        + (1.0 - FINAL_LEARNING_RATE_FRACTION)
+            * 0.5
+            * (1.0 + (std::f64::consts::PI * progress).cos())
+}
+
+/// The sample order of each epoch: one seeded shuffle per epoch, each of the previous order.
+pub struct EpochOrders {
+    order: Vec<Sample>,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl EpochOrders {
+    /// The orders training with `seed` uses.
+    pub fn new(samples: &[Sample], seed: u64) -> Self {
+        Self {
+            order: samples.to_vec(),
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ SHUFFLE_SEED_SALT),
+        }
+    }
+
+    /// The next epoch's order (batches are its consecutive chunks of the batch size).
+    pub fn next_epoch(&mut self) -> &[Sample] {
+        self.order.shuffle(&mut self.rng);
+        &self.order
+    }
+}
+
 /// Trains one MLP on `samples`. `after_epoch` is called with each epoch's log; an error from
 /// it (cancellation) stops training.
 pub fn train_model<E>(
@@ -116,21 +148,15 @@ where
     let batch_size = config.batch_size.max(1);
     let steps_per_epoch = samples.len().div_ceil(batch_size);
     let total_steps = (steps_per_epoch * config.epochs).max(1);
-    let mut order: Vec<Sample> = samples.to_vec();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed ^ SHUFFLE_SEED_SALT);
+    let mut orders = EpochOrders::new(samples, config.seed);
     let mut log = Vec::with_capacity(config.epochs);
     let mut step = 0usize;
     for epoch in 0..config.epochs {
         let started = Instant::now();
-        order.shuffle(&mut rng);
+        let order = orders.next_epoch();
         let mut loss_sum = 0f64;
         for chunk in order.chunks(batch_size) {
-            let progress = step as f64 / total_steps as f64;
-            let decay = FINAL_LEARNING_RATE_FRACTION
-                + (1.0 - FINAL_LEARNING_RATE_FRACTION)
-                    * 0.5
-                    * (1.0 + (std::f64::consts::PI * progress).cos());
-            optimizer.set_learning_rate(config.learning_rate * decay);
+            optimizer.set_learning_rate(config.learning_rate * decay(step, total_steps));
             let (x, y, p) = set.batch(chunk)?;
             let loss = weighted_loss(&model.forward(&x)?, &y, &p, config.lambda_cos)?;
             optimizer.backward_step(&loss)?;

@@ -212,6 +212,12 @@ async fn produce_regularized(
             })
             .collect(),
     };
+    if let Some(dir) = std::env::var_os(crate::nrgs::replay::EXPORT_ENV) {
+        crate::nrgs::replay::export_training(std::path::Path::new(&dir), &set, &groups, &config)
+            .map_err(|error| {
+                StageError::bad_input(format!("{}: {error:#}", crate::nrgs::replay::EXPORT_ENV))
+            })?;
+    }
     let total_epochs = (config.epochs * groups.len()) as u64;
     let mut models: Vec<(String, ResidualMlp)> = Vec::new();
     let mut logs: Vec<(String, Vec<EpochLog>)> = Vec::new();
