@@ -217,7 +217,7 @@ pub struct StageCounts {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "stage", content = "params")]
 pub enum StageParams {
-    Synth(SynthTask),
+    Synth(Box<SynthTask>),
     Ingest(IngestParams),
     Lift(LiftParams),
     Regularize(RegularizeParams),

@@ -208,10 +208,10 @@ pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<JobSpec> {
         )));
     targets
         .map(|(scene, target)| {
-            let params = StageParams::Synth(SynthTask {
+            let params = StageParams::Synth(Box::new(SynthTask {
                 params: params.clone(),
                 target,
-            });
+            }));
             let inputs = JobInputs::default();
             let output =
                 output(dataset, &scene, &params, &inputs).expect("synth jobs read no artifact");

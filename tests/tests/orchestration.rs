@@ -30,7 +30,7 @@ enum Scenes {
     /// Scenes of the test layout (`nrgs_tests::scene`): no labels, so ingest and lift only.
     Plain(usize, SceneSize),
     /// Scenes of the synthetic generator, with labels and text embeddings: every stage runs.
-    Synth(SynthParams),
+    Synth(Box<SynthParams>),
 }
 
 impl Scenes {
@@ -60,7 +60,7 @@ impl Scenes {
 /// through every stage in seconds: 3 000 Gaussians, 3 objects, 6 training and 2 test views
 /// at 96×72 (512-d features, default noise, seed 0).
 fn synth_scenes(num_scenes: u32) -> Scenes {
-    Scenes::Synth(SynthParams {
+    Scenes::Synth(Box::new(SynthParams {
         preset: SynthPreset::Tiny,
         num_scenes,
         num_gaussians: Some(3_000),
@@ -70,7 +70,7 @@ fn synth_scenes(num_scenes: u32) -> Scenes {
         height: Some(72),
         num_objects: Some(3),
         ..SynthParams::default()
-    })
+    }))
 }
 
 struct Cluster {

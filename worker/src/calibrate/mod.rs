@@ -95,15 +95,16 @@ pub fn write_truth(dir: &std::path::Path, params: &SynthParams, index: u32) -> R
     let (scene, _) = scene_and_cameras(params, index);
     let boundary = boundary_flags(&scene);
     let mut rows = Vec::with_capacity(scene.labels.len() * 5);
-    for i in 0..scene.labels.len() {
-        let placement = match scene.placement[i] {
+    for ((placement, on_boundary), labels) in
+        scene.placement.iter().zip(&boundary).zip(&scene.labels)
+    {
+        rows.push(match placement {
             Placement::Surface => 0.0,
             Placement::OffSurface => 1.0,
             Placement::Floater => 2.0,
-        };
-        rows.push(placement);
-        rows.push(f32::from(u8::from(boundary[i])));
-        rows.extend(scene.labels[i].iter().map(|&l| l as f32));
+        });
+        rows.push(f32::from(u8::from(*on_boundary)));
+        rows.extend(labels.iter().map(|&l| l as f32));
     }
     let folder = dir.join(scene_name(index).as_str());
     std::fs::create_dir_all(&folder).with_context(|| folder.display().to_string())?;

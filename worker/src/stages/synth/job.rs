@@ -21,13 +21,13 @@ impl PipelineStage for Synth {
 
     fn params(params: &StageParams) -> Option<&SynthTask> {
         match params {
-            StageParams::Synth(task) => Some(task),
+            StageParams::Synth(task) => Some(task.as_ref()),
             _ => None,
         }
     }
 
     fn job_params(task: &SynthTask) -> StageParams {
-        StageParams::Synth(task.clone())
+        StageParams::Synth(Box::new(task.clone()))
     }
 
     async fn produce(

@@ -19,7 +19,7 @@ fn synth_location(
     nrgs_schemas::plan::output(
         dataset,
         scene,
-        &StageParams::Synth(task.clone()),
+        &StageParams::Synth(Box::new(task.clone())),
         &JobInputs::default(),
     )
     .unwrap()
@@ -122,7 +122,7 @@ fn a_dispatched_synth_job_writes_a_scene_ingest_reads() {
         stage: nrgs_schemas::Stage::Synth,
         dataset: dataset.clone(),
         scene: scene.clone(),
-        params: StageParams::Synth(synth.clone()),
+        params: StageParams::Synth(Box::new(synth.clone())),
         inputs: JobInputs::default(),
         output: synth_location(&dataset, &scene, &synth),
         trial: None,
