@@ -346,18 +346,23 @@ impl GeometryParams {
                 self.off_surface_fraction
             ));
         }
-        for (name, value) in [
+        non_negative(&[
             ("geometry.normal_jitter", self.normal_jitter),
             ("geometry.off_surface_median", self.off_surface_median),
             ("geometry.off_surface_log_sd", self.off_surface_log_sd),
             ("geometry.tilt", self.tilt),
-        ] {
-            if !value.is_finite() || value < 0.0 {
-                return Err(format!("{name} must be a finite number >= 0, got {value}"));
-            }
-        }
-        Ok(())
+        ])
     }
+}
+
+/// Checks that every named value is finite and ≥ 0; the message names the first that is not.
+fn non_negative(values: &[(&str, f64)]) -> Result<(), String> {
+    for &(name, value) in values {
+        if !value.is_finite() || value < 0.0 {
+            return Err(format!("{name} must be a finite number >= 0, got {value}"));
+        }
+    }
+    Ok(())
 }
 
 /// The 2D inconsistency model of SAM + CLIP features, applied per training view and level.
@@ -590,7 +595,7 @@ impl SynthParams {
         if e.dim == 0 || e.dim > 4096 {
             return Err(format!("embedding.dim must be in 1..=4096, got {}", e.dim));
         }
-        for (name, value) in [
+        non_negative(&[
             ("embedding.text_common_weight", e.text_common_weight),
             ("embedding.colour_spread", e.colour_spread),
             ("embedding.part_spread", e.part_spread),
@@ -602,12 +607,7 @@ impl SynthParams {
             ("embedding.image_node_spread", e.image_node_spread),
             ("embedding.view_noise", e.view_noise),
             ("embedding.negative_image_weight", e.negative_image_weight),
-        ] {
-            if !value.is_finite() || value < 0.0 {
-                return Err(format!("{name} must be a finite number >= 0, got {value}"));
-            }
-        }
-        Ok(())
+        ])
     }
 }
 

@@ -90,11 +90,7 @@ impl GeometryFigures {
             .map(|i| {
                 let neighbours = index.nearest(&positions, i, PLANE_NEIGHBOURS);
                 let spacing = if neighbours.len() >= SPACING_NEIGHBOURS {
-                    neighbours[..SPACING_NEIGHBOURS]
-                        .iter()
-                        .map(|&(d2, _)| d2.sqrt())
-                        .sum::<f64>()
-                        / SPACING_NEIGHBOURS as f64
+                    mean_distance(&neighbours[..SPACING_NEIGHBOURS])
                 } else {
                     f64::NAN
                 };
@@ -153,6 +149,21 @@ impl GeometryFigures {
             anisotropy_deciles: deciles(&anisotropy),
         }
     }
+}
+
+/// The mean distance of (squared distance, index) neighbours; 0 for none.
+fn mean_distance(neighbours: &[(f64, usize)]) -> f64 {
+    neighbours.iter().map(|&(d2, _)| d2.sqrt()).sum::<f64>() / neighbours.len().max(1) as f64
+}
+
+/// The local spacing of each point: the mean distance to its [`SPACING_NEIGHBOURS`] nearest
+/// others (fewer when the cloud has fewer), the figure the size statistics divide by.
+pub fn local_spacing(positions: &[[f64; 3]]) -> Vec<f64> {
+    let grid = NeighbourGrid::new(positions, SPACING_NEIGHBOURS);
+    (0..positions.len())
+        .into_par_iter()
+        .map(|i| mean_distance(&grid.nearest(positions, i, SPACING_NEIGHBOURS)))
+        .collect()
 }
 
 /// Distance of `point` from the least-squares plane through `points` (the plane through

@@ -410,23 +410,25 @@ async fn synthetic_rows(
     Ok((nodes, views))
 }
 
+/// The params a synthetic dataset records (`synth_params.json`); `None` for other datasets.
+async fn read_synth_params(store: &Store, dataset: &DatasetName) -> Result<Option<SynthParams>> {
+    let key = synth_params_key(dataset);
+    if store.head(&key).await?.is_none() {
+        return Ok(None);
+    }
+    let bytes = store.get(&key).await?;
+    let params = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{key}: expected synth params JSON"))?;
+    Ok(Some(params))
+}
+
 /// Measures a dataset in the store.
 pub async fn calibrate_dataset(
     store: &Store,
     dataset: &DatasetName,
     only: Option<&SceneName>,
 ) -> Result<Calibration> {
-    let params_key = synth_params_key(dataset);
-    let params: Option<SynthParams> = match store.head(&params_key).await? {
-        Some(_) => {
-            let bytes = store.get(&params_key).await?;
-            Some(
-                serde_json::from_slice(&bytes)
-                    .with_context(|| format!("{params_key}: expected synth params JSON"))?,
-            )
-        }
-        None => None,
-    };
+    let params = read_synth_params(store, dataset).await?;
     let texts_key = text_embeddings_key(dataset);
     let texts = read_text_embeddings(store.get(&texts_key).await?, &texts_key)?;
     let scenes: Vec<SceneName> = dataset_scenes(store, dataset, params.as_ref())
@@ -514,13 +516,12 @@ pub async fn run_cli(args: CalibrateArgs) -> Result<()> {
         (None, Some(dataset)) => {
             let store = Store::open(&args.store)?;
             if let Some(dir) = &args.truth_out {
-                let key = synth_params_key(dataset);
-                let bytes = store
-                    .get(&key)
-                    .await
-                    .with_context(|| format!("--truth-out needs a synthetic dataset: {key}"))?;
-                let params: SynthParams = serde_json::from_slice(&bytes)
-                    .with_context(|| format!("{key}: expected synth params JSON"))?;
+                let params = read_synth_params(&store, dataset).await?.with_context(|| {
+                    format!(
+                        "--truth-out needs a synthetic dataset: no {}",
+                        synth_params_key(dataset)
+                    )
+                })?;
                 for index in 0..params.num_scenes {
                     if args.scene.as_ref().is_none_or(|s| *s == scene_name(index)) {
                         write_truth(dir, &params, index)?;

@@ -16,7 +16,7 @@
 use super::geometry::{apply, area, axis_angle, compose, quaternion, sample, surface_frame};
 use super::random::{normal, purpose, stream, unit_vector};
 use super::templates::{Colour, PALETTE, SIDES, Shape, TEMPLATES, TOP, Template, footprint_radius};
-use crate::calibrate::geometry::{NeighbourGrid, SPACING_NEIGHBOURS};
+use crate::calibrate::geometry::local_spacing;
 use crate::gaussians::{GaussianCloud, SH_C0, num_rest_coefficients};
 use nrgs_schemas::synth::GeometryParams;
 use nrgs_schemas::synth::{SynthParams, SynthSizes};
@@ -315,15 +315,9 @@ pub fn synthetic_scene(params: &SynthParams, sizes: &SynthSizes, scene_index: u6
                     if spacing > 0.0 {
                         sample.spacing = spacing;
                     }
+                    // Floaters stay where they are; only their size is trained.
                     sample.trained = Some(if sample.floater {
-                        // Floaters stay where they are; only their shape is trained.
-                        TrainedGaussian {
-                            position: sample.position,
-                            opacity_raw: sample.opacity_raw,
-                            scale_raw: sample.scale_raw,
-                            rotation: sample.rotation,
-                            off_surface: false,
-                        }
+                        TrainedGaussian::at(sample, sample.position, false)
                     } else {
                         trained_position(sample, geometry, &mut rng)
                     });
@@ -364,14 +358,13 @@ pub fn synthetic_scene(params: &SynthParams, sizes: &SynthSizes, scene_index: u6
                     } else {
                         sample.spacing
                     };
-                    let normal = sample.normal;
+                    let shape = trained_shape(sample.normal, spacing, geometry, &mut rng);
                     let floater = sample.floater;
                     if let Some(trained) = &mut sample.trained {
-                        let (opacity_raw, rotation) = (trained.opacity_raw, trained.rotation);
-                        trained_shape(trained, normal, spacing, geometry, &mut rng);
-                        if floater {
-                            trained.opacity_raw = opacity_raw;
-                            trained.rotation = rotation;
+                        trained.scale_raw = shape.scale_raw;
+                        if !floater {
+                            trained.opacity_raw = shape.opacity_raw;
+                            trained.rotation = shape.rotation;
                         }
                     }
                 }
@@ -467,6 +460,27 @@ struct TrainedGaussian {
     off_surface: bool,
 }
 
+impl TrainedGaussian {
+    /// The world Gaussian `sample` at `position`, its shape the world's until
+    /// [`trained_shape`] replaces it.
+    fn at(sample: &GaussianSample, position: [f32; 3], off_surface: bool) -> Self {
+        Self {
+            position,
+            opacity_raw: sample.opacity_raw,
+            scale_raw: sample.scale_raw,
+            rotation: sample.rotation,
+            off_surface,
+        }
+    }
+}
+
+/// The trained opacity, size and orientation of a Gaussian, pre-activation.
+struct TrainedShape {
+    opacity_raw: f32,
+    scale_raw: [f32; 3],
+    rotation: [f32; 4],
+}
+
 /// A value drawn from a distribution given by its 11 deciles: `u` ∈ [0, 1) picks the
 /// quantile, linear between deciles (on a log scale when `log`).
 pub fn from_deciles(deciles: &[f64; 11], u: f64, log: bool) -> f64 {
@@ -493,18 +507,6 @@ fn leaf_ranges(samples: &[Vec<GaussianSample>]) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// The mean distance of each point to its 6 nearest others.
-fn local_spacing(positions: &[[f64; 3]]) -> Vec<f64> {
-    let grid = NeighbourGrid::new(positions, SPACING_NEIGHBOURS);
-    (0..positions.len())
-        .into_par_iter()
-        .map(|i| {
-            let near = grid.nearest(positions, i, SPACING_NEIGHBOURS);
-            near.iter().map(|(d2, _)| d2.sqrt()).sum::<f64>() / near.len().max(1) as f64
-        })
-        .collect()
-}
-
 /// The trained position of a world Gaussian (`GeometryParams`): jittered along the normal by
 /// N(0, `normal_jitter`) local spacings, and for `off_surface_fraction` of them moved by a
 /// log-normal distance into the object or out of it. The shape is the world's until
@@ -526,13 +528,7 @@ fn trained_position(
     let spacing = sample.spacing;
     let position =
         [0, 1, 2].map(|k| (f64::from(sample.position[k]) + offset * spacing * n[k]) as f32);
-    TrainedGaussian {
-        position,
-        opacity_raw: sample.opacity_raw,
-        scale_raw: sample.scale_raw,
-        rotation: sample.rotation,
-        off_surface,
-    }
+    TrainedGaussian::at(sample, position, off_surface)
 }
 
 /// Φ(z), the standard normal CDF (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7).
@@ -557,12 +553,11 @@ pub fn normal_cdf(z: f64) -> f64 {
 /// deciles between the largest and the smallest; the largest two axes in the surface frame (random in-plane
 /// angle) tilted by N(0, `tilt`) radians.
 fn trained_shape(
-    trained: &mut TrainedGaussian,
     surface_normal: [f64; 3],
     spacing: f64,
     geometry: &GeometryParams,
     rng: &mut impl Rng,
-) {
+) -> TrainedShape {
     let opacity = from_deciles(&geometry.opacity_deciles, rng.random(), false).clamp(1e-4, 0.9999);
     let rho = geometry.size_anisotropy_correlation;
     let size_score = normal(rng);
@@ -582,9 +577,11 @@ fn trained_shape(
         [normal(rng), normal(rng), normal(rng)],
         geometry.tilt * normal(rng),
     );
-    trained.rotation = quaternion(&compose(&tilt, &frame)).map(|v| v as f32);
-    trained.opacity_raw = logit(opacity);
-    trained.scale_raw = [largest, middle, smallest].map(|s| s.ln() as f32);
+    TrainedShape {
+        opacity_raw: logit(opacity),
+        scale_raw: [largest, middle, smallest].map(|s| s.ln() as f32),
+        rotation: quaternion(&compose(&tilt, &frame)).map(|v| v as f32),
+    }
 }
 
 fn logit(p: f64) -> f32 {
