@@ -8,6 +8,7 @@ use nrgs_schemas::JobState;
 use nrgs_schemas::api::{
     Completion, Failure, Heartbeat, HeartbeatAction, HeartbeatResponse, JobSpec, Lease, Release,
 };
+use nrgs_schemas::limits::{MAX_MESSAGE_BYTES, clip};
 use rand::RngCore;
 use sqlx::SqlitePool;
 use std::sync::Arc;
@@ -20,6 +21,9 @@ pub fn new_lease_token() -> String {
     rand::rng().fill_bytes(&mut bytes);
     hex::encode(bytes)
 }
+
+/// Bytes of a heartbeat's progress message kept.
+const MAX_PROGRESS_MESSAGE_BYTES: usize = 1_024;
 
 fn backoff(timings: &Timings) -> (i64, i64) {
     (
@@ -110,7 +114,21 @@ pub async fn heartbeat(
 ) -> Result<HeartbeatResponse, DbError> {
     let now = now_ms();
     let expires = now + timings.lease_ms as i64;
-    let progress = (beat.done as i64, beat.total as i64, beat.message.as_str());
+    if beat.done > beat.total {
+        return Err(DbError::Invalid(format!(
+            "heartbeat of job {job_id:?}: done ({}) must not exceed total ({})",
+            beat.done, beat.total
+        )));
+    }
+    if beat.total > i64::MAX as u64 {
+        return Err(DbError::Invalid(format!(
+            "heartbeat of job {job_id:?}: total {} is past {}",
+            beat.total,
+            i64::MAX
+        )));
+    }
+    let message = clip(&beat.message, MAX_PROGRESS_MESSAGE_BYTES);
+    let progress = (beat.done as i64, beat.total as i64, message.as_ref());
     if let Some(expires) =
         jobs::heartbeat(pool, job_id, &beat.lease_token, expires, progress, now).await?
     {
@@ -212,12 +230,13 @@ pub async fn fail(
     failure: &Failure,
 ) -> Result<JobState, DbError> {
     let now = now_ms();
+    let error = clip(&failure.error, MAX_MESSAGE_BYTES);
     let mut tx = pool.begin().await?;
     let Some(state) = jobs::mark_attempt_failed(
         &mut tx,
         job_id,
         &failure.lease_token,
-        &failure.error,
+        &error,
         failure.retryable,
         backoff(timings),
         now,
@@ -239,7 +258,7 @@ pub async fn fail(
                 "requeued"
             },
             job_id: Some(job_id),
-            message: &failure.error,
+            message: &error,
             ..Default::default()
         },
         now,

@@ -95,6 +95,14 @@ pub fn normalize(
     if request.seeds.is_empty() {
         return Err(ScheduleError::Invalid("seeds must not be empty".into()));
     }
+    check_size(request, scenes.len())?;
+    for (stage, checked) in [
+        ("ingest", request.ingest.validate()),
+        ("lift", request.lift.validate()),
+        ("evaluate", request.evaluate.validate()),
+    ] {
+        checked.map_err(|message| ScheduleError::Invalid(format!("{stage} params: {message}")))?;
+    }
     let mut candidates: Vec<(Option<String>, RegularizeParams)> = request
         .trials
         .iter()
@@ -188,6 +196,70 @@ pub fn normalize(
         trials: planned,
         request_hash,
     })
+}
+
+/// Refuses a request whose expansion would pass the limits of `nrgs_schemas::limits`, before
+/// anything is expanded: trials (grid cells and explicit trials, times the seeds) and jobs.
+fn check_size(request: &RunRequest, num_scenes: usize) -> Result<(), ScheduleError> {
+    use nrgs_schemas::limits::{
+        MAX_GRID_AXIS_VALUES, MAX_JOBS_PER_RUN, MAX_SCENES_PER_DATASET, MAX_SEEDS_PER_RUN,
+        MAX_TRIALS_PER_RUN,
+    };
+    let too_many = |what: &str, count: u64, max: u64, limit: &str| {
+        ScheduleError::Invalid(format!(
+            "the run would have {count} {what}, more than {max} ({limit}); split it into \
+             smaller runs"
+        ))
+    };
+    if request.seeds.len() > MAX_SEEDS_PER_RUN {
+        return Err(too_many(
+            "seeds",
+            request.seeds.len() as u64,
+            MAX_SEEDS_PER_RUN as u64,
+            "MAX_SEEDS_PER_RUN",
+        ));
+    }
+    if num_scenes > MAX_SCENES_PER_DATASET {
+        return Err(too_many(
+            "scenes",
+            num_scenes as u64,
+            MAX_SCENES_PER_DATASET as u64,
+            "MAX_SCENES_PER_DATASET",
+        ));
+    }
+    let mut cells: u64 = 0;
+    if let Some(grid) = &request.grid {
+        let axes = [
+            ("gamma", grid.gamma.len()),
+            ("lambda_cos", grid.lambda_cos.len()),
+            ("variants", grid.variants.len()),
+            ("variance_weighted", grid.variance_weighted.len()),
+        ];
+        for (axis, len) in axes {
+            if len > MAX_GRID_AXIS_VALUES {
+                return Err(ScheduleError::Invalid(format!(
+                    "grid.{axis} has {len} values, more than {MAX_GRID_AXIS_VALUES} \
+                     (MAX_GRID_AXIS_VALUES)"
+                )));
+            }
+        }
+        cells = axes.iter().map(|(_, len)| *len as u64).product();
+    }
+    let trials = (cells + request.trials.len() as u64).saturating_mul(request.seeds.len() as u64);
+    if trials > MAX_TRIALS_PER_RUN {
+        return Err(too_many(
+            "trials",
+            trials,
+            MAX_TRIALS_PER_RUN,
+            "MAX_TRIALS_PER_RUN",
+        ));
+    }
+    let per_scene = 2 + 2 * trials + u64::from(request.baseline);
+    let jobs = per_scene.saturating_mul(num_scenes as u64);
+    if jobs > MAX_JOBS_PER_RUN {
+        return Err(too_many("jobs", jobs, MAX_JOBS_PER_RUN, "MAX_JOBS_PER_RUN"));
+    }
+    Ok(())
 }
 
 /// Submits a run: creates it and its jobs, or returns the existing run of the same request.

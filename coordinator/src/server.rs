@@ -48,7 +48,9 @@ pub async fn start(config: &ServeConfig, token: &str) -> anyhow::Result<RunningS
     let pool = db::open(&config.database).await?;
     let listener = tokio::net::TcpListener::bind(config.listen).await?;
     let addr = listener.local_addr()?;
-    let mut state = AppState::new(pool.clone(), config.timings.clone(), token, &config.store);
+    let store = nrgs_store::Store::open(&config.store)
+        .map_err(|error| anyhow::anyhow!("--store {}: {error}", config.store))?;
+    let mut state = AppState::new(pool.clone(), config.timings.clone(), token, store);
     state.open_reads = addr.ip().is_loopback();
     state.max_body_bytes = config.max_body_bytes;
     let reaper = leases::spawn_reaper(pool, config.timings.clone(), state.work_available.clone());

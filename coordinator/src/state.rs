@@ -29,6 +29,8 @@ pub struct AppState {
     pub open_reads: bool,
     /// The object store the workers share, shown to clients.
     pub store_url: Arc<str>,
+    /// That store, opened: a completion is accepted only once its manifest is in it.
+    pub store: nrgs_store::Store,
     pub max_body_bytes: usize,
     /// Wakes waiting lease requests when work may have become runnable.
     pub work_available: Arc<Notify>,
@@ -38,14 +40,20 @@ pub struct AppState {
 }
 
 impl AppState {
-    /// State over a pool with the given timings and token; reads need the token too.
-    pub fn new(pool: SqlitePool, timings: Timings, token: &str, store_url: &str) -> AppState {
+    /// State over a pool with the given timings, token and store; reads need the token too.
+    pub fn new(
+        pool: SqlitePool,
+        timings: Timings,
+        token: &str,
+        store: nrgs_store::Store,
+    ) -> AppState {
         AppState {
             pool,
             timings,
             token: Arc::from(token),
             open_reads: false,
-            store_url: Arc::from(store_url),
+            store_url: Arc::from(store.url()),
+            store,
             max_body_bytes: crate::config::DEFAULT_MAX_BODY_BYTES,
             work_available: Arc::new(Notify::new()),
             counters: Arc::new(Counters::default()),

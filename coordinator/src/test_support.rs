@@ -50,7 +50,7 @@ pub(crate) async fn fixture() -> Fixture {
         pool.clone(),
         Timings::for_tests(60_000),
         TOKEN,
-        store_dir.to_str().unwrap(),
+        nrgs_store::Store::open(store_dir.to_str().unwrap()).unwrap(),
     );
     state.open_reads = true;
     register(&pool, "synth", &["scene_a", "scene_b"]).await;

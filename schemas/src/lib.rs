@@ -8,6 +8,7 @@ pub mod artifact;
 pub mod camera;
 pub mod evaluation;
 pub mod ids;
+pub mod limits;
 pub mod plan;
 pub mod stage;
 pub mod state;

@@ -153,6 +153,72 @@ impl Default for RasterParams {
     }
 }
 
+impl IngestParams {
+    /// Checks the values a user can get wrong; the message says what was expected.
+    pub fn validate(&self) -> Result<(), String> {
+        check_rows_per_shard("ingest.rows_per_shard", self.rows_per_shard)
+    }
+}
+
+fn check_rows_per_shard(field: &str, rows: u32) -> Result<(), String> {
+    if rows == 0 {
+        return Err(format!("{field} must be > 0"));
+    }
+    crate::limits::at_most(
+        field,
+        rows,
+        crate::limits::MAX_ROWS_PER_SHARD,
+        "MAX_ROWS_PER_SHARD",
+    )
+}
+
+impl RasterParams {
+    /// Checks the values a user can get wrong; the message says what was expected.
+    pub fn validate(&self) -> Result<(), String> {
+        let finite = [
+            self.near_plane,
+            self.far_plane,
+            self.eps_2d,
+            self.alpha_min,
+            self.alpha_max,
+            self.transmittance_min,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        if !finite {
+            return Err("raster params must be finite numbers".to_string());
+        }
+        if !(self.near_plane > 0.0 && self.far_plane > self.near_plane) {
+            return Err(format!(
+                "raster: expected 0 < near_plane < far_plane, got {} and {}",
+                self.near_plane, self.far_plane
+            ));
+        }
+        if self.eps_2d < 0.0 {
+            return Err(format!("raster.eps_2d must be >= 0, got {}", self.eps_2d));
+        }
+        if !(0.0 <= self.alpha_min && self.alpha_min < self.alpha_max && self.alpha_max <= 1.0) {
+            return Err(format!(
+                "raster: expected 0 <= alpha_min < alpha_max <= 1, got {} and {}",
+                self.alpha_min, self.alpha_max
+            ));
+        }
+        if !(0.0 < self.transmittance_min && self.transmittance_min < 1.0) {
+            return Err(format!(
+                "raster.transmittance_min must be in (0, 1), got {}",
+                self.transmittance_min
+            ));
+        }
+        if !(1..=256).contains(&self.tile_size) {
+            return Err(format!(
+                "raster.tile_size must be in 1..=256, got {}",
+                self.tile_size
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Parameters of the lift stage (docs/protocol.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -174,6 +240,23 @@ impl Default for LiftParams {
             precision: FeaturePrecision::F16,
             rows_per_shard: 262_144,
         }
+    }
+}
+
+impl LiftParams {
+    /// Checks the values a user can get wrong; the message says what was expected.
+    pub fn validate(&self) -> Result<(), String> {
+        self.raster.validate()?;
+        if self.feature_dim == 0 {
+            return Err("lift.feature_dim must be > 0".to_string());
+        }
+        crate::limits::at_most(
+            "lift.feature_dim",
+            self.feature_dim,
+            crate::limits::MAX_FEATURE_DIM,
+            "MAX_FEATURE_DIM",
+        )?;
+        check_rows_per_shard("lift.rows_per_shard", self.rows_per_shard)
     }
 }
 
@@ -267,6 +350,81 @@ impl RegularizeParams {
         }
         if self.batch_size == 0 || self.hidden_width == 0 || self.epochs == 0 {
             return Err("batch_size, hidden_width and epochs must be > 0".to_string());
+        }
+        if !self.weight_decay.is_finite() || self.weight_decay < 0.0 {
+            return Err(format!(
+                "weight_decay must be a finite number >= 0, got {}",
+                self.weight_decay
+            ));
+        }
+        use crate::limits::{self, at_most};
+        at_most(
+            "gamma",
+            self.gamma,
+            limits::MAX_LOSS_WEIGHT,
+            "MAX_LOSS_WEIGHT",
+        )?;
+        at_most(
+            "lambda_cos",
+            self.lambda_cos,
+            limits::MAX_LOSS_WEIGHT,
+            "MAX_LOSS_WEIGHT",
+        )?;
+        at_most(
+            "learning_rate",
+            self.learning_rate,
+            limits::MAX_LEARNING_RATE,
+            "MAX_LEARNING_RATE",
+        )?;
+        at_most(
+            "hidden_width",
+            self.hidden_width,
+            limits::MAX_HIDDEN_WIDTH,
+            "MAX_HIDDEN_WIDTH",
+        )?;
+        at_most(
+            "num_blocks",
+            self.num_blocks,
+            limits::MAX_NUM_BLOCKS,
+            "MAX_NUM_BLOCKS",
+        )?;
+        at_most(
+            "pe_frequencies",
+            self.pe_frequencies,
+            limits::MAX_PE_FREQUENCIES,
+            "MAX_PE_FREQUENCIES",
+        )?;
+        at_most("epochs", self.epochs, limits::MAX_EPOCHS, "MAX_EPOCHS")?;
+        at_most(
+            "batch_size",
+            self.batch_size,
+            limits::MAX_BATCH_SIZE,
+            "MAX_BATCH_SIZE",
+        )?;
+        let width = u64::from(self.hidden_width);
+        let blocks = u64::from(self.num_blocks);
+        // Two width × width layers per residual block, plus the input and output layers.
+        let input = 4 + 6 * u64::from(self.pe_frequencies);
+        let weights = 2 * blocks * width * (width + 1) + (input + 1) * width + (width + 1) * 512;
+        if weights > limits::MAX_MLP_PARAMETERS {
+            return Err(format!(
+                "an MLP of hidden_width {} and num_blocks {} has {weights} weights, more than \
+                 {} (MAX_MLP_PARAMETERS)",
+                self.hidden_width,
+                self.num_blocks,
+                limits::MAX_MLP_PARAMETERS
+            ));
+        }
+        let activations = u64::from(self.batch_size) * (width * (2 * blocks + 2) + 3 * 512);
+        if activations > limits::MAX_ACTIVATION_FLOATS {
+            return Err(format!(
+                "batch_size {} × hidden_width {} × {} layers holds {activations} activations per \
+                 step, more than {} (MAX_ACTIVATION_FLOATS): lower the batch size",
+                self.batch_size,
+                self.hidden_width,
+                2 * blocks + 2,
+                limits::MAX_ACTIVATION_FLOATS
+            ));
         }
         Ok(())
     }
@@ -380,6 +538,40 @@ impl Default for EvaluateParams {
             threshold: 0.4,
             majority_filter_size: 7,
         }
+    }
+}
+
+impl EvaluateParams {
+    /// Checks the values a user can get wrong; the message says what was expected.
+    pub fn validate(&self) -> Result<(), String> {
+        self.raster.validate()?;
+        if !self.relevancy_temperature.is_finite() || !self.threshold.is_finite() {
+            return Err(format!(
+                "evaluate: expected a finite relevancy_temperature and threshold, got {} and {}",
+                self.relevancy_temperature, self.threshold
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.blend) {
+            return Err(format!(
+                "evaluate.blend must be in [0, 1], got {}",
+                self.blend
+            ));
+        }
+        for (field, size) in [
+            ("evaluate.box_filter_size", self.box_filter_size),
+            ("evaluate.majority_filter_size", self.majority_filter_size),
+        ] {
+            if size == 0 {
+                return Err(format!("{field} must be > 0"));
+            }
+            crate::limits::at_most(
+                field,
+                size,
+                crate::limits::MAX_FILTER_SIZE,
+                "MAX_FILTER_SIZE",
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -514,6 +706,106 @@ mod tests {
         };
         assert!(nan.validate().unwrap_err().contains("lambda_cos"));
         assert!(RegularizeParams::default().validate().is_ok());
+    }
+
+    /// Found by trying it: `hidden_width: 100000000` was accepted, and every worker that
+    /// leased the job aborted on a 21 GB allocation. Every size has a named bound, and so
+    /// does the memory of a training step.
+    #[test]
+    fn sizes_that_would_exhaust_a_worker_are_refused_naming_the_limit() {
+        let with = |change: &dyn Fn(&mut RegularizeParams)| {
+            let mut params = RegularizeParams::default();
+            change(&mut params);
+            params.validate()
+        };
+        for (change, limit) in [
+            (
+                &(|p: &mut RegularizeParams| p.hidden_width = 100_000_000) as &dyn Fn(&mut _),
+                "MAX_HIDDEN_WIDTH",
+            ),
+            (
+                &|p: &mut RegularizeParams| p.num_blocks = 1_000,
+                "MAX_NUM_BLOCKS",
+            ),
+            (
+                &|p: &mut RegularizeParams| p.pe_frequencies = 64,
+                "MAX_PE_FREQUENCIES",
+            ),
+            (
+                &|p: &mut RegularizeParams| p.epochs = u32::MAX,
+                "MAX_EPOCHS",
+            ),
+            (
+                &|p: &mut RegularizeParams| p.batch_size = u32::MAX,
+                "MAX_BATCH_SIZE",
+            ),
+            (
+                &|p: &mut RegularizeParams| p.gamma = 1e308,
+                "MAX_LOSS_WEIGHT",
+            ),
+            (
+                &|p: &mut RegularizeParams| p.learning_rate = 1e9,
+                "MAX_LEARNING_RATE",
+            ),
+            (
+                &|p: &mut RegularizeParams| {
+                    p.hidden_width = 2_048;
+                    p.num_blocks = 16;
+                },
+                "MAX_MLP_PARAMETERS",
+            ),
+            (
+                &|p: &mut RegularizeParams| {
+                    p.hidden_width = 2_048;
+                    p.batch_size = 65_536;
+                },
+                "MAX_ACTIVATION_FLOATS",
+            ),
+        ] {
+            let error = with(change).unwrap_err();
+            assert!(error.contains(limit), "{limit}: {error}");
+        }
+        let error = with(&|p| p.weight_decay = f64::INFINITY).unwrap_err();
+        assert!(error.contains("weight_decay"), "{error}");
+        // The largest sizes a sweep plausibly uses pass.
+        assert!(
+            with(&|p| {
+                p.hidden_width = 512;
+                p.num_blocks = 4;
+                p.pe_frequencies = 12;
+                p.batch_size = 8_192;
+                p.epochs = 300;
+            })
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn stage_params_out_of_range_are_refused() {
+        let mut lift = LiftParams::default();
+        assert!(lift.validate().is_ok());
+        lift.rows_per_shard = 0;
+        assert!(lift.validate().unwrap_err().contains("rows_per_shard"));
+        let mut lift = LiftParams::default();
+        lift.raster.tile_size = 0;
+        assert!(lift.validate().unwrap_err().contains("tile_size"));
+        let mut evaluate = EvaluateParams::default();
+        assert!(evaluate.validate().is_ok());
+        evaluate.box_filter_size = 1_000_000;
+        assert!(evaluate.validate().unwrap_err().contains("MAX_FILTER_SIZE"));
+        let mut evaluate = EvaluateParams::default();
+        evaluate.raster.near_plane = f32::NAN;
+        assert!(evaluate.validate().unwrap_err().contains("finite"));
+        let ingest = IngestParams {
+            rows_per_shard: u32::MAX,
+            ..Default::default()
+        };
+        assert!(
+            ingest
+                .validate()
+                .unwrap_err()
+                .contains("MAX_ROWS_PER_SHARD")
+        );
     }
 
     #[test]

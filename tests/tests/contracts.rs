@@ -264,13 +264,28 @@ impl Recorder {
     }
 }
 
+/// A completion is accepted once its manifest is in the store; the transcript is of the
+/// protocol, not of a worker, so a placeholder manifest stands for the committed artifact.
+async fn put_manifest(state: &AppState, key: &str) {
+    state
+        .store
+        .put(key, bytes::Bytes::from_static(b"{}"))
+        .await
+        .unwrap();
+}
+
 #[tokio::test]
 async fn rest_responses_are_pinned() {
     let dir = tempfile::tempdir().unwrap();
     let pool = nrgs_coordinator::db::open(&dir.path().join("pin.db").display().to_string())
         .await
         .unwrap();
-    let state = AppState::new(pool, Timings::for_tests(60_000), TOKEN, "memory://");
+    let state = AppState::new(
+        pool,
+        Timings::for_tests(60_000),
+        TOKEN,
+        nrgs_store::Store::open("memory://").unwrap(),
+    );
     let mut rec = Recorder {
         state,
         transcript: String::new(),
@@ -345,6 +360,7 @@ async fn rest_responses_are_pinned() {
         Some(json!({"lease_token": token, "done": 1, "total": 4, "message": "reading"})),
     )
     .await;
+    put_manifest(&rec.state, &manifest_key).await;
     rec.call(
         "POST",
         &format!("/api/jobs/{job}/complete"),
@@ -431,6 +447,7 @@ async fn rest_responses_are_pinned() {
         } else {
             json!([{"metric": "num_gaussians", "value": 1000.0}])
         };
+        put_manifest(&rec.state, &manifest_key).await;
         rec.call(
             "POST",
             &format!("/api/jobs/{id}/complete"),

@@ -253,10 +253,15 @@ pub async fn run_lease(
         }
         Err(StageError::Cancelled) => JobEnd::Dropped,
         Err(error) => {
-            tracing::warn!(job = %job_id, %error, retryable = error.is_retryable(), "stage failed");
+            // The message may quote a multi-megabyte input; the coordinator keeps at most
+            // MAX_MESSAGE_BYTES of it, so only that much travels (and is logged).
+            let message = error.to_string();
+            let message =
+                nrgs_schemas::limits::clip(&message, nrgs_schemas::limits::MAX_MESSAGE_BYTES);
+            tracing::warn!(job = %job_id, error = %message, retryable = error.is_retryable(), "stage failed");
             let failure = Failure {
                 lease_token: token,
-                error: error.to_string(),
+                error: message.into_owned(),
                 retryable: error.is_retryable(),
             };
             match client.fail(&job_id, &failure).await {

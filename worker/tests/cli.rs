@@ -97,3 +97,76 @@ fn inspect_names_the_file_of_a_truncated_ply() {
         "{text}"
     );
 }
+
+/// A PLY of four Gaussians, the second with a NaN position and the third an infinite scale.
+fn ply_with_non_finite_values() -> Vec<u8> {
+    let cloud = nrgs_worker::gaussians::GaussianCloud {
+        positions: vec![
+            [0.0, 0.0, 1.0],
+            [f32::NAN, 0.0, 0.0],
+            [9.0, 9.0, 9.0],
+            [1.0, 2.0, 3.0],
+        ],
+        f_dc: vec![[0.1; 3]; 4],
+        sh_degree: 0,
+        f_rest: Vec::new(),
+        opacity_raw: vec![0.0; 4],
+        scale_raw: vec![[-2.0; 3], [-2.0; 3], [f32::INFINITY, -2.0, -2.0], [-2.0; 3]],
+        rotation_raw: vec![[1.0, 0.0, 0.0, 0.0]; 4],
+    };
+    nrgs_worker::formats::ply::write_gaussian_ply(&cloud)
+}
+
+#[test]
+fn inspect_warns_of_non_finite_values_instead_of_printing_null() {
+    let folder = tempfile::tempdir().unwrap();
+    let path = folder.path().join("nan.ply");
+    std::fs::write(&path, ply_with_non_finite_values()).unwrap();
+    let output = worker()
+        .args(["inspect", "--json"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("warning:") && stderr.contains("2 of 4 gaussians have NaN or infinite"),
+        "{stderr}"
+    );
+    let value: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(value["num_non_finite"], 2);
+    assert_eq!(
+        value["bounding_box"]["min"],
+        serde_json::json!([0.0, 0.0, 1.0])
+    );
+    assert_eq!(
+        value["bounding_box"]["max"],
+        serde_json::json!([1.0, 2.0, 3.0])
+    );
+    assert!(!value.to_string().contains("null"), "{value}");
+}
+
+#[test]
+fn a_malformed_ply_header_is_told_in_plain_words() {
+    let folder = tempfile::tempdir().unwrap();
+    let path = folder.path().join("bad.ply");
+    std::fs::write(
+        &path,
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\0\0\nend_header\n",
+    )
+    .unwrap();
+    let output = worker().arg("inspect").arg(&path).output().unwrap();
+    assert!(!output.status.success());
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert!(!text.contains('\0'), "a raw NUL in {text:?}");
+    assert!(
+        !text.contains("ParseError") && !text.contains("ExpectedSet"),
+        "the parser's debug dump in {text}"
+    );
+    assert!(
+        text.contains("bad.ply")
+            && text.contains("line 4")
+            && text.contains(r#""property float x\0\0""#),
+        "{text}"
+    );
+}

@@ -14,6 +14,15 @@ pub fn token_matches(given: &[u8], expected: &[u8]) -> bool {
     given.ct_eq(expected).into()
 }
 
+/// The token of an `Authorization` value: the scheme `Bearer` in any case (RFC 7235 §2.1),
+/// then the token after any spaces; `None` for another scheme.
+pub fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.trim_start().split_once(' ')?;
+    scheme
+        .eq_ignore_ascii_case("bearer")
+        .then(|| token.trim_start())
+}
+
 /// The middleware: refuses a request without the right `Authorization: Bearer` token.
 pub async fn require_token(
     State(state): State<AppState>,
@@ -30,7 +39,7 @@ pub async fn require_token(
         .headers()
         .get(header::AUTHORIZATION)
         .and_then(|value| value.to_str().ok())
-        .and_then(|value| value.strip_prefix("Bearer "));
+        .and_then(bearer_token);
     match given {
         None => AppError::Unauthorized(
             "missing bearer token: send 'authorization: bearer <token>'".into(),
@@ -45,7 +54,17 @@ pub async fn require_token(
 
 #[cfg(test)]
 mod tests {
-    use super::token_matches;
+    use super::{bearer_token, token_matches};
+
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive() {
+        for value in ["Bearer abc", "bearer abc", "BEARER abc", "bEaReR  abc"] {
+            assert_eq!(bearer_token(value), Some("abc"), "{value}");
+        }
+        assert_eq!(bearer_token("Basic abc"), None);
+        assert_eq!(bearer_token("Bearerabc"), None);
+        assert_eq!(bearer_token(""), None);
+    }
 
     #[test]
     fn tokens_compare_whole() {

@@ -38,6 +38,20 @@ pub async fn register(
             "a dataset needs at least one scene".into(),
         ));
     }
+    let mut all: std::collections::BTreeSet<String> =
+        db::datasets::scenes(&state.pool, body.name.as_str())
+            .await?
+            .into_iter()
+            .collect();
+    all.extend(body.scenes.iter().map(|scene| scene.as_str().to_string()));
+    let max = nrgs_schemas::limits::MAX_SCENES_PER_DATASET;
+    if all.len() > max {
+        return Err(AppError::BadRequest(format!(
+            "dataset {:?} would have {} scenes, more than {max} (MAX_SCENES_PER_DATASET)",
+            body.name.as_str(),
+            all.len()
+        )));
+    }
     let mut tx = state.pool.begin().await?;
     db::datasets::insert_dataset(&mut tx, body.name.as_str(), now_ms()).await?;
     for scene in &body.scenes {

@@ -3,6 +3,7 @@
 
 use crate::db::DbError;
 use crate::scheduler::ScheduleError;
+use crate::state::AppState;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, Request};
 use axum::http::StatusCode;
@@ -21,8 +22,11 @@ pub enum AppError {
     NotFound(String),
     #[error("{0}")]
     Conflict(String),
-    #[error("the request body is larger than {0} bytes")]
+    #[error("the request body is larger than the limit of {0} bytes (--max-body-bytes)")]
     TooLarge(usize),
+    /// A service the coordinator needs (the object store) did not answer; retry later.
+    #[error("{0}")]
+    Unavailable(String),
     /// The detail goes to the log, never to the client.
     #[error("internal error")]
     Internal(String),
@@ -36,6 +40,7 @@ impl AppError {
             AppError::NotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
             AppError::Conflict(_) => (StatusCode::CONFLICT, "conflict"),
             AppError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_large"),
+            AppError::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
             AppError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
     }
@@ -47,9 +52,12 @@ impl IntoResponse for AppError {
             tracing::error!(%detail, "internal error");
         }
         let (status, word) = self.status_and_word();
+        // A message may quote the request (serde's do): never send megabytes back.
+        let message = self.to_string();
         let body = ErrorBody {
             error: word.to_string(),
-            message: self.to_string(),
+            message: nrgs_schemas::limits::clip(&message, nrgs_schemas::limits::MAX_MESSAGE_BYTES)
+                .into_owned(),
         };
         (status, axum::Json(body)).into_response()
     }
@@ -60,6 +68,7 @@ impl From<DbError> for AppError {
         match error {
             DbError::Conflict(message) => AppError::Conflict(message),
             DbError::NotFound(message) => AppError::NotFound(message),
+            DbError::Invalid(message) => AppError::BadRequest(message),
             other => AppError::Internal(other.to_string()),
         }
     }
@@ -86,26 +95,27 @@ impl From<ScheduleError> for AppError {
 /// names become 400 with serde's message; a body over the limit becomes 413.
 pub struct ApiJson<T>(pub T);
 
-impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
+impl<T: DeserializeOwned> FromRequest<AppState> for ApiJson<T> {
     type Rejection = AppError;
 
-    async fn from_request(request: Request, state: &S) -> Result<Self, AppError> {
+    async fn from_request(request: Request, state: &AppState) -> Result<Self, AppError> {
         match axum::Json::<T>::from_request(request, state).await {
             Ok(axum::Json(value)) => Ok(ApiJson(value)),
-            Err(rejection) => Err(json_rejection(rejection)),
+            Err(rejection) => Err(json_rejection(rejection, state.max_body_bytes)),
         }
     }
 }
 
-fn json_rejection(rejection: JsonRejection) -> AppError {
+fn json_rejection(rejection: JsonRejection, max_body_bytes: usize) -> AppError {
     if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-        return AppError::TooLarge(0);
+        return AppError::TooLarge(max_body_bytes);
     }
     match rejection {
         JsonRejection::MissingJsonContentType(_) => {
             AppError::BadRequest("expected a body with content-type application/json".into())
         }
-        other => AppError::BadRequest(other.body_text().to_lowercase()),
+        // serde's text as it is: it quotes the user's input, whose case matters.
+        other => AppError::BadRequest(other.body_text()),
     }
 }
 

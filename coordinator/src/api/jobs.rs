@@ -10,6 +10,7 @@ use serde::Deserialize;
 
 /// Filters of the job list.
 #[derive(Debug, Clone, Default, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct JobQuery {
     pub run: Option<String>,

@@ -46,7 +46,7 @@ pub async fn lease(
 
 /// Extends the lease and reports progress; the answer says whether to go on or cancel.
 #[utoipa::path(post, path = "/api/jobs/{id}/heartbeat", params(("id" = String, Path)), request_body = Heartbeat,
-    responses((status = 200, body = HeartbeatResponse), (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = HeartbeatResponse), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn heartbeat(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -61,12 +61,46 @@ pub async fn heartbeat(
 
 /// Completes the job with its committed manifest and metric rows.
 #[utoipa::path(post, path = "/api/jobs/{id}/complete", params(("id" = String, Path)), request_body = Completion,
-    responses((status = 204), (status = 409, body = ErrorBody)))]
+    responses((status = 204), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 503, body = ErrorBody)))]
 pub async fn complete(
     State(state): State<AppState>,
     Path(id): Path<String>,
     ApiJson(completion): ApiJson<Completion>,
 ) -> Result<axum::http::StatusCode, AppError> {
+    // The manifest is the artifact's commit point: a completion that comes before it (or
+    // without it) would make readers look for an artifact that is not there. Only the job's
+    // own key is looked up, never a key the request made up.
+    let row = crate::db::jobs::get(&state.pool, &id)
+        .await?
+        .ok_or_else(|| AppError::NotFound(format!("unknown job {id:?}")))?;
+    let spec: nrgs_schemas::api::JobSpec = serde_json::from_str(&row.spec_json)
+        .map_err(|error| AppError::Internal(format!("job {id:?} spec: {error}")))?;
+    let expected = spec.output.manifest_key();
+    if completion.manifest_key != expected {
+        state.counters.conflicts.fetch_add(1, Ordering::Relaxed);
+        return Err(AppError::Conflict(format!(
+            "job {id:?} commits to {expected:?}, not {}",
+            nrgs_schemas::limits::quote(&completion.manifest_key)
+        )));
+    }
+    let committed = state
+        .store
+        .head(&completion.manifest_key)
+        .await
+        .map_err(|error| {
+            AppError::Unavailable(format!(
+                "cannot check the store {} for {}: {error}",
+                state.store_url, completion.manifest_key
+            ))
+        })?;
+    if committed.is_none() {
+        state.counters.conflicts.fetch_add(1, Ordering::Relaxed);
+        return Err(AppError::Conflict(format!(
+            "job {id:?}: the store {} has no manifest at {}; commit the artifact before \
+             completing the job",
+            state.store_url, completion.manifest_key
+        )));
+    }
     let result = leases::complete(&state.pool, &id, &completion)
         .await
         .map_err(AppError::from);

@@ -23,11 +23,33 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 #[derive(OpenApi)]
-#[openapi(info(
-    title = "NRGS coordinator",
-    description = "Runs, sweeps, jobs, leases, workers and results of the NRGS orchestrator."
-))]
+#[openapi(
+    info(
+        title = "NRGS coordinator",
+        description = "Runs, sweeps, jobs, leases, workers and results of the NRGS orchestrator. \
+            Every call needs `Authorization: Bearer <token>`, except GETs when the coordinator \
+            listens on loopback."
+    ),
+    modifiers(&BearerAuth),
+    security(("bearer" = []))
+)]
 struct ApiDoc;
+
+/// Declares the bearer-token scheme the document's `security` names.
+struct BearerAuth;
+
+impl utoipa::Modify for BearerAuth {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        openapi
+            .components
+            .get_or_insert_with(Default::default)
+            .add_security_scheme(
+                "bearer",
+                SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
+            );
+    }
+}
 
 /// The API's routes and their OpenAPI document.
 pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
@@ -60,3 +82,6 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod hostile_tests;

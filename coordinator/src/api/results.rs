@@ -16,6 +16,7 @@ pub const MAX_RESULT_ROWS: i64 = 100_000;
 
 /// Filters and paging of a results query.
 #[derive(Debug, Clone, Default, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct ResultQuery {
     pub run: Option<String>,
@@ -38,13 +39,19 @@ pub async fn query_results(
             "limit must be between 1 and {MAX_RESULT_ROWS}, got {limit}"
         )));
     }
+    let offset = query.offset.unwrap_or(0);
+    if offset < 0 {
+        return Err(AppError::BadRequest(format!(
+            "offset must be >= 0, got {offset}"
+        )));
+    }
     let filter = db::results::ResultFilter {
         run_id: query.run.clone(),
         trial: query.trial.clone(),
         scene: query.scene.clone(),
         metric: query.metric.clone(),
         limit,
-        offset: query.offset.unwrap_or(0).max(0),
+        offset,
     };
     Ok(db::results::list(&state.pool, &filter)
         .await?

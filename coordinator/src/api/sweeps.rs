@@ -58,6 +58,7 @@ pub async fn grid(
 
 /// Which metric ranks the trials.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct BestQuery {
     /// Defaults to `miou`.

@@ -10,16 +10,21 @@ use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use tower::ServiceExt;
 
-const TOKEN: &str = "test-token-123";
+pub(super) const TOKEN: &str = "test-token-123";
 
-async fn state() -> (tempfile::TempDir, AppState) {
+pub(super) async fn state() -> (tempfile::TempDir, AppState) {
     let (dir, pool) = open_temp().await;
-    let mut state = AppState::new(pool, Timings::for_tests(60_000), TOKEN, "memory://");
+    let mut state = AppState::new(
+        pool,
+        Timings::for_tests(60_000),
+        TOKEN,
+        nrgs_store::Store::open("memory://").unwrap(),
+    );
     state.max_body_bytes = 64 * 1024;
     (dir, state)
 }
 
-async fn call(
+pub(super) async fn call(
     state: &AppState,
     method: &str,
     uri: &str,
@@ -42,11 +47,11 @@ async fn call(
     (status, String::from_utf8_lossy(&bytes).into_owned())
 }
 
-async fn post(state: &AppState, uri: &str, body: &str) -> (StatusCode, String) {
+pub(super) async fn post(state: &AppState, uri: &str, body: &str) -> (StatusCode, String) {
     call(state, "POST", uri, Some(TOKEN), body).await
 }
 
-async fn row_counts(state: &AppState) -> Vec<i64> {
+pub(super) async fn row_counts(state: &AppState) -> Vec<i64> {
     let mut counts = Vec::new();
     for table in ["datasets", "scenes", "runs", "trials", "jobs", "workers"] {
         let query = match table {
@@ -107,7 +112,7 @@ async fn bad_requests_get_4xx_with_a_clear_message_and_change_nothing() {
             "/api/runs",
             r#"{"dataset": "synth""#,
             StatusCode::BAD_REQUEST,
-            "eof",
+            "EOF",
         ),
         (
             "/api/runs",
@@ -275,6 +280,14 @@ async fn a_run_over_rest_from_submission_to_lease_and_results() {
         r#"{{"lease_token": "{}", "manifest_key": "{}", "metrics": [{{"metric": "seconds", "value": 1.5}}]}}"#,
         "f".repeat(64), lease.job.output.manifest_key())).await;
     assert_eq!(status, StatusCode::CONFLICT);
+    state
+        .store
+        .put(
+            &lease.job.output.manifest_key(),
+            bytes::Bytes::from_static(b"{}"),
+        )
+        .await
+        .unwrap();
     let (status, text) = post(
         &state,
         &format!("{job_uri}/complete"),

@@ -25,6 +25,9 @@ pub enum DbError {
     Conflict(String),
     #[error("not found: {0}")]
     NotFound(String),
+    /// The request's values are wrong; the message says how.
+    #[error("{0}")]
+    Invalid(String),
     /// The database itself failed; its text stays in the logs.
     #[error("database: {0}")]
     Sqlx(#[from] sqlx::Error),

@@ -430,7 +430,7 @@ pub async fn calibrate_dataset(
 ) -> Result<Calibration> {
     let params = read_synth_params(store, dataset).await?;
     let texts_key = text_embeddings_key(dataset);
-    let texts = read_text_embeddings(store.get(&texts_key).await?, &texts_key)?;
+    let texts = read_text_embeddings(store.get(&texts_key).await?, &texts_key, None)?;
     let scenes: Vec<SceneName> = dataset_scenes(store, dataset, params.as_ref())
         .await?
         .into_iter()

@@ -64,13 +64,44 @@ fn describe_ply(bytes: &[u8], file: &str) -> Result<Value> {
         return Ok(value);
     }
     let cloud = formats::ply::read_gaussian_ply(bytes, file)?;
-    if let Some((low, high)) = cloud.bounding_box() {
+    // JSON has no NaN: a non-finite value would print as null. Count them instead, describe
+    // the finite Gaussians, and say that ingest refuses the file.
+    let finite: Vec<bool> = (0..cloud.len())
+        .map(|i| {
+            cloud.positions[i].iter().all(|v| v.is_finite())
+                && cloud.f_dc[i].iter().all(|v| v.is_finite())
+                && cloud.opacity_raw[i].is_finite()
+                && cloud.scale_raw[i].iter().all(|v| v.is_finite())
+                && cloud.rotation_raw[i].iter().all(|v| v.is_finite())
+        })
+        .collect();
+    let num_bad = finite.iter().filter(|&&ok| !ok).count();
+    let positions: Vec<[f32; 3]> = (0..cloud.len())
+        .filter(|&i| finite[i])
+        .map(|i| cloud.positions[i])
+        .collect();
+    if let Some((low, high)) = crate::gaussians::bounding_box(&positions) {
         value["bounding_box"] = json!({"min": low, "max": high});
     }
     let opacities = cloud.activate().opacities;
-    let mean_opacity =
-        opacities.iter().map(|&o| f64::from(o)).sum::<f64>() / opacities.len().max(1) as f64;
-    value["mean_opacity"] = json!(mean_opacity);
+    let finite_opacities: Vec<f64> = (0..opacities.len())
+        .filter(|&i| finite[i])
+        .map(|i| f64::from(opacities[i]))
+        .collect();
+    if !finite_opacities.is_empty() {
+        let mean = finite_opacities.iter().sum::<f64>() / finite_opacities.len() as f64;
+        value["mean_opacity"] = json!(mean);
+    }
+    if num_bad > 0 {
+        let first = finite.iter().position(|&ok| !ok).unwrap_or_default();
+        value["num_non_finite"] = json!(num_bad);
+        value["warnings"] = json!([format!(
+            "{num_bad} of {} gaussians have NaN or infinite attributes (the first is gaussian \
+             {first}); the bounding box and mean opacity are of the others, and ingest refuses \
+             the file",
+            cloud.len()
+        )]);
+    }
     Ok(value)
 }
 
@@ -224,6 +255,13 @@ pub fn print_text(value: &Value) {
 /// The `inspect` command.
 pub fn run(path: &Path, as_json: bool) -> Result<()> {
     let value = describe(path).with_context(|| format!("inspect {}", path.display()))?;
+    for warning in value["warnings"].as_array().into_iter().flatten() {
+        eprintln!(
+            "warning: {}: {}",
+            path.display(),
+            warning.as_str().unwrap_or_default()
+        );
+    }
     if as_json {
         println!("{}", serde_json::to_string_pretty(&value)?);
     } else {

@@ -2,6 +2,9 @@
 //! object, a category, a polygon and a box. Masks are filled as docs/protocol.md §7 says.
 
 use super::FormatError;
+use nrgs_schemas::limits::{
+    MAX_LABEL_FILE_BYTES, MAX_LABEL_OBJECTS, MAX_POLYGON_VERTICES, MAX_QUERY_CHARS, quote,
+};
 use serde::Deserialize;
 
 /// The largest |coordinate| a polygon vertex may have (the images are about 1000 px).
@@ -97,6 +100,16 @@ pub struct LerfLabels {
 /// box that is not 4 numbers, and a polygon of fewer than 3 points (one or two points
 /// enclose nothing; the reference would draw them as a dot or a line, we refuse them).
 pub fn read_lerf_labels(bytes: &[u8], file: &str) -> Result<LerfLabels, FormatError> {
+    if bytes.len() > MAX_LABEL_FILE_BYTES {
+        return Err(FormatError::new(
+            file,
+            format!(
+                "{} bytes, more than a label file may have ({MAX_LABEL_FILE_BYTES}, \
+                 MAX_LABEL_FILE_BYTES)",
+                bytes.len()
+            ),
+        ));
+    }
     let raw: RawFile = serde_json::from_slice(bytes).map_err(|error| {
         let message = error.to_string();
         let message = message
@@ -120,14 +133,38 @@ pub fn read_lerf_labels(bytes: &[u8], file: &str) -> Result<LerfLabels, FormatEr
             format!("expected a positive image size of at most 2^28 pixels, got {width}×{height}"),
         ));
     }
+    if raw.objects.len() > MAX_LABEL_OBJECTS {
+        return Err(FormatError::new(
+            file,
+            format!(
+                "{} objects, more than a label file may have ({MAX_LABEL_OBJECTS}, \
+                 MAX_LABEL_OBJECTS)",
+                raw.objects.len()
+            ),
+        ));
+    }
     let mut objects = Vec::with_capacity(raw.objects.len());
     for (index, object) in raw.objects.into_iter().enumerate() {
         let error = |problem: String| {
             FormatError::new(
                 file,
-                format!("object {index} ('{}'): {problem}", object.category),
+                format!("object {index} ({}): {problem}", quote(&object.category)),
             )
         };
+        let category_chars = object.category.chars().count();
+        if category_chars == 0 || category_chars > MAX_QUERY_CHARS {
+            return Err(error(format!(
+                "expected a category of 1 to {MAX_QUERY_CHARS} characters (MAX_QUERY_CHARS), \
+                 got {category_chars}"
+            )));
+        }
+        if object.segmentation.len() > MAX_POLYGON_VERTICES {
+            return Err(error(format!(
+                "a polygon of {} points, more than {MAX_POLYGON_VERTICES} \
+                 (MAX_POLYGON_VERTICES)",
+                object.segmentation.len()
+            )));
+        }
         if object.segmentation.len() < 3 {
             return Err(error(format!(
                 "expected a polygon of at least 3 points, got {}",
@@ -137,7 +174,10 @@ pub fn read_lerf_labels(bytes: &[u8], file: &str) -> Result<LerfLabels, FormatEr
         let mut polygon = Vec::with_capacity(object.segmentation.len());
         for point in &object.segmentation {
             let &[x, y] = point.as_slice() else {
-                return Err(error(format!("expected points [x, y], got {point:?}")));
+                return Err(error(format!(
+                    "expected points [x, y], got {}",
+                    quote(&format!("{point:?}"))
+                )));
             };
             if !(x.abs() <= MAX_COORDINATE && y.abs() <= MAX_COORDINATE) {
                 return Err(error(format!(
@@ -154,8 +194,8 @@ pub fn read_lerf_labels(bytes: &[u8], file: &str) -> Result<LerfLabels, FormatEr
             .filter(|b: &[f64; 4]| b.iter().all(|v| v.is_finite()))
             .ok_or_else(|| {
                 error(format!(
-                    "expected a bbox of 4 finite numbers, got {:?}",
-                    object.bbox
+                    "expected a bbox of 4 finite numbers, got {}",
+                    quote(&format!("{:?}", object.bbox))
                 ))
             })?;
         objects.push(LabelObject {

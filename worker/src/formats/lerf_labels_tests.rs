@@ -183,7 +183,7 @@ fn a_one_point_polygon_names_file_category_and_count() {
     let error = read_lerf_labels(text.as_bytes(), "frame_00006.json").unwrap_err();
     assert_eq!(
         error.to_string(),
-        "frame_00006.json: object 1 ('spoon'): expected a polygon of at least 3 points, got 1"
+        "frame_00006.json: object 1 (\"spoon\"): expected a polygon of at least 3 points, got 1"
     );
 }
 
@@ -343,4 +343,35 @@ fn fuzzed_label_files_never_panic() {
     fuzz(LABEL.as_bytes(), 300, 9, |b| {
         read_lerf_labels(b, "f.json").map(|l| l.category_mask("cup"))
     });
+}
+
+/// Found by trying it: a 10 MB category made the worker's failure message 10 MB, which the
+/// coordinator refused (413), so the real cause was never recorded.
+#[test]
+fn a_huge_category_is_refused_with_a_short_message() {
+    let huge = "x".repeat(10 << 20);
+    let text = LABEL.replace("\"spoon\"", &format!("\"{huge}\""));
+    let error = read_lerf_labels(text.as_bytes(), "frame_00006.json")
+        .unwrap_err()
+        .to_string();
+    assert!(error.len() < 1_000, "{} bytes", error.len());
+    assert!(
+        error.contains("MAX_QUERY_CHARS") && error.contains("10485760"),
+        "{error}"
+    );
+}
+
+#[test]
+fn label_files_and_polygons_past_the_limits_are_refused_before_parsing_them_all() {
+    let big = vec![b' '; nrgs_schemas::limits::MAX_LABEL_FILE_BYTES + 1];
+    let error = read_lerf_labels(&big, "frame_00006.json")
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("MAX_LABEL_FILE_BYTES"), "{error}");
+    let points = vec!["[1, 2]"; nrgs_schemas::limits::MAX_POLYGON_VERTICES + 1].join(", ");
+    let text = LABEL.replace("[[4, 3], [5, 3], [5, 4], [4, 4]]", &format!("[{points}]"));
+    let error = read_lerf_labels(text.as_bytes(), "frame_00006.json")
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("MAX_POLYGON_VERTICES"), "{error}");
 }

@@ -31,10 +31,16 @@ pub struct FormatError {
 
 impl FormatError {
     /// An error about `file` (a path or store key) saying what was expected and what came.
+    /// A problem longer than `MAX_MESSAGE_BYTES` (one that quotes a huge input) is clipped.
     pub fn new(file: impl Into<String>, problem: impl Into<String>) -> Self {
+        let mut problem = problem.into();
+        let limit = nrgs_schemas::limits::MAX_MESSAGE_BYTES / 2;
+        if problem.len() > limit {
+            problem = nrgs_schemas::limits::clip(&problem, limit).into_owned();
+        }
         Self {
             file: file.into(),
-            problem: problem.into(),
+            problem,
         }
     }
 }

@@ -38,9 +38,14 @@ impl TextEmbeddings {
     }
 }
 
-/// Reads and validates a text-embeddings file: known roles, unit norms, finite values, at
-/// least one negative, no query twice.
-pub fn read_text_embeddings(bytes: Bytes, file: &str) -> Result<TextEmbeddings, FormatError> {
+/// Reads and validates a text-embeddings file: the size `expected_dim` when given (checked
+/// first), known roles, unit norms, finite values, at least one negative, no query twice.
+/// Any compression pyarrow and the Parquet writers use (Snappy, gzip, LZ4, zstd) reads.
+pub fn read_text_embeddings(
+    bytes: Bytes,
+    file: &str,
+    expected_dim: Option<usize>,
+) -> Result<TextEmbeddings, FormatError> {
     let error = |problem: String| FormatError::new(file, problem);
     let reader = ParquetRecordBatchReaderBuilder::try_new(bytes)
         .map_err(|e| error(format!("not a readable parquet file: {e}")))?
@@ -92,6 +97,15 @@ pub fn read_text_embeddings(bytes: Bytes, file: &str) -> Result<TextEmbeddings, 
             return Err(error(format!(
                 "embedding size changes from {} to {dim}",
                 result.dim
+            )));
+        }
+        if let Some(expected) = expected_dim
+            && dim != 0
+            && dim != expected
+        {
+            return Err(error(format!(
+                "embeddings have {dim} values, expected {expected} (the size of the features \
+                 they are compared with: the same CLIP model must make both)"
             )));
         }
         if dim != 0 {
@@ -196,7 +210,8 @@ mod tests {
     #[test]
     fn round_trip() {
         let bytes = write_text_embeddings(&sample()).unwrap();
-        let back = read_text_embeddings(Bytes::from(bytes), "text_embeddings.parquet").unwrap();
+        let back =
+            read_text_embeddings(Bytes::from(bytes), "text_embeddings.parquet", None).unwrap();
         assert_eq!(back, sample());
         assert_eq!(back.query("handle").unwrap(), unit(4, 1).as_slice());
         assert!(
@@ -213,6 +228,7 @@ mod tests {
         let text = read_text_embeddings(
             Bytes::from(write_text_embeddings(&bad).unwrap()),
             "t.parquet",
+            None,
         )
         .unwrap_err()
         .to_string();
@@ -225,6 +241,7 @@ mod tests {
         let text = read_text_embeddings(
             Bytes::from(write_text_embeddings(&none).unwrap()),
             "t.parquet",
+            None,
         )
         .unwrap_err()
         .to_string();
@@ -232,9 +249,60 @@ mod tests {
             text.contains("at least one row with role \"negative\""),
             "{text}"
         );
-        let text = read_text_embeddings(Bytes::from_static(b"PAR1 garbage"), "t.parquet")
+        let text = read_text_embeddings(Bytes::from_static(b"PAR1 garbage"), "t.parquet", None)
             .unwrap_err()
             .to_string();
         assert!(text.contains("not a readable parquet file"), "{text}");
+    }
+
+    #[test]
+    fn the_size_is_checked_before_the_norms() {
+        let mut short = sample();
+        for (_, embedding) in short.queries.iter_mut().chain(short.negatives.iter_mut()) {
+            embedding.truncate(2);
+        }
+        short.dim = 2;
+        let text = read_text_embeddings(
+            Bytes::from(write_text_embeddings(&short).unwrap()),
+            "t.parquet",
+            Some(4),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(text.contains("have 2 values, expected 4"), "{text}");
+    }
+
+    /// pyarrow writes Snappy unless told otherwise, and others gzip or LZ4: all must read.
+    #[test]
+    fn every_common_compression_reads() {
+        use parquet::basic::{Compression, GzipLevel};
+        use parquet::file::properties::WriterProperties;
+        let embeddings = sample();
+        let zstd = write_text_embeddings(&embeddings).unwrap();
+        let batch = ParquetRecordBatchReaderBuilder::try_new(Bytes::from(zstd))
+            .unwrap()
+            .build()
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        for compression in [
+            Compression::SNAPPY,
+            Compression::GZIP(GzipLevel::default()),
+            Compression::LZ4_RAW,
+            Compression::UNCOMPRESSED,
+        ] {
+            let mut out = Vec::new();
+            let properties = WriterProperties::builder()
+                .set_compression(compression)
+                .build();
+            let mut writer =
+                ArrowWriter::try_new(&mut out, batch.schema(), Some(properties)).unwrap();
+            writer.write(&batch).unwrap();
+            writer.close().unwrap();
+            let back = read_text_embeddings(Bytes::from(out), "t.parquet", Some(4))
+                .unwrap_or_else(|e| panic!("{compression:?}: {e}"));
+            assert_eq!(back, embeddings, "{compression:?}");
+        }
     }
 }

@@ -102,6 +102,10 @@ impl PipelineStage for Evaluate {
         StageParams::Evaluate(params.clone())
     }
 
+    fn check(params: &EvaluateParams) -> Result<(), StageError> {
+        params.validate().map_err(StageError::BadInput)
+    }
+
     async fn produce(
         ctx: &StageContext,
         job: &StageJob<'_, EvaluateParams>,
@@ -218,17 +222,9 @@ async fn produce_evaluation(
 }
 
 fn check_params(params: &EvaluateParams) -> Result<ProtocolConstants, StageError> {
-    let ok = params.relevancy_temperature.is_finite()
-        && params.box_filter_size > 0
-        && params.majority_filter_size > 0
-        && (0.0..=1.0).contains(&params.blend)
-        && params.threshold.is_finite();
-    if !ok {
-        return Err(StageError::bad_input(format!(
-            "evaluate params: expected a finite temperature and threshold, filter sizes > 0 and \
-             a blend in [0, 1], got {params:?}"
-        )));
-    }
+    params
+        .validate()
+        .map_err(|message| StageError::bad_input(format!("evaluate params: {message}")))?;
     Ok(ProtocolConstants {
         box_filter_size: params.box_filter_size as usize,
         blend: params.blend,
@@ -312,7 +308,6 @@ pub async fn evaluate_scene(
     let subset = select(&gaussians, &keep);
     drop(gaussians);
     let (frames, num_unlabelled) = load_frames(&ctx.store, dataset, scene, &cameras).await?;
-    let embeddings = inputs::load_text_embeddings(&ctx.store, dataset).await?;
     let cameras: Vec<Camera> = frames
         .iter()
         .map(|f| {
@@ -344,6 +339,7 @@ pub async fn evaluate_scene(
         ctx.check_cancelled()?;
         let (features, dim) = read_feature_level(&ctx.store, features_manifest, level, n).await?;
         if directions_of.is_none() {
+            let embeddings = inputs::load_text_embeddings(&ctx.store, dataset, dim).await?;
             directions_of = Some(query_directions(&embeddings, &frames, dim)?);
         }
         let (directions, per_frame) = directions_of.as_ref().expect("set above");

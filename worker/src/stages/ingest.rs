@@ -13,6 +13,7 @@ use bytes::Bytes;
 use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::gaussians_schema;
 use nrgs_schemas::artifact::{ArtifactLocation, Manifest, dataset_file_key};
+use nrgs_schemas::limits::quote;
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split, Stage};
 use nrgs_store::Store;
@@ -49,6 +50,10 @@ impl PipelineStage for Ingest {
         StageParams::Ingest(params.clone())
     }
 
+    fn check(params: &IngestParams) -> Result<(), StageError> {
+        params.validate().map_err(StageError::BadInput)
+    }
+
     async fn produce(
         ctx: &StageContext,
         job: &StageJob<'_, IngestParams>,
@@ -78,6 +83,35 @@ pub fn parse_test_list(text: &str) -> HashSet<String> {
             }
         })
         .collect()
+}
+
+/// Refuses a `test.txt` naming an image the reconstruction does not have: a typo there would
+/// otherwise move a labelled view into the lift's training views without a word.
+pub fn check_test_names(
+    test_names: &HashSet<String>,
+    cameras: &[CameraRecord],
+    file: &str,
+) -> Result<(), StageError> {
+    let mut unknown: Vec<&str> = test_names
+        .iter()
+        .filter(|name| !cameras.iter().any(|camera| &camera.name == *name))
+        .map(String::as_str)
+        .collect();
+    if unknown.is_empty() {
+        return Ok(());
+    }
+    unknown.sort_unstable();
+    let shown: Vec<String> = unknown.iter().take(5).map(|n| quote(n)).collect();
+    let examples: Vec<String> = cameras.iter().take(3).map(|c| quote(&c.name)).collect();
+    Err(StageError::bad_input(format!(
+        "{file}: {} of its {} names match no image of the reconstruction ({}{}); expected \
+         image names such as {}",
+        unknown.len(),
+        test_names.len(),
+        shown.join(", "),
+        if unknown.len() > 5 { ", …" } else { "" },
+        examples.join(", ")
+    )))
 }
 
 /// Reads the scene's cameras: `cameras.json` if present (splits as given), else COLMAP
@@ -119,12 +153,10 @@ pub async fn load_scene_cameras(
                 colmap::read_images_txt(&images_bytes, &images_key)?,
             )
         };
-        return Ok(colmap::colmap_cameras(
-            &cameras,
-            &images,
-            params.principal_point,
-            &test_names,
-        )?);
+        let records =
+            colmap::colmap_cameras(&cameras, &images, params.principal_point, &test_names)?;
+        check_test_names(&test_names, &records, &key("test.txt"))?;
+        return Ok(records);
     }
     Err(StageError::bad_input(format!(
         "{}: expected cameras.json or sparse/0/cameras.bin (or .txt) for the scene",

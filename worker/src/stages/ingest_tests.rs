@@ -152,6 +152,32 @@ async fn colmap_cameras_take_their_split_from_test_txt() {
             ("frame_00002", Split::Test, 32.0)
         ]
     );
+    // Found by trying it: a name in test.txt that no image has was ignored, so a typo moved
+    // a labelled view into the lift. It is refused, naming the file and the name.
+    put(
+        &store,
+        "test.txt",
+        b"frame_00002.jpg
+frame_0003.jpg
+"
+        .to_vec(),
+    )
+    .await;
+    let params = IngestParams {
+        rows_per_shard: 1_000,
+        ..Default::default()
+    };
+    let error = run_ingest(&ctx, &dataset, &scene, &params)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("test.txt")
+            && error.contains("1 of its 2 names match no image")
+            && error.contains("\"frame_0003\"")
+            && error.contains("\"frame_00001\""),
+        "{error}"
+    );
 }
 
 #[tokio::test]

@@ -7,6 +7,7 @@
 
 use super::FormatError;
 use crate::gaussians::{GaussianCloud, num_rest_coefficients};
+use nrgs_schemas::limits::quote;
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{DefaultElement, ElementDef, Encoding, Header, PropertyType, ScalarType};
 
@@ -202,13 +203,7 @@ fn parse_header(bytes: &[u8], file: &str) -> Result<(Header, usize), FormatError
     let mut reader = Reader::new(std::io::Cursor::new(bytes));
     let header = Parser::<DefaultElement>::new()
         .read_header(&mut reader)
-        .map_err(|error| {
-            let text = error.to_string().replace(['\n', '\t'], " ");
-            FormatError::new(
-                file,
-                format!("invalid ply header: {}", lowercase_first(&text)),
-            )
-        })?;
+        .map_err(|error| FormatError::new(file, header_problem(bytes, &error.to_string())))?;
     let body_offset = usize::try_from(reader.get_ref().position()).unwrap_or(bytes.len());
     // The header map keeps one entry per name, so a repeated name would silently shift the
     // body layout: count the declarations in the header text instead.
@@ -228,12 +223,35 @@ fn parse_header(bytes: &[u8], file: &str) -> Result<(Header, usize), FormatError
     Ok((header, body_offset))
 }
 
-fn lowercase_first(text: &str) -> String {
-    let mut chars = text.chars();
-    chars
-        .next()
-        .map(|c| c.to_lowercase().chain(chars).collect())
-        .unwrap_or_default()
+/// What was wrong with a header, in our words: the parser's own text carries its internal
+/// state (a debug dump of the grammar) and the raw bytes of the line, NULs included.
+fn header_problem(bytes: &[u8], parser_text: &str) -> String {
+    const EXPECTED: &str = "expected 'format <ascii|binary_little_endian|binary_big_endian> \
+        1.0', 'element <name> <count>', 'property <type> <name>', 'property list <type> \
+        <type> <name>', 'comment …', 'obj_info …' or 'end_header'";
+    let line_number = parser_text
+        .strip_prefix("Line ")
+        .and_then(|rest| rest.split(':').next())
+        .and_then(|n| n.trim().parse::<usize>().ok());
+    let header_end = bytes
+        .windows(b"end_header".len())
+        .position(|w| w == b"end_header")
+        .map_or(bytes.len().min(64 * 1024), |p| p + b"end_header".len());
+    let header = String::from_utf8_lossy(&bytes[..header_end]);
+    match line_number.and_then(|n| header.lines().nth(n.saturating_sub(1)).map(|l| (n, l))) {
+        Some((n, line)) => format!(
+            "invalid ply header at line {n}: cannot read {}; {EXPECTED}",
+            quote(line)
+        ),
+        None if header_end == bytes.len() && !header.contains("end_header") => {
+            format!("invalid ply header: no 'end_header' line; {EXPECTED}")
+        }
+        None => {
+            let first = parser_text.lines().next().unwrap_or_default();
+            let first = first.split("Error:").next().unwrap_or(first).trim();
+            format!("invalid ply header: {}; {EXPECTED}", quote(first))
+        }
+    }
 }
 
 fn format_of(encoding: Encoding) -> PlyFormat {

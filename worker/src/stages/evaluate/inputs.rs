@@ -167,16 +167,62 @@ pub fn camera_for_label(
     Ok((camera.rescaled(labels.width, labels.height), true))
 }
 
+/// Refuses a `label/<name>.json` whose view is not a test view: a training view (the lift saw
+/// it) or no view at all (its camera was removed, or the name has a typo). Either way the
+/// frame would be left out of the score with no word.
+async fn check_every_label_has_a_test_view(
+    store: &Store,
+    dataset: &DatasetName,
+    scene: &SceneName,
+    cameras: &[CameraRecord],
+) -> Result<(), StageError> {
+    let folder = dataset_file_key(dataset, scene, "label");
+    let prefix = format!("{folder}/");
+    for object in store.list(&folder).await? {
+        let Some(stem) = object
+            .location
+            .as_ref()
+            .strip_prefix(prefix.as_str())
+            .and_then(|name| name.strip_suffix(".json"))
+        else {
+            continue;
+        };
+        if stem.contains('/') {
+            continue;
+        }
+        match cameras.iter().find(|camera| camera.name == stem) {
+            Some(camera) if camera.split == Split::Test => {}
+            Some(_) => {
+                return Err(StageError::bad_input(format!(
+                    "{}: labels training view {stem:?}, which the lift saw; expected labels of \
+                     test views only (list {stem:?} in test.txt before ingest)",
+                    object.location
+                )));
+            }
+            None => {
+                return Err(StageError::bad_input(format!(
+                    "{}: no camera of the scene is named {stem:?}; every label file must belong \
+                     to a test view (is its camera missing from the reconstruction?)",
+                    object.location
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The test views that have a label file `label/<camera name>.json`, in camera order, with
 /// their GT; test views without one are skipped (their number is returned). Refused: a label
 /// whose image name is another view's, a size that no rescale explains, an empty GT mask, a
-/// query without an embedding (checked by [`query_directions`]), no labelled view at all.
+/// query without an embedding (checked by [`query_directions`]), a label file of no test
+/// view (it would silently leave the score), no labelled view at all.
 pub async fn load_frames(
     store: &Store,
     dataset: &DatasetName,
     scene: &SceneName,
     cameras: &[CameraRecord],
 ) -> Result<(Vec<Frame>, usize), StageError> {
+    check_every_label_has_a_test_view(store, dataset, scene, cameras).await?;
     let mut frames = Vec::new();
     let mut unlabelled = 0;
     for camera in cameras.iter().filter(|c| c.split == Split::Test) {
@@ -243,10 +289,12 @@ pub async fn load_frames(
     Ok((frames, unlabelled))
 }
 
-/// Reads the dataset's `text_embeddings.parquet`.
+/// Reads the dataset's `text_embeddings.parquet`, whose embeddings must have the features'
+/// `dim` values.
 pub async fn load_text_embeddings(
     store: &Store,
     dataset: &DatasetName,
+    dim: usize,
 ) -> Result<TextEmbeddings, StageError> {
     let key = nrgs_schemas::artifact::text_embeddings_key(dataset);
     let bytes = match store.get(&key).await {
@@ -257,7 +305,7 @@ pub async fn load_text_embeddings(
         }
         other => other?,
     };
-    Ok(read_text_embeddings(bytes, &key)?)
+    Ok(read_text_embeddings(bytes, &key, Some(dim))?)
 }
 
 /// The scene's unit directions (queries, then negatives) and per frame the indices of its

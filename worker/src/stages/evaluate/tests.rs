@@ -359,3 +359,56 @@ async fn a_scene_without_labelled_test_views_says_what_is_missing() {
         "{error}"
     );
 }
+
+/// Found by trying it: with a test view's camera removed, its label was skipped and the scene
+/// scored on 3 of 4 frames with no word (mIoU 0.485 → 0.493). A label must belong to a test
+/// view: one of a training view, or of no view, is refused naming the file.
+#[tokio::test]
+async fn a_label_without_its_test_view_is_refused_not_dropped() {
+    let store = Store::open("memory://").unwrap();
+    let (dataset, scene) = names();
+    let label = |name: &str| label_json(name, TEST_SHIFTS[0], &OBJECTS, (WIDTH, HEIGHT));
+    for name in ["frame_00002", "frame_00009"] {
+        let key = dataset_file_key(&dataset, &scene, &format!("label/{name}.json"));
+        store.put(&key, Bytes::from(label(name))).await.unwrap();
+    }
+    // A picture beside the labels (LERF-OVS ships the .jpg) is not a label.
+    let jpg = dataset_file_key(&dataset, &scene, "label/frame_00002.jpg");
+    store
+        .put(&jpg, Bytes::from_static(b"\xff\xd8"))
+        .await
+        .unwrap();
+    let cameras = [
+        record("frame_00001", Split::Train, 0.0),
+        record("frame_00002", Split::Test, 0.0),
+    ];
+    let error = load_frames(&store, &dataset, &scene, &cameras)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("label/frame_00009.json")
+            && error.contains("no camera of the scene is named \"frame_00009\""),
+        "{error}"
+    );
+    let cameras = [
+        record("frame_00009", Split::Train, 0.0),
+        record("frame_00002", Split::Test, 0.0),
+    ];
+    let error = load_frames(&store, &dataset, &scene, &cameras)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("label/frame_00009.json") && error.contains("training view"),
+        "{error}"
+    );
+    let cameras = [
+        record("frame_00009", Split::Test, 0.0),
+        record("frame_00002", Split::Test, 0.0),
+    ];
+    let (frames, unlabelled) = load_frames(&store, &dataset, &scene, &cameras)
+        .await
+        .unwrap();
+    assert_eq!((frames.len(), unlabelled), (2, 0));
+}

@@ -58,6 +58,10 @@ impl PipelineStage for Lift {
         StageParams::Lift(params.clone())
     }
 
+    fn check(params: &LiftParams) -> Result<(), StageError> {
+        params.validate().map_err(StageError::BadInput)
+    }
+
     async fn produce(
         ctx: &StageContext,
         job: &StageJob<'_, LiftParams>,

@@ -70,6 +70,7 @@ fn everything_written_reads_back_through_the_project_readers() {
     let embeddings = read_text_embeddings(
         get(&store, &text_embeddings_key(&dataset())),
         "text_embeddings.parquet",
+        None,
     )
     .unwrap();
     let negatives: Vec<&str> = embeddings
