@@ -31,6 +31,7 @@ async fn lift_run(pool: &SqlitePool, scenes: &[&str]) -> String {
     register(pool, "synth", scenes).await;
     scheduler::submit(
         pool,
+        &nrgs_store::Store::open("memory://").unwrap(),
         &request(serde_json::json!({"dataset": "synth", "baseline": false})),
         3,
     )

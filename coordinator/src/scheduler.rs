@@ -9,9 +9,10 @@ use crate::enqueue::{EnqueueContext, JobNeed, ensure_job};
 use nrgs_schemas::api::{BASELINE_TRIAL, RunCreated, RunRequest, SceneSelection};
 use nrgs_schemas::artifact::canonical_json;
 use nrgs_schemas::ids::validate_segment;
-use nrgs_schemas::plan::{self, DatasetFiles, SceneParams};
+use nrgs_schemas::plan::{self, DatasetFiles, SceneFiles, SceneParams};
 use nrgs_schemas::stage::RegularizeParams;
-use nrgs_schemas::{RunState, SceneName};
+use nrgs_schemas::{DatasetName, RunState, SceneName};
+use nrgs_store::Store;
 use sha2::{Digest, Sha256};
 use sqlx::SqlitePool;
 use std::collections::BTreeMap;
@@ -27,6 +28,9 @@ pub enum ScheduleError {
     /// The request contradicts what exists; the message says what.
     #[error("{0}")]
     Conflict(String),
+    /// The object store did not answer; retry later.
+    #[error("{0}")]
+    Unavailable(String),
     #[error(transparent)]
     Db(#[from] DbError),
 }
@@ -45,8 +49,11 @@ pub struct Plan {
     pub request: RunRequest,
     pub scenes: Vec<SceneName>,
     pub trials: Vec<PlannedTrial>,
-    /// SHA-256 of the canonical JSON of the normalized request: the run's identity.
+    /// SHA-256 of the canonical JSON of the normalized request (and, once [`submit`] read
+    /// them, of the scenes' file digests): the run's identity.
     pub request_hash: String,
+    /// The digests of the files each scene's stages read; empty until [`submit`] lists them.
+    pub files: BTreeMap<SceneName, SceneFiles>,
 }
 
 impl Plan {
@@ -195,6 +202,7 @@ pub fn normalize(
         scenes,
         trials: planned,
         request_hash,
+        files: BTreeMap::new(),
     })
 }
 
@@ -262,9 +270,46 @@ fn check_size(request: &RunRequest, num_scenes: usize) -> Result<(), ScheduleErr
     Ok(())
 }
 
-/// Submits a run: creates it and its jobs, or returns the existing run of the same request.
+/// The digests of the files each scene's stages read, from the store as it is now; none on
+/// a synthetic dataset (its files are a function of its synth params). They enter the cache
+/// keys and the run's identity: the same request over changed files is a new run whose
+/// changed stages are new artifacts.
+pub async fn scene_files(
+    pool: &SqlitePool,
+    store: &Store,
+    dataset: &DatasetName,
+    scenes: &[SceneName],
+) -> Result<BTreeMap<SceneName, SceneFiles>, ScheduleError> {
+    let mut tx = pool.begin().await?;
+    let synthetic = crate::synth::synth_jobs(&mut tx, dataset.as_str())
+        .await?
+        .params
+        .is_some();
+    tx.rollback().await?;
+    let mut files = BTreeMap::new();
+    for scene in scenes {
+        let digests = if synthetic {
+            SceneFiles::default()
+        } else {
+            nrgs_store::dataset_files::scene_files(store, dataset, scene)
+                .await
+                .map_err(|error| {
+                    ScheduleError::Unavailable(format!(
+                        "cannot list the files of {dataset}/{scene} in the store {}: {error}",
+                        store.url()
+                    ))
+                })?
+        };
+        files.insert(scene.clone(), digests);
+    }
+    Ok(files)
+}
+
+/// Submits a run: creates it and its jobs, or returns the existing run of the same request
+/// over the same files.
 pub async fn submit(
     pool: &SqlitePool,
+    store: &Store,
     request: &RunRequest,
     max_attempts: u32,
 ) -> Result<RunCreated, ScheduleError> {
@@ -273,7 +318,28 @@ pub async fn submit(
         return Err(ScheduleError::UnknownDataset(dataset.to_string()));
     }
     let registered = db::datasets::scenes(pool, dataset).await?;
-    let plan = normalize(request, &registered)?;
+    let mut plan = normalize(request, &registered)?;
+    plan.files = scene_files(pool, store, &request.dataset, &plan.scenes).await?;
+    if plan
+        .files
+        .values()
+        .any(|files| files != &SceneFiles::default())
+    {
+        let digests: BTreeMap<&str, [Option<&str>; 3]> = plan
+            .files
+            .iter()
+            .map(|(scene, f)| {
+                let digests = [
+                    f.ingest.as_deref(),
+                    f.lift.as_deref(),
+                    f.evaluate.as_deref(),
+                ];
+                (scene.as_str(), digests)
+            })
+            .collect();
+        let document = serde_json::json!({"request": plan.request_hash, "files": digests});
+        plan.request_hash = hex::encode(Sha256::digest(canonical_json(&document).as_bytes()));
+    }
     let run_id = plan.run_id();
     let now = now_ms();
     let mut tx = pool.begin().await?;
@@ -359,8 +425,10 @@ async fn expand(
         lift: &request.lift,
         evaluate: &request.evaluate,
     };
+    let no_files = SceneFiles::default();
     for scene in &plan.scenes {
-        for job in plan::scene_jobs(dataset, scene, params, &plan.trials) {
+        let files = plan.files.get(scene).unwrap_or(&no_files);
+        for job in plan::scene_jobs(dataset, scene, params, &plan.trials, files) {
             let mut depends_on: Vec<&str> = job.depends_on.iter().map(String::as_str).collect();
             for files in &job.reads {
                 depends_on.extend(match files {

@@ -9,6 +9,16 @@ use nrgs_schemas::artifact::keys;
 use nrgs_schemas::stage::LiftParams;
 use nrgs_schemas::{DatasetName, JobState};
 
+/// [`super::submit`] over an empty store: every scene's files digest to the empty listing's.
+async fn submit(
+    pool: &SqlitePool,
+    request: &RunRequest,
+    max_attempts: u32,
+) -> Result<RunCreated, ScheduleError> {
+    let store = Store::open("memory://").unwrap();
+    super::submit(pool, &store, request, max_attempts).await
+}
+
 async fn jobs_by_stage(pool: &SqlitePool) -> BTreeMap<String, Vec<jobs::JobRow>> {
     let mut out: BTreeMap<String, Vec<jobs::JobRow>> = BTreeMap::new();
     let all = jobs::list(
@@ -57,7 +67,15 @@ async fn a_sweep_expands_into_one_ingest_and_lift_per_scene_and_two_jobs_per_tri
     let gaussians = lift.inputs.get(InputRole::Gaussians).cloned().unwrap();
     assert_eq!(
         lift.output.cache_key,
-        keys::lift(&gaussians.cache_key, &LiftParams::default())
+        keys::lift(
+            &gaussians.cache_key,
+            &LiftParams::default(),
+            lift.files.as_deref()
+        )
+    );
+    assert!(
+        lift.files.is_some(),
+        "a registered dataset's files are digested"
     );
 }
 
@@ -123,7 +141,16 @@ async fn a_committed_artifact_makes_its_job_start_succeeded() {
     register(&pool, "synth", &["a"]).await;
     let dataset = DatasetName::new("synth").unwrap();
     let scene = SceneName::new("a").unwrap();
-    let ingest_key = keys::ingest(&dataset, &scene, &Default::default());
+    let empty = Store::open("memory://").unwrap();
+    let files = nrgs_store::dataset_files::scene_files(&empty, &dataset, &scene)
+        .await
+        .unwrap();
+    let ingest_key = keys::ingest(
+        &dataset,
+        &scene,
+        &Default::default(),
+        files.ingest.as_deref(),
+    );
     let mut tx = pool.begin().await.unwrap();
     results::insert_artifact(
         &mut tx,
@@ -211,4 +238,61 @@ fn seeds_multiply_trials_and_names_follow_the_params() {
             "g3_l1_shared_s1"
         ]
     );
+}
+
+/// Found by trying it: replacing `point_cloud.ply` after a committed ingest was silently a
+/// cache hit. A changed file is a new run whose stages from the first one reading it on are
+/// new artifacts; the same request over the same files is still the same run.
+#[tokio::test]
+async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit() {
+    let (_dir, pool) = open_temp().await;
+    register(&pool, "real", &["a"]).await;
+    let store = Store::open("memory://").unwrap();
+    let put = |relative: &str, bytes: &'static [u8]| {
+        let store = store.clone();
+        let key = format!("datasets/real/a/{relative}");
+        async move {
+            store
+                .put(&key, bytes::Bytes::from_static(bytes))
+                .await
+                .unwrap()
+        }
+    };
+    put("point_cloud.ply", b"ply one").await;
+    put("language_features/frame_00001_f.npy", b"f").await;
+    let run = request(serde_json::json!({"dataset": "real", "baseline": true}));
+    let first = super::submit(&pool, &store, &run, 3).await.unwrap();
+    let again = super::submit(&pool, &store, &run, 3).await.unwrap();
+    assert_eq!(
+        (again.run_id.as_str(), again.created),
+        (first.run_id.as_str(), false)
+    );
+    let keys_of = |stage: &'static str| {
+        let pool = pool.clone();
+        async move {
+            let mut keys: Vec<String> =
+                sqlx::query_scalar("SELECT cache_key FROM jobs WHERE stage = ?")
+                    .bind(stage)
+                    .fetch_all(&pool)
+                    .await
+                    .unwrap();
+            keys.sort();
+            keys
+        }
+    };
+    let (ingest, lift) = (keys_of("ingest").await, keys_of("lift").await);
+    assert_eq!((ingest.len(), lift.len()), (1, 1));
+    // A new feature file: the ingest is shared, the lift and the evaluation are new.
+    put("language_features/frame_00002_f.npy", b"g").await;
+    let second = super::submit(&pool, &store, &run, 3).await.unwrap();
+    assert!(second.created && second.run_id != first.run_id);
+    assert_eq!(keys_of("ingest").await, ingest);
+    assert_eq!(keys_of("lift").await.len(), 2);
+    assert_eq!(keys_of("evaluate").await.len(), 2);
+    // A replaced PLY: everything is new.
+    put("point_cloud.ply", b"ply two").await;
+    let third = super::submit(&pool, &store, &run, 3).await.unwrap();
+    assert!(third.created);
+    assert_eq!(keys_of("ingest").await.len(), 2);
+    assert_eq!(keys_of("lift").await.len(), 3);
 }

@@ -56,6 +56,7 @@ pub(crate) async fn fixture() -> Fixture {
     register(&pool, "synth", &["scene_a", "scene_b"]).await;
     let created = scheduler::submit(
         &pool,
+        &state.store,
         &request(serde_json::json!({
             "dataset": "synth",
             "grid": {"gamma": [0, 3], "lambda_cos": [0.5, 1]},

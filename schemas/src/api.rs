@@ -323,6 +323,10 @@ pub struct JobSpec {
     pub output: ArtifactLocation,
     /// The trial an evaluate job scores (`baseline` or a trial name); none for other stages.
     pub trial: Option<String>,
+    /// The digest of the dataset files the job reads when it was planned
+    /// ([`crate::plan::SceneFiles`]); the worker refuses to run on files that changed since.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub files: Option<String>,
 }
 
 /// `POST /api/workers`.

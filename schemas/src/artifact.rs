@@ -399,20 +399,33 @@ pub mod keys {
         cache_key(Stage::Synth, &[dataset.as_str(), scene.as_str()], task, &[])
     }
 
-    /// Ingest reads the scene's files: its scope is the dataset and scene names.
-    pub fn ingest(dataset: &DatasetName, scene: &SceneName, params: &IngestParams) -> CacheKey {
+    /// The scope of a stage that reads dataset files: the names, and the digest of the files
+    /// when the plan knows it (`None` on a synthetic dataset, whose files are a function of
+    /// its synth params and cannot change under the same name).
+    fn file_scope<'a>(names: &[&'a str], files: Option<&'a str>) -> Vec<&'a str> {
+        names.iter().copied().chain(files).collect()
+    }
+
+    /// Ingest reads the scene's files (PLY, cameras, test list): its scope is the dataset and
+    /// scene names and the digest of those files, so a replaced file is a new artifact.
+    pub fn ingest(
+        dataset: &DatasetName,
+        scene: &SceneName,
+        params: &IngestParams,
+        files: Option<&str>,
+    ) -> CacheKey {
         cache_key(
             Stage::Ingest,
-            &[dataset.as_str(), scene.as_str()],
+            &file_scope(&[dataset.as_str(), scene.as_str()], files),
             params,
             &[],
         )
     }
 
-    /// The lift reads the gaussians artifact (and the scene's LangSplat features, which the
-    /// gaussians key's scope names).
-    pub fn lift(gaussians: &CacheKey, params: &LiftParams) -> CacheKey {
-        cache_key(Stage::Lift, &[], params, &[gaussians])
+    /// The lift reads the gaussians artifact and the scene's LangSplat features, whose digest
+    /// is its scope.
+    pub fn lift(gaussians: &CacheKey, params: &LiftParams, files: Option<&str>) -> CacheKey {
+        cache_key(Stage::Lift, &file_scope(&[], files), params, &[gaussians])
     }
 
     /// Regularize reads the gaussians and the lifted artifacts.
@@ -426,7 +439,8 @@ pub mod keys {
 
     /// Evaluate reads the gaussians, the lifted artifact (which Gaussians were pruned) and the
     /// features it renders (the lifted artifact again for the baseline, or a regularized
-    /// one), plus the dataset's labels and text embeddings, named by its scope.
+    /// one), plus the scene's labels and the dataset's text embeddings, named by its scope
+    /// with their digest.
     pub fn evaluate(
         dataset: &DatasetName,
         scene: &SceneName,
@@ -434,10 +448,11 @@ pub mod keys {
         lifted: &CacheKey,
         features: &CacheKey,
         params: &EvaluateParams,
+        files: Option<&str>,
     ) -> CacheKey {
         cache_key(
             Stage::Evaluate,
-            &[dataset.as_str(), scene.as_str()],
+            &file_scope(&[dataset.as_str(), scene.as_str()], files),
             params,
             &[gaussians, lifted, features],
         )

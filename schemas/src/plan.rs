@@ -38,6 +38,7 @@ pub fn output(
     scene: &SceneName,
     params: &StageParams,
     inputs: &JobInputs,
+    files: Option<&str>,
 ) -> Result<ArtifactLocation, String> {
     let key = |role: InputRole| -> Result<&CacheKey, String> {
         inputs.get(role).map(|l| &l.cache_key).ok_or_else(|| {
@@ -50,8 +51,8 @@ pub fn output(
     };
     let cache_key = match params {
         StageParams::Synth(task) => keys::synth(dataset, scene, task),
-        StageParams::Ingest(params) => keys::ingest(dataset, scene, params),
-        StageParams::Lift(params) => keys::lift(key(InputRole::Gaussians)?, params),
+        StageParams::Ingest(params) => keys::ingest(dataset, scene, params, files),
+        StageParams::Lift(params) => keys::lift(key(InputRole::Gaussians)?, params, files),
         StageParams::Regularize(params) => {
             keys::regularize(key(InputRole::Gaussians)?, key(InputRole::Lifted)?, params)
         }
@@ -62,6 +63,7 @@ pub fn output(
             key(InputRole::Lifted)?,
             key(InputRole::Features)?,
             params,
+            files,
         ),
     };
     Ok(ArtifactLocation {
@@ -70,6 +72,33 @@ pub fn output(
         kind: ArtifactKind::of_stage(params.stage()),
         cache_key,
     })
+}
+
+/// The digests of the dataset files each stage of a scene reads directly, as the store lists
+/// them (key, size and ETag; `nrgs_store::dataset_files`): they enter the stages' cache keys,
+/// so a replaced PLY, feature file or label is a new artifact, never a stale cache hit. All
+/// `None` on a synthetic dataset, whose files are a function of its synth params.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SceneFiles {
+    /// `point_cloud.ply`, `cameras.json`, `sparse/`, `test.txt` and the rest of the scene's
+    /// folder but its features and labels.
+    pub ingest: Option<String>,
+    /// `language_features/`.
+    pub lift: Option<String>,
+    /// `label/` and the dataset's `text_embeddings.parquet`.
+    pub evaluate: Option<String>,
+}
+
+impl SceneFiles {
+    /// The digest of the files a stage reads; `None` for a stage that reads none.
+    pub fn of_stage(&self, stage: Stage) -> Option<&str> {
+        match stage {
+            Stage::Ingest => self.ingest.as_deref(),
+            Stage::Lift => self.lift.as_deref(),
+            Stage::Evaluate => self.evaluate.as_deref(),
+            Stage::Synth | Stage::Regularize => None,
+        }
+    }
 }
 
 /// Files of a dataset that a job reads directly, beyond its input artifacts: on a synthetic
@@ -117,6 +146,7 @@ pub fn scene_jobs(
     scene: &SceneName,
     params: SceneParams<'_>,
     trials: &[PlannedTrial],
+    scene_files: &SceneFiles,
 ) -> Vec<PlannedJob> {
     let mut jobs: Vec<PlannedJob> = Vec::new();
     let mut add = |params: StageParams,
@@ -126,7 +156,8 @@ pub fn scene_jobs(
                    reads: Vec<DatasetFiles>,
                    trial: Option<String>|
      -> (ArtifactLocation, String) {
-        let output = output(dataset, scene, &params, &inputs)
+        let files = scene_files.of_stage(params.stage());
+        let output = output(dataset, scene, &params, &inputs, files)
             .expect("the plan names every input its stages read");
         let id = job_id(params.stage(), &output.cache_key);
         let is_new = !jobs
@@ -143,6 +174,7 @@ pub fn scene_jobs(
                     inputs,
                     output: output.clone(),
                     trial,
+                    files: files.map(str::to_string),
                 },
                 depth,
                 depends_on,
@@ -213,8 +245,8 @@ pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<JobSpec> {
                 target,
             }));
             let inputs = JobInputs::default();
-            let output =
-                output(dataset, &scene, &params, &inputs).expect("synth jobs read no artifact");
+            let output = output(dataset, &scene, &params, &inputs, None)
+                .expect("synth jobs read no artifact");
             JobSpec {
                 job_id: job_id(Stage::Synth, &output.cache_key),
                 stage: Stage::Synth,
@@ -224,6 +256,7 @@ pub fn synth_jobs(dataset: &DatasetName, params: &SynthParams) -> Vec<JobSpec> {
                 inputs,
                 output,
                 trial: None,
+                files: None,
             }
         })
         .collect()
@@ -259,7 +292,7 @@ mod tests {
                 params: Some(RegularizeParams::default()),
             },
         ];
-        let jobs = scene_jobs(&dataset, &scene, params, &trials);
+        let jobs = scene_jobs(&dataset, &scene, params, &trials, &SceneFiles::default());
         let stages: Vec<Stage> = jobs.iter().map(|j| j.spec.stage).collect();
         assert_eq!(
             stages,
@@ -289,10 +322,49 @@ mod tests {
         assert_eq!(jobs[4].spec.trial.as_deref(), Some("g3_l1_shared_s0"));
         // Every output is where `output` puts it, and job ids follow the keys.
         for job in &jobs {
-            let again = output(&dataset, &scene, &job.spec.params, &job.spec.inputs).unwrap();
+            let again = output(&dataset, &scene, &job.spec.params, &job.spec.inputs, None).unwrap();
             assert_eq!(again, job.spec.output);
             assert_eq!(job.spec.job_id, job_id(job.spec.stage, &again.cache_key));
         }
+        // A changed file of a stage is a new artifact of that stage and of all after it, and
+        // of nothing before it.
+        let with_files = |ingest: &str, lift: &str, evaluate: &str| {
+            let files = SceneFiles {
+                ingest: Some(ingest.into()),
+                lift: Some(lift.into()),
+                evaluate: Some(evaluate.into()),
+            };
+            scene_jobs(&dataset, &scene, params, &trials, &files)
+                .into_iter()
+                .map(|job| {
+                    assert_eq!(job.spec.files.as_deref(), files.of_stage(job.spec.stage));
+                    job.spec.output.cache_key
+                })
+                .collect::<Vec<_>>()
+        };
+        let first = with_files("a", "b", "c");
+        assert!(
+            first
+                .iter()
+                .zip(&jobs)
+                .all(|(key, job)| key != &job.spec.output.cache_key)
+        );
+        let changed = |one: &[CacheKey], two: &[CacheKey]| -> Vec<bool> {
+            one.iter().zip(two).map(|(a, b)| a != b).collect()
+        };
+        // Order: ingest, lift, evaluate (baseline), regularize, evaluate (trial).
+        assert_eq!(
+            changed(&first, &with_files("A", "b", "c")),
+            [true, true, true, true, true]
+        );
+        assert_eq!(
+            changed(&first, &with_files("a", "B", "c")),
+            [false, true, true, true, true]
+        );
+        assert_eq!(
+            changed(&first, &with_files("a", "b", "C")),
+            [false, false, true, false, true]
+        );
     }
 
     #[test]
@@ -303,6 +375,7 @@ mod tests {
             &scene,
             &StageParams::Lift(LiftParams::default()),
             &JobInputs::default(),
+            None,
         )
         .unwrap_err();
         assert_eq!(error, "a lift job of d/scene_000 needs a gaussians input");

@@ -9,6 +9,7 @@
 
 pub mod artifact;
 pub mod columns;
+pub mod dataset_files;
 pub mod shards;
 
 use bytes::Bytes;

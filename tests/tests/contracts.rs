@@ -81,8 +81,12 @@ fn cache_keys_are_pinned() {
             target: SynthTarget::TextEmbeddings,
         },
     );
-    let ingest = keys::ingest(&dataset, &scene, &IngestParams::default());
-    let lift = keys::lift(&ingest, &LiftParams::default());
+    let ingest = keys::ingest(&dataset, &scene, &IngestParams::default(), None);
+    let lift = keys::lift(&ingest, &LiftParams::default(), None);
+    // A registered dataset's keys carry the digest of the files each stage reads.
+    let digest = "0123456789abcdef".repeat(4);
+    let ingest_files = keys::ingest(&dataset, &scene, &IngestParams::default(), Some(&digest));
+    let lift_files = keys::lift(&ingest_files, &LiftParams::default(), Some(&digest));
     let regularize = keys::regularize(&ingest, &lift, &RegularizeParams::default());
     let tuned = RegularizeParams {
         gamma: 0.5,
@@ -98,6 +102,16 @@ fn cache_keys_are_pinned() {
         &lift,
         &lift,
         &EvaluateParams::default(),
+        None,
+    );
+    let evaluate_files = keys::evaluate(
+        &dataset,
+        &scene,
+        &ingest_files,
+        &lift_files,
+        &lift_files,
+        &EvaluateParams::default(),
+        Some(&digest),
     );
     let evaluate_trial = keys::evaluate(
         &dataset,
@@ -106,12 +120,16 @@ fn cache_keys_are_pinned() {
         &lift,
         &regularize,
         &EvaluateParams::default(),
+        None,
     );
     let pinned = json!({
         "synth_scene": synth_scene.as_str(),
         "synth_text_embeddings": synth_text.as_str(),
         "ingest": ingest.as_str(),
         "lift": lift.as_str(),
+        "ingest_with_files": ingest_files.as_str(),
+        "lift_with_files": lift_files.as_str(),
+        "evaluate_baseline_with_files": evaluate_files.as_str(),
         "regularize_default": regularize.as_str(),
         "regularize_tuned": regularize_tuned.as_str(),
         "regularize_tuned_trial_name": tuned.trial_name(),

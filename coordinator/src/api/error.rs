@@ -86,6 +86,7 @@ impl From<ScheduleError> for AppError {
             ScheduleError::Invalid(message) => AppError::BadRequest(message),
             ScheduleError::UnknownDataset(_) => AppError::NotFound(error.to_string()),
             ScheduleError::Conflict(message) => AppError::Conflict(message),
+            ScheduleError::Unavailable(message) => AppError::Unavailable(message),
             ScheduleError::Db(error) => error.into(),
         }
     }

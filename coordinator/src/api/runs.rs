@@ -17,7 +17,13 @@ pub async fn create(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<RunRequest>,
 ) -> Result<Json<RunCreated>, AppError> {
-    let created = scheduler::submit(&state.pool, &request, state.timings.max_attempts).await?;
+    let created = scheduler::submit(
+        &state.pool,
+        &state.store,
+        &request,
+        state.timings.max_attempts,
+    )
+    .await?;
     state.work_available.notify_waiters();
     Ok(Json(created))
 }

@@ -22,7 +22,13 @@ pub async fn create(
             "a sweep needs a grid (gamma, lambda_cos, variants)".into(),
         ));
     }
-    let created = scheduler::submit(&state.pool, &request, state.timings.max_attempts).await?;
+    let created = scheduler::submit(
+        &state.pool,
+        &state.store,
+        &request,
+        state.timings.max_attempts,
+    )
+    .await?;
     state.work_available.notify_waiters();
     Ok(Json(created))
 }

@@ -9,7 +9,7 @@ use crate::stages::StageContext;
 use crate::stages::dispatch::run_job;
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::api::BASELINE_TRIAL;
-use nrgs_schemas::plan::{self, PlannedTrial, SceneParams};
+use nrgs_schemas::plan::{self, PlannedTrial, SceneFiles, SceneParams};
 use nrgs_schemas::stage::{
     EvaluateParams, FeaturePrecision, IngestParams, LiftParams, RegularizeParams,
 };
@@ -108,7 +108,15 @@ async fn run_planned(
         lift,
         evaluate: &EvaluateParams::default(),
     };
-    for job in plan::scene_jobs(&scene.dataset, &scene.scene, params, &[trial]) {
+    // The files' digests enter the cache keys as the coordinator's do; a synthetic dataset
+    // (one with its synth_params.json) has none: its files follow from its params.
+    let synth_params = format!("datasets/{}/synth_params.json", scene.dataset);
+    let files = if ctx.store.head(&synth_params).await?.is_some() {
+        SceneFiles::default()
+    } else {
+        nrgs_store::dataset_files::scene_files(&ctx.store, &scene.dataset, &scene.scene).await?
+    };
+    for job in plan::scene_jobs(&scene.dataset, &scene.scene, params, &[trial], &files) {
         let output = run_job(&ctx, &job.spec)
             .await
             .with_context(|| format!("{} {}/{}", job.spec.stage, scene.dataset, scene.scene))?;

@@ -286,3 +286,65 @@ fn test_lists_accept_names_with_or_without_extensions() {
     names.sort();
     assert_eq!(names, ["frame_00001", "frame_00002", "frame_00003"]);
 }
+
+/// A job planned over one version of the scene's files is refused on another: the worker
+/// digests the files again and names the change, rather than committing an artifact under a
+/// key that claims the old files. The job planned over the new files runs.
+#[tokio::test]
+async fn a_job_whose_files_changed_after_planning_is_refused() {
+    use nrgs_schemas::plan::{self, SceneParams};
+    let store = Store::open("memory://").unwrap();
+    put(&store, "point_cloud.ply", write_gaussian_ply(&toy_cloud())).await;
+    let cameras = vec![
+        camera("frame_00001", Split::Train, 4.0),
+        camera("frame_00002", Split::Test, 5.0),
+    ];
+    let cameras_json = write_cameras_json(&CamerasFile { cameras });
+    put(&store, "cameras.json", cameras_json.clone()).await;
+    let (dataset, scene) = names();
+    let defaults = (
+        IngestParams::default(),
+        nrgs_schemas::stage::LiftParams::default(),
+        nrgs_schemas::stage::EvaluateParams::default(),
+    );
+    let params = SceneParams {
+        ingest: &defaults.0,
+        lift: &defaults.1,
+        evaluate: &defaults.2,
+    };
+    let ingest_spec = |files: &nrgs_schemas::plan::SceneFiles| {
+        plan::scene_jobs(&dataset, &scene, params, &[], files)
+            .into_iter()
+            .next()
+            .unwrap()
+            .spec
+    };
+    let files = nrgs_store::dataset_files::scene_files(&store, &dataset, &scene)
+        .await
+        .unwrap();
+    let planned = ingest_spec(&files);
+    assert_eq!(planned.files, files.ingest);
+    // The cameras are written again (same bytes, a new version of the object).
+    put(&store, "cameras.json", cameras_json).await;
+    let ctx = StageContext::new(store.clone());
+    let error = crate::stages::dispatch::run_job(&ctx, &planned)
+        .await
+        .unwrap_err();
+    assert!(!error.is_retryable());
+    assert!(
+        error
+            .to_string()
+            .contains("changed after the run was planned"),
+        "{error}"
+    );
+    assert!(store.list("artifacts").await.unwrap().is_empty());
+    let files = nrgs_store::dataset_files::scene_files(&store, &dataset, &scene)
+        .await
+        .unwrap();
+    let replanned = ingest_spec(&files);
+    assert_ne!(replanned.output, planned.output);
+    let output = crate::stages::dispatch::run_job(&ctx, &replanned)
+        .await
+        .unwrap();
+    assert_eq!(output.manifest.location, replanned.output);
+}

@@ -15,6 +15,7 @@ use nrgs_schemas::artifact::ArtifactLocation;
 use nrgs_schemas::evaluation::summary_metrics;
 use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
 use nrgs_store::artifact::{read_manifest, require_manifest};
+use nrgs_store::dataset_files::scene_files;
 use std::future::Future;
 
 /// A stage of the pipeline as a worker runs it.
@@ -66,7 +67,8 @@ pub struct StageJob<'a, P> {
 }
 
 impl<'a, P> StageJob<'a, P> {
-    /// A job of stage `S` over committed inputs; its output is where the plan puts it.
+    /// A job of stage `S` over committed inputs; its output is where the plan puts it, for
+    /// dataset files of no recorded digest (a local run's).
     pub fn new<S: PipelineStage<Params = P>>(
         dataset: &'a DatasetName,
         scene: &'a SceneName,
@@ -74,13 +76,26 @@ impl<'a, P> StageJob<'a, P> {
         inputs: Vec<(InputRole, Manifest)>,
         trial: Option<&'a str>,
     ) -> Result<StageJob<'a, P>, StageError> {
+        Self::planned::<S>(dataset, scene, params, inputs, trial, None)
+    }
+
+    /// [`StageJob::new`] for dataset files of the given digest (`nrgs_schemas::plan::SceneFiles`).
+    pub fn planned<S: PipelineStage<Params = P>>(
+        dataset: &'a DatasetName,
+        scene: &'a SceneName,
+        params: &'a P,
+        inputs: Vec<(InputRole, Manifest)>,
+        trial: Option<&'a str>,
+        files: Option<&str>,
+    ) -> Result<StageJob<'a, P>, StageError> {
         let locations = inputs
             .iter()
             .fold(JobInputs::default(), |all, (role, manifest)| {
                 all.with(*role, manifest.location.clone())
             });
-        let output = nrgs_schemas::plan::output(dataset, scene, &S::job_params(params), &locations)
-            .map_err(StageError::bad_input)?;
+        let output =
+            nrgs_schemas::plan::output(dataset, scene, &S::job_params(params), &locations, files)
+                .map_err(StageError::bad_input)?;
         Ok(StageJob {
             dataset,
             scene,
@@ -174,12 +189,26 @@ pub async fn run_spec<S: PipelineStage>(
         })?;
         inputs.push((role, require_manifest(&ctx.store, location).await?));
     }
-    let job = StageJob::new::<S>(
+    if let Some(planned) = &spec.files {
+        let now = scene_files(&ctx.store, &spec.dataset, &spec.scene).await?;
+        if now.of_stage(S::STAGE) != Some(planned.as_str()) {
+            return Err(StageError::bad_input(format!(
+                "job {}: the dataset files of {}/{} that the {} stage reads changed after the \
+                 run was planned; submit the run again (the changed files make new artifacts)",
+                spec.job_id,
+                spec.dataset,
+                spec.scene,
+                S::STAGE
+            )));
+        }
+    }
+    let job = StageJob::planned::<S>(
         &spec.dataset,
         &spec.scene,
         params,
         inputs,
         spec.trial.as_deref(),
+        spec.files.as_deref(),
     )?;
     if job.output != spec.output {
         return Err(StageError::internal(format!(

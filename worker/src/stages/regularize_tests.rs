@@ -106,7 +106,7 @@ async fn write_lifted(
     };
     let location = ArtifactLocation {
         kind: ArtifactKind::Lifted,
-        cache_key: keys::lift(&gaussians.location.cache_key, &params),
+        cache_key: keys::lift(&gaussians.location.cache_key, &params, None),
         ..gaussians.location.clone()
     };
     let mut writer = ArtifactWriter::begin(store, location);

@@ -21,6 +21,7 @@ fn synth_location(
         scene,
         &StageParams::Synth(Box::new(task.clone())),
         &JobInputs::default(),
+        None,
     )
     .unwrap()
 }
@@ -126,6 +127,7 @@ fn a_dispatched_synth_job_writes_a_scene_ingest_reads() {
         inputs: JobInputs::default(),
         output: synth_location(&dataset, &scene, &synth),
         trial: None,
+        files: None,
     };
     let output = block_on(run_job(&ctx, &spec)).unwrap();
     assert_eq!(output.manifest.stage, nrgs_schemas::Stage::Synth);
