@@ -9,7 +9,10 @@ use std::sync::Arc;
 
 /// The whole HTTP application over its state.
 pub fn app(state: AppState) -> Router {
-    let (api, openapi) = crate::api::routes();
+    let (api, mut openapi) = crate::api::routes();
+    if state.open_reads {
+        api::open_reads_in_document(&mut openapi);
+    }
     let openapi = Arc::new(openapi);
     let limit = state.max_body_bytes;
     api.route(

@@ -116,9 +116,13 @@ pub fn normalize(
         .map(|trial| (trial.name.clone(), trial.params.clone()))
         .collect();
     if let Some(grid) = &request.grid {
-        if grid.gamma.is_empty() || grid.lambda_cos.is_empty() || grid.variants.is_empty() {
+        if grid.gamma.is_empty()
+            || grid.lambda_cos.is_empty()
+            || grid.variants.is_empty()
+            || grid.variance_weighted.is_empty()
+        {
             return Err(ScheduleError::Invalid(
-                "a grid needs at least one gamma, lambda_cos and variant".into(),
+                "a grid needs at least one gamma, lambda_cos, variant and variance_weighted".into(),
             ));
         }
         for &gamma in &grid.gamma {

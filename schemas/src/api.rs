@@ -17,9 +17,8 @@ pub const BASELINE_TRIAL: &str = "baseline";
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RegisterDataset {
-    #[schema(value_type = String)]
     pub name: DatasetName,
-    #[schema(value_type = Vec<String>)]
+    #[schema(min_items = 1)]
     pub scenes: Vec<SceneName>,
 }
 
@@ -29,13 +28,12 @@ pub struct RegisterDataset {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SynthDatasetRequest {
-    #[schema(value_type = String)]
     pub name: DatasetName,
     /// Generator params (`SynthParams`); their `num_scenes` is replaced by `scenes`.
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub params: SynthParams,
     /// Number of scenes, 1..=1000.
+    #[schema(minimum = 1, maximum = 1000)]
     pub scenes: u32,
     /// Higher runs first.
     #[serde(default)]
@@ -61,7 +59,7 @@ pub struct DatasetInfo {
 }
 
 /// Which scenes a run covers.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SceneSelection {
     /// Every registered scene of the dataset.
@@ -77,9 +75,13 @@ pub enum SceneSelection {
 pub struct TrialSpec {
     /// Defaults to a name made of the params (`g3_l1_shared_s0`).
     #[serde(default)]
+    #[schema(
+        min_length = 1,
+        max_length = 128,
+        pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]*$"
+    )]
     pub name: Option<String>,
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub params: RegularizeParams,
 }
 
@@ -87,18 +89,22 @@ pub struct TrialSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SweepGrid {
+    /// Each ≥ 0 and ≤ 1e6 (`MAX_LOSS_WEIGHT`).
+    #[schema(min_items = 1, max_items = 100)]
     pub gamma: Vec<f64>,
+    /// Each ≥ 0 and ≤ 1e6 (`MAX_LOSS_WEIGHT`).
+    #[schema(min_items = 1, max_items = 100)]
     pub lambda_cos: Vec<f64>,
     /// Defaults to `[shared]`.
     #[serde(default = "default_variants")]
-    #[schema(value_type = Vec<String>)]
+    #[schema(min_items = 1, max_items = 100)]
     pub variants: Vec<Variant>,
     /// Defaults to `[true]`.
     #[serde(default = "default_variance_weighted")]
+    #[schema(min_items = 1, max_items = 100)]
     pub variance_weighted: Vec<bool>,
     /// The params not swept.
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub base: RegularizeParams,
 }
 
@@ -123,11 +129,9 @@ fn default_seeds() -> Vec<u64> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunRequest {
-    #[schema(value_type = String)]
     pub dataset: DatasetName,
     /// `"all"` or `{"only": [scene, ...]}`.
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub scenes: SceneSelection,
     /// Explicit trials.
     #[serde(default)]
@@ -137,18 +141,16 @@ pub struct RunRequest {
     pub grid: Option<SweepGrid>,
     /// Every trial runs once per seed (the seed replaces the params' seed). Defaults to `[0]`.
     #[serde(default = "default_seeds")]
+    #[schema(min_items = 1, max_items = 100)]
     pub seeds: Vec<u64>,
     /// Also evaluate the lifted features (the lift-only baseline). Defaults to on.
     #[serde(default = "default_true")]
     pub baseline: bool,
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub ingest: IngestParams,
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub lift: LiftParams,
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub evaluate: EvaluateParams,
     /// Higher runs first.
     #[serde(default)]
@@ -193,7 +195,6 @@ pub struct RunInfo {
     pub id: String,
     pub dataset: String,
     /// `active`, `succeeded`, `failed` or `cancelled`.
-    #[schema(value_type = String)]
     pub state: RunState,
     pub created_at_ms: i64,
     pub scenes: Vec<String>,
@@ -208,7 +209,6 @@ pub struct RunInfo {
 /// Job counts of one stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct StageCounts {
-    #[schema(value_type = String)]
     pub stage: Stage,
     pub jobs: JobCounts,
 }
@@ -308,11 +308,8 @@ impl<'de> Deserialize<'de> for JobInputs {
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {
     pub job_id: String,
-    #[schema(value_type = String)]
     pub stage: Stage,
-    #[schema(value_type = String)]
     pub dataset: DatasetName,
-    #[schema(value_type = String)]
     pub scene: SceneName,
     #[schema(value_type = Object)]
     pub params: StageParams,
@@ -333,10 +330,11 @@ pub struct JobSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RegisterWorker {
+    #[schema(min_length = 1, max_length = 200)]
     pub name: String,
     pub threads: u32,
     /// The stages this worker can run; it is only given jobs of these.
-    #[schema(value_type = Vec<String>)]
+    #[schema(min_items = 1)]
     pub stages: Vec<Stage>,
 }
 
@@ -346,7 +344,6 @@ pub struct WorkerInfo {
     pub id: String,
     pub name: String,
     pub threads: u32,
-    #[schema(value_type = Vec<String>)]
     pub stages: Vec<Stage>,
     pub registered_at_ms: i64,
     pub last_seen_at_ms: i64,
@@ -385,8 +382,11 @@ pub struct LeaseResponse {
 pub struct Heartbeat {
     pub lease_token: String,
     #[serde(default)]
+    #[schema(maximum = 9_223_372_036_854_775_807_u64)]
     pub done: u64,
+    /// At least `done`.
     #[serde(default)]
+    #[schema(maximum = 9_223_372_036_854_775_807_u64)]
     pub total: u64,
     #[serde(default)]
     pub message: String,
@@ -452,11 +452,9 @@ pub struct Release {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct JobInfo {
     pub id: String,
-    #[schema(value_type = String)]
     pub stage: Stage,
     pub dataset: String,
     pub scene: String,
-    #[schema(value_type = String)]
     pub state: JobState,
     pub cache_key: String,
     pub attempt: u32,

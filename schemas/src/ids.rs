@@ -6,12 +6,18 @@ use std::fmt;
 
 /// Why a name was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("invalid {what} {name:?}: {reason}")]
+#[error("invalid {what} {}: {reason}", crate::limits::quote(.name))]
 pub struct InvalidName {
     pub what: &'static str,
     pub name: String,
     pub reason: &'static str,
 }
+
+/// The longest name.
+pub const MAX_NAME_CHARS: usize = 128;
+
+/// The rule of [`validate_segment`] as a regular expression (the OpenAPI document's pattern).
+pub const NAME_PATTERN: &str = "^[A-Za-z0-9_-][A-Za-z0-9._-]*$";
 
 /// Checks that `name` is a safe single key segment: 1..=128 characters of `[A-Za-z0-9._-]`,
 /// not starting with `.` (so neither `.` nor `..` nor hidden names).
@@ -26,7 +32,7 @@ pub fn validate_segment(what: &'static str, name: &str) -> Result<(), InvalidNam
     if name.is_empty() {
         return refuse("must not be empty");
     }
-    if name.len() > 128 {
+    if name.len() > MAX_NAME_CHARS {
         return refuse("must be at most 128 characters");
     }
     if name.starts_with('.') {
@@ -60,6 +66,20 @@ macro_rules! segment_name {
                 &self.0
             }
         }
+
+        /// A string of the rule of [`validate_segment`], as the OpenAPI document says it.
+        impl utoipa::PartialSchema for $type {
+            fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+                utoipa::openapi::ObjectBuilder::new()
+                    .schema_type(utoipa::openapi::schema::Type::String)
+                    .min_length(Some(1))
+                    .max_length(Some(MAX_NAME_CHARS))
+                    .pattern(Some(NAME_PATTERN))
+                    .into()
+            }
+        }
+
+        impl utoipa::ToSchema for $type {}
 
         impl TryFrom<String> for $type {
             type Error = InvalidName;

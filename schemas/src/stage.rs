@@ -7,7 +7,19 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// A per-scene stage of the pipeline (docs/architecture.md §Data flow).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 #[cfg_attr(feature = "sqlx", derive(sqlx::Type))]
 #[cfg_attr(feature = "sqlx", sqlx(rename_all = "snake_case"))]
@@ -79,7 +91,9 @@ impl std::str::FromStr for Stage {
 }
 
 /// Storage precision of 512-d feature columns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum FeaturePrecision {
     /// IEEE half precision: 1 KiB per 512-d feature; ample for unit-norm CLIP features.
@@ -90,7 +104,9 @@ pub enum FeaturePrecision {
 }
 
 /// Where the principal point of a COLMAP camera comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum PrincipalPoint {
     /// The reference pipeline's rule: cx = W/2, cy = H/2 (docs/protocol.md §2).
@@ -101,7 +117,7 @@ pub enum PrincipalPoint {
 }
 
 /// Parameters of the ingest stage.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct IngestParams {
     /// Principal point rule for COLMAP cameras (`cameras.json` is always used as given).
@@ -120,7 +136,7 @@ impl Default for IngestParams {
 }
 
 /// The rasterizer's constants (docs/protocol.md §3, gsplat v1.4).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RasterParams {
     /// Gaussians with camera depth below this are culled.
@@ -220,7 +236,7 @@ impl RasterParams {
 }
 
 /// Parameters of the lift stage (docs/protocol.md §4).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LiftParams {
     pub raster: RasterParams,
@@ -261,7 +277,9 @@ impl LiftParams {
 }
 
 /// The MLP layout of the ablation (paper Table 4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
     /// One MLP conditioned on the granularity g (the method).
@@ -285,24 +303,33 @@ impl Variant {
 /// The defaults were chosen on the synthetic `small` suite, one change at a time against the
 /// lift-only baseline; the sweep, its figures and its timings are in docs/benchmarks.md
 /// §Regularize defaults (no setting tried beats the baseline there, claim 1).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegularizeParams {
     /// Temperature γ of the variance weight p = exp(−γ ṽ) (Eq. 7); 0 weights all equally.
+    #[schema(minimum = 0, maximum = 1e6)]
     pub gamma: f64,
     /// Weight λ_cos of the cosine term (Eq. 8).
+    #[schema(minimum = 0, maximum = 1e6)]
     pub lambda_cos: f64,
     pub variant: Variant,
     /// Whether p_i is used at all (off is the equal-weight ablation, like γ = 0).
     pub variance_weighted: bool,
     pub seed: u64,
+    #[schema(minimum = 1, maximum = 2048)]
     pub hidden_width: u32,
+    #[schema(maximum = 16)]
     pub num_blocks: u32,
     /// Number of Fourier frequencies of the positional encoding.
+    #[schema(maximum = 16)]
     pub pe_frequencies: u32,
+    #[schema(minimum = 1, maximum = 10000)]
     pub epochs: u32,
+    #[schema(minimum = 1, maximum = 65536)]
     pub batch_size: u32,
+    #[schema(exclusive_minimum = 0, maximum = 10)]
     pub learning_rate: f64,
+    #[schema(minimum = 0)]
     pub weight_decay: f64,
     pub precision: FeaturePrecision,
 }
@@ -506,7 +533,7 @@ pub enum FeatureSource {
 }
 
 /// Parameters of the evaluate stage (docs/protocol.md §6, LangSplat's constants).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvaluateParams {
     pub raster: RasterParams,

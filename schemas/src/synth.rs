@@ -16,7 +16,9 @@ pub fn scene_name(index: u32) -> SceneName {
 
 /// Size presets (docs/benchmarks.md §Synthetic dataset generator): `tiny` for CI, `small` for the
 /// benchmark suite, `lerf` for LERF-like sizes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum SynthPreset {
     /// ~20k Gaussians, 24 train + 4 test views at 160×120, 4 objects, SH degree 0.
@@ -123,7 +125,7 @@ pub struct SynthSizes {
 /// image–text cosine ≈ 0.30, image–image and text–text cosines far higher, relevancy not
 /// saturated, as CLIP ViT-B/16 measures. [`EmbeddingParams::legacy`] is the model before that
 /// calibration (matched cosine ≈ 0.75), kept so old figures can be reproduced.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EmbeddingParams {
     /// Feature dimension (CLIP ViT-B/16: 512).
@@ -216,7 +218,7 @@ impl EmbeddingParams {
 /// surface, into the object or out of it. Their lifted features then mix what several masks
 /// say, which is the multi-view inconsistency the paper regularizes. Without `trained`
 /// ([`GeometryParams::legacy`]) the PLY is the world itself, the generator before calibration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct GeometryParams {
     /// Whether the PLY holds trained-3DGS-like Gaussians (else the surface discs).
@@ -370,26 +372,31 @@ fn non_negative(values: &[(&str, f64)]) -> Result<(), String> {
 ///
 /// Order: occlusion merges, then boundary shifts, then missing masks, then the feature of each
 /// remaining mask (wrong node, else neighbouring granularity, else its own node).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseParams {
     /// A mask takes the feature of another node of its level, drawn uniformly (view-dependent
     /// CLIP confusion). Default 0.12.
+    #[schema(minimum = 0, maximum = 1)]
     pub wrong_node_rate: f64,
     /// A mask takes the feature of its parent (level 1, and level 2 half the time) or of one
     /// of its children (level 3, and level 2 the other half) when that node exists: SAM's
     /// s/m/l ambiguity. Rate among the masks that have such a neighbour. Default 0.15.
+    #[schema(minimum = 0, maximum = 1)]
     pub granularity_rate: f64,
     /// A mask's boundary is dilated or eroded (equally likely) by 1..=`boundary_max_px`
     /// pixels (Chebyshev). Default 0.5.
+    #[schema(minimum = 0, maximum = 1)]
     pub boundary_rate: f64,
     /// Largest boundary shift in pixels. Default 2.
     pub boundary_max_px: u32,
     /// A fragment of a node (an 8-connected piece of its pixels other than its largest in the
     /// view, of at least 4 pixels) that borders a nearer node at least as large is merged into
     /// that occluder's mask. Rate among such fragments. Default 0.2.
+    #[schema(minimum = 0, maximum = 1)]
     pub occlusion_merge_rate: f64,
     /// A mask is missing (its pixels have no mask, −1). Default 0.07.
+    #[schema(minimum = 0, maximum = 1)]
     pub missing_rate: f64,
 }
 
@@ -436,42 +443,55 @@ impl NoiseParams {
 
 /// Parameters of the synthetic dataset generator. Sizes come from the preset unless
 /// overridden.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SynthParams {
     /// Size preset. Default `tiny`.
     pub preset: SynthPreset,
     /// Number of scenes, named `scene_000`, `scene_001`, … Default 1.
+    #[schema(minimum = 1, maximum = 1000)]
     pub num_scenes: u32,
     /// Seed of everything: the same seed and params give the same bytes. Default 0.
     pub seed: u64,
     /// Overrides the preset's Gaussians per scene.
+    #[schema(minimum = 100)]
     pub num_gaussians: Option<u32>,
     /// Overrides the preset's training views.
+    #[schema(minimum = 1)]
     pub num_train_views: Option<u32>,
     /// Overrides the preset's test views.
+    #[schema(minimum = 1)]
     pub num_test_views: Option<u32>,
     /// Overrides the preset's image width.
+    #[schema(minimum = 8, maximum = 8192)]
     pub width: Option<u32>,
     /// Overrides the preset's image height.
+    #[schema(minimum = 8, maximum = 8192)]
     pub height: Option<u32>,
     /// Overrides the preset's objects per scene.
+    #[schema(minimum = 1, maximum = 9)]
     pub num_objects: Option<u32>,
     /// Overrides the preset's SH degree (0 or 1).
+    #[schema(maximum = 1)]
     pub sh_degree: Option<u32>,
     /// Fraction of Gaussians on the table plane. Default 0.25.
+    #[schema(minimum = 0, maximum = 1)]
     pub table_fraction: f64,
     /// Fraction of floaters: misplaced Gaussians at random positions, with no node (−1).
     /// Default 0.02.
+    #[schema(minimum = 0, maximum = 1)]
     pub floater_fraction: f64,
     /// Fraction of parts that are queried (all wholes are). Default 0.6.
+    #[schema(minimum = 0, maximum = 1)]
     pub part_query_fraction: f64,
     /// Fraction of subparts that are queried. Default 0.5.
+    #[schema(minimum = 0, maximum = 1)]
     pub subpart_query_fraction: f64,
     /// Pixels whose rendered alpha is below this have no mask. Default 0.5.
     pub min_alpha: f32,
     /// A labelled fragment (connected component) of a test view must cover at least this
     /// fraction of the image (and 4 pixels) to be annotated. Default 0.0005.
+    #[schema(minimum = 0, maximum = 1)]
     pub min_label_fraction: f64,
     pub embedding: EmbeddingParams,
     pub noise: NoiseParams,

@@ -125,6 +125,18 @@ impl Drop for Process {
 #[derive(Debug, Clone, Copy)]
 pub struct TestTimings {
     pub lease_ms: u64,
+    /// Attempts of a job before it fails for good (the coordinator's default is 3).
+    pub max_attempts: u32,
+}
+
+impl TestTimings {
+    /// Leases of `lease_ms`, the default 3 attempts.
+    pub fn lease(lease_ms: u64) -> TestTimings {
+        TestTimings {
+            lease_ms,
+            max_attempts: 3,
+        }
+    }
 }
 
 /// Starts `nrgs-coordinator serve` on `listen` (port 0 for a free one); returns it and its URL.
@@ -141,6 +153,7 @@ pub fn start_coordinator(
         .arg("--db")
         .arg(database)
         .args(["--lease-ms", &timings.lease_ms.to_string()])
+        .args(["--max-attempts", &timings.max_attempts.to_string()])
         .args([
             "--reaper-interval-ms",
             "50",

@@ -91,6 +91,16 @@ impl Cluster {
         num_workers: usize,
         lease_ms: u64,
     ) -> Result<Cluster> {
+        Self::start_with(store_url, scenes, num_workers, TestTimings::lease(lease_ms)).await
+    }
+
+    /// [`Cluster::start`] with the coordinator's timings given.
+    async fn start_with(
+        store_url: Option<String>,
+        scenes: &Scenes,
+        num_workers: usize,
+        timings: TestTimings,
+    ) -> Result<Cluster> {
         let dir = tempfile::tempdir()?;
         let store_url =
             store_url.unwrap_or_else(|| dir.path().join("store").to_string_lossy().into_owned());
@@ -101,7 +111,7 @@ impl Cluster {
             &database,
             &store_url,
             "127.0.0.1:0",
-            TestTimings { lease_ms },
+            timings,
             &dir.path().join("coordinator.log"),
         )?;
         let api = Api::new(&url);
@@ -149,17 +159,23 @@ impl Cluster {
         .await
     }
 
-    /// Every result row of a run, in the coordinator's order, less the wall-clock timings
-    /// (`evaluate_seconds`), which no two runs share.
+    /// Every result row of a run, sorted by trial, scene, frame, query and metric, less the
+    /// wall-clock timings (`evaluate_seconds`), which no two runs share.
     async fn results(&self, run_id: &str) -> Result<Vec<ResultRow>> {
         let rows: Vec<ResultRow> = self
             .api
             .get(&format!("/api/runs/{run_id}/results?limit=100000"))
             .await?;
-        Ok(rows
+        let mut rows: Vec<ResultRow> = rows
             .into_iter()
             .filter(|row| !row.metric.ends_with("_seconds"))
-            .collect())
+            .collect();
+        // In an order of their own, not the coordinator's (which follows the job ids).
+        rows.sort_by(|a, b| {
+            (&a.trial, &a.scene, &a.frame, &a.query, &a.metric)
+                .cmp(&(&b.trial, &b.scene, &b.frame, &b.query, &b.metric))
+        });
+        Ok(rows)
     }
 
     async fn run(&self, id: &str) -> Result<RunInfo> {
@@ -523,12 +539,28 @@ async fn a_worker_killed_mid_regularize_loses_its_lease_and_the_results_stand() 
     Ok(())
 }
 
-/// Two runs' result rows are equal, value for value (bitwise).
+/// Two runs' result rows are equal, value for value (bitwise). The run and job ids are not
+/// compared: each cluster writes its dataset anew, and a local store's file versions (inode,
+/// modification time) enter the cache keys and the run's identity (docs/store.md §Input
+/// digests).
 fn assert_same_results(a: &[ResultRow], b: &[ResultRow], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: numbers of rows");
+    let key = |r: &ResultRow| {
+        (
+            r.trial.clone(),
+            r.scene.clone(),
+            r.frame.clone(),
+            r.query.clone(),
+            r.metric.clone(),
+        )
+    };
     for (a, b) in a.iter().zip(b) {
-        assert_eq!(a, b, "{what}");
-        assert_eq!(a.value.to_bits(), b.value.to_bits(), "{what}: {a:?}");
+        assert_eq!(key(a), key(b), "{what}");
+        assert_eq!(
+            a.value.to_bits(),
+            b.value.to_bits(),
+            "{what}: {a:?} against {b:?}"
+        );
     }
 }
 
@@ -597,7 +629,7 @@ async fn a_restarted_coordinator_resumes_without_rerunning_finished_jobs() -> Re
         &cluster.database,
         &cluster.store_url,
         &listen,
-        TestTimings { lease_ms: 3_000 },
+        TestTimings::lease(3_000),
         &cluster.dir.path().join("coordinator-restarted.log"),
     )?;
     assert_eq!(url, cluster.api.base_url);
@@ -683,3 +715,6 @@ async fn cancelling_a_run_stops_the_running_lift_within_seconds() -> Result<()> 
     assert_eq!(info.state, RunState::Cancelled);
     Ok(())
 }
+
+#[path = "orchestration/storm.rs"]
+mod storm;

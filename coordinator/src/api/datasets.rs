@@ -1,10 +1,11 @@
 //! `/api/datasets`: register a dataset and its scenes, list them, or generate a synthetic one.
 
+use super::ApiPath;
 use super::{ApiJson, AppError};
 use crate::db::{self, now_ms};
 use crate::state::AppState;
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use nrgs_schemas::DatasetName;
 use nrgs_schemas::api::{DatasetInfo, RegisterDataset, SynthDatasetCreated, SynthDatasetRequest};
 
@@ -77,11 +78,11 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<DatasetInfo>
 }
 
 /// The scenes of one dataset.
-#[utoipa::path(get, path = "/api/datasets/{name}/scenes", params(("name" = String, Path)),
+#[utoipa::path(get, path = "/api/datasets/{name}/scenes", params(("name" = DatasetName, Path)),
     responses((status = 200, body = Vec<String>), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn scenes(
     State(state): State<AppState>,
-    Path(name): Path<String>,
+    ApiPath(name): ApiPath<String>,
 ) -> Result<Json<Vec<String>>, AppError> {
     let name = DatasetName::new(name).map_err(|e| AppError::BadRequest(e.to_string()))?;
     if !db::datasets::exists(&state.pool, name.as_str()).await? {

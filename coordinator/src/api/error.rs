@@ -5,8 +5,9 @@ use crate::db::DbError;
 use crate::scheduler::ScheduleError;
 use crate::state::AppState;
 use axum::extract::rejection::JsonRejection;
-use axum::extract::{FromRequest, Request};
+use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::StatusCode;
+use axum::http::request::Parts;
 use axum::response::{IntoResponse, Response};
 use nrgs_schemas::api::ErrorBody;
 use serde::de::DeserializeOwned;
@@ -117,6 +118,35 @@ fn json_rejection(rejection: JsonRejection, max_body_bytes: usize) -> AppError {
         }
         // serde's text as it is: it quotes the user's input, whose case matters.
         other => AppError::BadRequest(other.body_text()),
+    }
+}
+
+/// A query string whose rejections are [`AppError`]s (400 with serde's message, as JSON),
+/// not axum's plain-text answer.
+pub struct ApiQuery<T>(pub T);
+
+impl<T: DeserializeOwned, S: Send + Sync> FromRequestParts<S> for ApiQuery<T> {
+    type Rejection = AppError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, AppError> {
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(value)) => Ok(ApiQuery(value)),
+            Err(rejection) => Err(AppError::BadRequest(rejection.body_text())),
+        }
+    }
+}
+
+/// Path parameters whose rejections (bad percent-encoding, invalid UTF-8) are [`AppError`]s.
+pub struct ApiPath<T>(pub T);
+
+impl<T: DeserializeOwned + Send, S: Send + Sync> FromRequestParts<S> for ApiPath<T> {
+    type Rejection = AppError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, AppError> {
+        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Path(value)) => Ok(ApiPath(value)),
+            Err(rejection) => Err(AppError::BadRequest(rejection.body_text())),
+        }
     }
 }
 

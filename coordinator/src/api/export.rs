@@ -2,12 +2,13 @@
 //! scene, frame, query) and one column per metric (the scene figures are the rows without
 //! frame and query). For pandas, polars, DuckDB or a spreadsheet.
 
+use super::ApiPath;
 use super::AppError;
 use crate::db;
 use crate::state::AppState;
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 use parquet::arrow::ArrowWriter;
@@ -96,7 +97,7 @@ pub fn csv_field(text: &str) -> String {
     responses((status = 200, content_type = "text/csv", body = String), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn csv(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<impl IntoResponse, AppError> {
     require_run(&state, &id).await?;
     let wide = wide_results(&state, &id).await?;
@@ -179,7 +180,7 @@ pub fn wide_batch(run_id: &str, wide: &WideResults) -> Result<RecordBatch, AppEr
     responses((status = 200, content_type = "application/vnd.apache.parquet", body = Vec<u8>), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn parquet(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<impl IntoResponse, AppError> {
     require_run(&state, &id).await?;
     let wide = wide_results(&state, &id).await?;

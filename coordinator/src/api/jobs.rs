@@ -1,10 +1,11 @@
 //! `/api/jobs`: list and filter, get, retry.
 
 use super::AppError;
+use super::{ApiPath, ApiQuery};
 use crate::db::{self, events, now_ms};
 use crate::state::AppState;
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use nrgs_schemas::api::{ErrorBody, JobInfo};
 use serde::Deserialize;
 
@@ -14,10 +15,13 @@ use serde::Deserialize;
 #[serde(deny_unknown_fields)]
 pub struct JobQuery {
     pub run: Option<String>,
+    #[param(value_type = Option<nrgs_schemas::JobState>)]
     pub state: Option<String>,
+    #[param(value_type = Option<nrgs_schemas::Stage>)]
     pub stage: Option<String>,
     pub scene: Option<String>,
     /// Default 1000, at most 100000.
+    #[param(minimum = 1, maximum = 100000)]
     pub limit: Option<i64>,
 }
 
@@ -60,7 +64,7 @@ pub fn job_info(row: db::jobs::JobRow) -> Result<JobInfo, AppError> {
     responses((status = 200, body = Vec<JobInfo>), (status = 400, body = ErrorBody)))]
 pub async fn list(
     State(state): State<AppState>,
-    Query(query): Query<JobQuery>,
+    ApiQuery(query): ApiQuery<JobQuery>,
 ) -> Result<Json<Vec<JobInfo>>, AppError> {
     let limit = query.limit.unwrap_or(1_000);
     if !(1..=100_000).contains(&limit) {
@@ -86,7 +90,7 @@ pub async fn list(
     responses((status = 200, body = JobInfo), (status = 404, body = ErrorBody)))]
 pub async fn get(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<JobInfo>, AppError> {
     let row = db::jobs::get(&state.pool, &id)
         .await?
@@ -100,7 +104,7 @@ pub async fn get(
     responses((status = 200, body = JobInfo), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn retry(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<JobInfo>, AppError> {
     let now = now_ms();
     let mut tx = state.pool.begin().await?;
@@ -128,5 +132,5 @@ pub async fn retry(
     .await?;
     tx.commit().await?;
     state.work_available.notify_waiters();
-    get(State(state), Path(id)).await
+    get(State(state), ApiPath(id)).await
 }

@@ -1,11 +1,12 @@
 //! The worker protocol: `POST /api/leases` (long poll), and per job `heartbeat`, `complete`,
 //! `fail`, `release`, each under the lease token (a stale one gets 409).
 
+use super::ApiPath;
 use super::{ApiJson, AppError};
 use crate::leases;
 use crate::state::AppState;
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use nrgs_schemas::api::{
     Completion, ErrorBody, Failure, Heartbeat, HeartbeatResponse, LeaseRequest, LeaseResponse,
     Release,
@@ -49,7 +50,7 @@ pub async fn lease(
     responses((status = 200, body = HeartbeatResponse), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn heartbeat(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
     ApiJson(beat): ApiJson<Heartbeat>,
 ) -> Result<Json<HeartbeatResponse>, AppError> {
     state.counters.heartbeats.fetch_add(1, Ordering::Relaxed);
@@ -64,7 +65,7 @@ pub async fn heartbeat(
     responses((status = 204), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 503, body = ErrorBody)))]
 pub async fn complete(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
     ApiJson(completion): ApiJson<Completion>,
 ) -> Result<axum::http::StatusCode, AppError> {
     // The manifest is the artifact's commit point: a completion that comes before it (or
@@ -115,7 +116,7 @@ pub async fn complete(
     responses((status = 204), (status = 409, body = ErrorBody)))]
 pub async fn fail(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
     ApiJson(failure): ApiJson<Failure>,
 ) -> Result<axum::http::StatusCode, AppError> {
     let result = leases::fail(&state.pool, &state.timings, &id, &failure)
@@ -132,7 +133,7 @@ pub async fn fail(
     responses((status = 204), (status = 409, body = ErrorBody)))]
 pub async fn release(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
     ApiJson(release): ApiJson<Release>,
 ) -> Result<axum::http::StatusCode, AppError> {
     let result = leases::release(&state.pool, &id, &release)

@@ -14,7 +14,7 @@ pub mod runs;
 pub mod sweeps;
 pub mod workers;
 
-pub use error::{ApiJson, AppError};
+pub use error::{ApiJson, ApiPath, ApiQuery, AppError};
 
 use crate::state::AppState;
 use axum::Router;
@@ -51,9 +51,82 @@ impl utoipa::Modify for BearerAuth {
     }
 }
 
+/// The document of a coordinator that serves GETs without a token (it listens on loopback):
+/// a GET's security is "none, or the bearer token".
+pub fn open_reads_in_document(openapi: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::security::SecurityRequirement;
+    for item in openapi.paths.paths.values_mut() {
+        if let Some(get) = item.get.as_mut() {
+            get.security = Some(vec![
+                SecurityRequirement::default(),
+                SecurityRequirement::new("bearer", Vec::<String>::new()),
+            ]);
+        }
+    }
+}
+
+/// The answers every operation can give besides its own, declared on each so the document
+/// is complete: 401 (the token), 400 (a malformed query, path or body, before the handler
+/// runs), 413 (a body over the limit), 404 (an unknown id in the path); and an operation id
+/// of the method and path, unique where the handlers' names are not.
+fn declare_common_answers(openapi: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::{ContentBuilder, Ref, ResponseBuilder};
+    let error = |description: &str| {
+        ResponseBuilder::new()
+            .description(description)
+            .content(
+                "application/json",
+                ContentBuilder::new()
+                    .schema(Some(Ref::from_schema_name("ErrorBody")))
+                    .build(),
+            )
+            .build()
+    };
+    for (path, item) in openapi.paths.paths.iter_mut() {
+        let has_path_parameter = path.contains('{');
+        let operations = [
+            ("get", item.get.as_mut()),
+            ("post", item.post.as_mut()),
+            ("put", item.put.as_mut()),
+            ("delete", item.delete.as_mut()),
+        ];
+        for (method, operation) in operations {
+            let Some(operation) = operation else { continue };
+            let words: Vec<&str> = path
+                .trim_start_matches("/api/")
+                .split(['/', '.'])
+                .map(|w| w.trim_matches(['{', '}']))
+                .filter(|w| !w.is_empty())
+                .collect();
+            operation.operation_id = Some(format!("{method}_{}", words.join("_")));
+            let has_parameters = operation.parameters.as_ref().is_some_and(|p| !p.is_empty());
+            let has_body = operation.request_body.is_some();
+            let responses = &mut operation.responses.responses;
+            let mut add = |status: &str, description: &str| {
+                responses
+                    .entry(status.to_string())
+                    .or_insert_with(|| error(description).into());
+            };
+            add("401", "The bearer token is missing or wrong.");
+            if has_parameters || has_body {
+                add(
+                    "400",
+                    "A malformed query, path or body; the message says what.",
+                );
+            }
+            if has_body {
+                add("413", "The body is over the limit (--max-body-bytes).");
+            }
+            if has_path_parameter {
+                add("404", "No such resource.");
+            }
+        }
+    }
+}
+
 /// The API's routes and their OpenAPI document.
 pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
-    OpenApiRouter::with_openapi(ApiDoc::openapi())
+    let (router, mut openapi) = OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(datasets::register, datasets::list))
         .routes(routes!(datasets::scenes))
         .routes(routes!(datasets::synth))
@@ -77,7 +150,9 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(results::csv))
         .routes(routes!(export::csv))
         .routes(routes!(export::parquet))
-        .split_for_parts()
+        .split_for_parts();
+    declare_common_answers(&mut openapi);
+    (router, openapi)
 }
 
 #[cfg(test)]
@@ -85,3 +160,6 @@ mod tests;
 
 #[cfg(test)]
 mod hostile_tests;
+
+#[cfg(test)]
+mod auth_matrix_tests;

@@ -1,11 +1,12 @@
 //! `/api/results`: result rows filtered by run, trial, scene and metric, as JSON or CSV.
 
+use super::ApiQuery;
 use super::AppError;
 use super::export::csv_field;
 use crate::db;
 use crate::state::AppState;
 use axum::Json;
-use axum::extract::{Query, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 use nrgs_schemas::api::ResultRow;
@@ -24,7 +25,10 @@ pub struct ResultQuery {
     pub scene: Option<String>,
     pub metric: Option<String>,
     /// At most 100000; default 1000.
+    #[param(minimum = 1, maximum = 100000)]
     pub limit: Option<i64>,
+    /// Rows skipped; default 0.
+    #[param(minimum = 0)]
     pub offset: Option<i64>,
 }
 
@@ -74,7 +78,7 @@ pub async fn query_results(
     responses((status = 200, body = Vec<ResultRow>), (status = 400, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn list(
     State(state): State<AppState>,
-    Query(query): Query<ResultQuery>,
+    ApiQuery(query): ApiQuery<ResultQuery>,
 ) -> Result<Json<Vec<ResultRow>>, AppError> {
     Ok(Json(query_results(&state, &query).await?))
 }
@@ -84,7 +88,7 @@ pub async fn list(
     responses((status = 200, content_type = "text/csv", body = String)))]
 pub async fn csv(
     State(state): State<AppState>,
-    Query(query): Query<ResultQuery>,
+    ApiQuery(query): ApiQuery<ResultQuery>,
 ) -> Result<impl IntoResponse, AppError> {
     let rows = query_results(&state, &query).await?;
     let mut out = String::from("run_id,trial,scene,job_id,frame,query,metric,value\n");

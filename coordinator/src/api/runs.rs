@@ -2,12 +2,13 @@
 
 use super::results::{ResultQuery, query_results};
 use super::{ApiJson, AppError};
+use super::{ApiPath, ApiQuery};
 use crate::db::{self, events, now_ms};
 use crate::runs::run_info;
 use crate::scheduler;
 use crate::state::AppState;
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use nrgs_schemas::api::{ErrorBody, ResultRow, RunCreated, RunInfo, RunRequest};
 
 /// Submits a run; the same request again returns the same run and creates no work.
@@ -43,7 +44,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<RunInfo>>, A
     responses((status = 200, body = RunInfo), (status = 404, body = ErrorBody)))]
 pub async fn get(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<RunInfo>, AppError> {
     let run = find(&state, &id).await?;
     Ok(Json(run_info(&state.pool, run).await?))
@@ -61,7 +62,7 @@ async fn find(state: &AppState, id: &str) -> Result<db::runs::RunRow, AppError> 
     responses((status = 200, body = RunInfo), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn cancel(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<RunInfo>, AppError> {
     find(&state, &id).await?;
     let now = now_ms();
@@ -93,8 +94,8 @@ pub async fn cancel(
     responses((status = 200, body = Vec<ResultRow>), (status = 404, body = ErrorBody)))]
 pub async fn results(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    Query(mut query): Query<ResultQuery>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(mut query): ApiQuery<ResultQuery>,
 ) -> Result<Json<Vec<ResultRow>>, AppError> {
     find(&state, &id).await?;
     query.run = Some(id);

@@ -2,11 +2,12 @@
 //! metric) and its best trial.
 
 use super::{ApiJson, AppError};
+use super::{ApiPath, ApiQuery};
 use crate::db;
 use crate::scheduler;
 use crate::state::AppState;
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use nrgs_schemas::api::{BASELINE_TRIAL, ErrorBody, GridCell, RunCreated, RunRequest};
 use serde::Deserialize;
 
@@ -57,7 +58,7 @@ async fn cells(state: &AppState, id: &str) -> Result<Vec<GridCell>, AppError> {
     responses((status = 200, body = Vec<GridCell>), (status = 404, body = ErrorBody)))]
 pub async fn grid(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<Vec<GridCell>>, AppError> {
     Ok(Json(cells(&state, &id).await?))
 }
@@ -76,8 +77,8 @@ pub struct BestQuery {
     responses((status = 200, body = GridCell), (status = 404, body = ErrorBody)))]
 pub async fn best(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    Query(query): Query<BestQuery>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(query): ApiQuery<BestQuery>,
 ) -> Result<Json<GridCell>, AppError> {
     let metric = query.metric.unwrap_or_else(|| "miou".into());
     cells(&state, &id)

@@ -29,7 +29,7 @@ pub async fn register(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<RegisterWorker>,
 ) -> Result<Json<WorkerInfo>, AppError> {
-    if body.name.is_empty() || body.name.len() > 200 {
+    if body.name.is_empty() || body.name.chars().count() > 200 {
         return Err(AppError::BadRequest(
             "a worker name must be 1 to 200 characters".into(),
         ));
