@@ -128,15 +128,20 @@ impl ArtifactWriter {
         if self.store.put_if_absent(&key, Bytes::from(bytes)).await? {
             return Ok(CommitOutcome::Committed(manifest));
         }
-        self.store
-            .delete_prefix(&self.location.attempt_prefix(&self.attempt_id))
-            .await?;
         let existing = read_manifest(&self.store, &self.location)
             .await?
             .ok_or_else(|| StoreError::Corrupt {
                 key: key.clone(),
                 problem: "the manifest existed at commit time and vanished".to_string(),
             })?;
+        // Our own write, landed on a try that reported an error: it is committed, and its
+        // shards must stay.
+        if existing.attempt_id == self.attempt_id {
+            return Ok(CommitOutcome::Committed(existing));
+        }
+        self.store
+            .delete_prefix(&self.location.attempt_prefix(&self.attempt_id))
+            .await?;
         Ok(CommitOutcome::AlreadyCommitted(existing))
     }
 

@@ -10,6 +10,7 @@
 pub mod artifact;
 pub mod columns;
 pub mod dataset_files;
+pub mod faults;
 pub mod shards;
 
 use bytes::Bytes;
@@ -53,15 +54,26 @@ pub enum StoreError {
 
 impl StoreError {
     /// Whether trying again can help: backend hiccups can, corrupt or missing data cannot.
+    /// A Parquet or Arrow error is retryable when the backend failed under it (a shard's
+    /// upload, say), not when the data is bad.
     pub fn is_retryable(&self) -> bool {
-        match self {
-            StoreError::Backend { source, .. } => !matches!(
+        let backend_retryable = |source: &object_store::Error| {
+            !matches!(
                 source,
                 object_store::Error::NotSupported { .. }
                     | object_store::Error::InvalidPath { .. }
                     | object_store::Error::NotImplemented { .. }
                     | object_store::Error::UnknownConfigurationKey { .. }
-            ),
+            )
+        };
+        match self {
+            StoreError::Backend { source, .. } => backend_retryable(source),
+            StoreError::Parquet { source, .. } => {
+                backend_under(source).is_some_and(backend_retryable)
+            }
+            StoreError::Arrow { source, .. } => {
+                backend_under(source).is_some_and(backend_retryable)
+            }
             _ => false,
         }
     }
@@ -82,6 +94,39 @@ impl StoreError {
     }
 }
 
+/// The object-store error somewhere under `error` (wrapped by parquet or arrow, directly or
+/// through an `io::Error`), if any.
+fn backend_under<'a>(
+    error: &'a (dyn std::error::Error + 'static),
+) -> Option<&'a object_store::Error> {
+    let mut current: Option<&'a (dyn std::error::Error + 'static)> = Some(error);
+    while let Some(error) = current {
+        if let Some(backend) = error.downcast_ref::<object_store::Error>() {
+            return Some(backend);
+        }
+        if let Some(io) = error.downcast_ref::<std::io::Error>()
+            && let Some(inner) = io.get_ref()
+            && let Some(backend) = inner.downcast_ref::<object_store::Error>()
+        {
+            return Some(backend);
+        }
+        if let Some(parquet::errors::ParquetError::External(inner)) =
+            error.downcast_ref::<parquet::errors::ParquetError>()
+        {
+            current = Some(inner.as_ref());
+            continue;
+        }
+        if let Some(arrow_schema::ArrowError::ExternalError(inner)) =
+            error.downcast_ref::<arrow_schema::ArrowError>()
+        {
+            current = Some(inner.as_ref());
+            continue;
+        }
+        current = error.source();
+    }
+    None
+}
+
 /// A handle on one object store, rooted at the URL's path. Cheap to clone.
 #[derive(Clone)]
 pub struct Store {
@@ -92,6 +137,35 @@ pub struct Store {
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Store").field("url", &self.url).finish()
+    }
+}
+
+/// The variable that turns fault injection on in every store a process opens (tests only;
+/// the syntax is [`faults::FaultPlan::parse`]'s).
+pub const FAULTS_ENV: &str = "NRGS_STORE_FAULTS";
+
+/// Tries of a store call whose error is retryable ([`StoreError::is_retryable`]).
+pub const STORE_TRIES: u32 = 5;
+
+/// `call` again while it fails with a retryable error, up to [`STORE_TRIES`] tries, after a
+/// jittered exponential pause (25 ms × 2^try × a factor in [0.5, 1.5)); the last error as it
+/// came otherwise.
+async fn retrying<T, F, Fut>(mut call: F) -> Result<T, StoreError>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, StoreError>>,
+{
+    let mut tries = 0;
+    loop {
+        match call().await {
+            Err(error) if error.is_retryable() && tries + 1 < STORE_TRIES => {
+                tries += 1;
+                let jitter = 0.5 + (uuid::Uuid::new_v4().as_u128() % 1_000) as f64 / 1_000.0;
+                let pause = 25.0 * f64::from(1u32 << tries) * jitter;
+                tokio::time::sleep(std::time::Duration::from_secs_f64(pause / 1_000.0)).await;
+            }
+            other => return other,
+        }
     }
 }
 
@@ -158,10 +232,30 @@ impl Store {
                 .map_err(|error| invalid(error.to_string()))?;
             Arc::new(local)
         };
+        let inner = match std::env::var(FAULTS_ENV) {
+            Ok(text) if !text.trim().is_empty() => {
+                let plan = faults::FaultPlan::parse(&text).map_err(invalid)?;
+                Arc::new(faults::FaultyObjectStore::new(inner, plan)) as Arc<dyn ObjectStore>
+            }
+            _ => inner,
+        };
         Ok(Store {
             inner,
             url: url.to_string(),
         })
+    }
+
+    /// This store with faults injected as `plan` says (tests: `faults`).
+    pub fn with_faults(&self, plan: faults::FaultPlan) -> (Store, Arc<faults::FaultCounts>) {
+        let faulty = faults::FaultyObjectStore::new(self.inner.clone(), plan);
+        let counts = faulty.counts.clone();
+        (
+            Store {
+                inner: Arc::new(faulty),
+                url: self.url.clone(),
+            },
+            counts,
+        )
     }
 
     /// The URL this store was opened from.
@@ -181,78 +275,99 @@ impl Store {
         })
     }
 
-    /// Reads a whole object.
+    /// Reads a whole object (retried while the backend's error is retryable).
     pub async fn get(&self, key: &str) -> Result<Bytes, StoreError> {
         let path = Self::path(key)?;
-        let result = self
-            .inner
-            .get(&path)
-            .await
-            .map_err(|e| StoreError::from_backend(key, e))?;
-        result
-            .bytes()
-            .await
-            .map_err(|e| StoreError::from_backend(key, e))
+        retrying(|| async {
+            let result = self
+                .inner
+                .get(&path)
+                .await
+                .map_err(|e| StoreError::from_backend(key, e))?;
+            result
+                .bytes()
+                .await
+                .map_err(|e| StoreError::from_backend(key, e))
+        })
+        .await
     }
 
-    /// Writes a whole object, replacing any previous one.
+    /// Writes a whole object, replacing any previous one (retried like [`Store::get`]).
     pub async fn put(&self, key: &str, bytes: Bytes) -> Result<(), StoreError> {
         let path = Self::path(key)?;
-        self.inner
-            .put(&path, PutPayload::from_bytes(bytes))
-            .await
-            .map_err(|e| StoreError::from_backend(key, e))?;
-        Ok(())
+        retrying(|| async {
+            self.inner
+                .put(&path, PutPayload::from_bytes(bytes.clone()))
+                .await
+                .map_err(|e| StoreError::from_backend(key, e))?;
+            Ok(())
+        })
+        .await
     }
 
     /// Writes an object only if none exists at `key`; `Ok(false)` when one already does.
+    /// Retried like [`Store::get`]: a retry after a write that landed but reported an error
+    /// answers `Ok(false)`, so a caller that must know whose object it is reads it back
+    /// (the artifact commit does).
     pub async fn put_if_absent(&self, key: &str, bytes: Bytes) -> Result<bool, StoreError> {
         let path = Self::path(key)?;
-        let options = PutOptions {
-            mode: PutMode::Create,
-            ..Default::default()
-        };
-        match self
-            .inner
-            .put_opts(&path, PutPayload::from_bytes(bytes), options)
-            .await
-        {
-            Ok(_) => Ok(true),
-            Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
-            Err(error) => Err(StoreError::from_backend(key, error)),
-        }
+        retrying(|| async {
+            let options = PutOptions {
+                mode: PutMode::Create,
+                ..Default::default()
+            };
+            match self
+                .inner
+                .put_opts(&path, PutPayload::from_bytes(bytes.clone()), options)
+                .await
+            {
+                Ok(_) => Ok(true),
+                Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
+                Err(error) => Err(StoreError::from_backend(key, error)),
+            }
+        })
+        .await
     }
 
     /// Size and modification time of an object, `None` when absent.
     pub async fn head(&self, key: &str) -> Result<Option<ObjectMeta>, StoreError> {
         let path = Self::path(key)?;
-        match self.inner.head(&path).await {
-            Ok(meta) => Ok(Some(meta)),
-            Err(object_store::Error::NotFound { .. }) => Ok(None),
-            Err(error) => Err(StoreError::from_backend(key, error)),
-        }
+        retrying(|| async {
+            match self.inner.head(&path).await {
+                Ok(meta) => Ok(Some(meta)),
+                Err(object_store::Error::NotFound { .. }) => Ok(None),
+                Err(error) => Err(StoreError::from_backend(key, error)),
+            }
+        })
+        .await
     }
 
     /// Every object under a prefix (recursively), sorted by key.
     pub async fn list(&self, prefix: &str) -> Result<Vec<ObjectMeta>, StoreError> {
         let path = Self::path(prefix)?;
-        let mut objects: Vec<ObjectMeta> = self
-            .inner
-            .list(Some(&path))
-            .try_collect()
-            .await
-            .map_err(|e| StoreError::from_backend(prefix, e))?;
-        objects.sort_by(|a, b| a.location.cmp(&b.location));
-        Ok(objects)
+        retrying(|| async {
+            let mut objects: Vec<ObjectMeta> = self
+                .inner
+                .list(Some(&path))
+                .try_collect()
+                .await
+                .map_err(|e| StoreError::from_backend(prefix, e))?;
+            objects.sort_by(|a, b| a.location.cmp(&b.location));
+            Ok(objects)
+        })
+        .await
     }
 
     /// Deletes one object; absent objects are fine.
     pub async fn delete(&self, key: &str) -> Result<(), StoreError> {
         let path = Self::path(key)?;
-        match self.inner.delete(&path).await {
-            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
-            Err(error) => Err(StoreError::from_backend(key, error)),
-        }
+        retrying(|| async {
+            match self.inner.delete(&path).await {
+                Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+                Err(error) => Err(StoreError::from_backend(key, error)),
+            }
+        })
+        .await
     }
 
     /// Deletes every object under a prefix; returns how many.

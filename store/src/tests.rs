@@ -351,3 +351,98 @@ fn bad_urls_are_explained() {
     let error = Store::open("s3:///nobucket").unwrap_err().to_string();
     assert!(error.contains("store url"), "{error}");
 }
+
+/// One attempt of writing an artifact (6 rows in shards of 4, a file) and committing it.
+async fn write_artifact(store: &Store, location: &ArtifactLocation) -> Result<(), StoreError> {
+    let mut writer = ArtifactWriter::begin(store, location.clone());
+    let mut shards = writer.shard_set("level_1", schema(8, FeaturePrecision::F16), 4);
+    shards.write(&batch(0..6, 8, FeaturePrecision::F16)).await?;
+    writer.add_shards(shards.finish().await?);
+    writer
+        .put_file("cameras.json", Bytes::from_static(b"{}"))
+        .await?;
+    writer.commit(details()).await?;
+    Ok(())
+}
+
+/// Under a store that fails 30 % of its reads and writes and stalls some: the store's own
+/// retries carry most calls through; a call that still fails is a retryable error (the job
+/// retries it); and whatever happened, a manifest that exists names shards and files that all
+/// read back with their checksums: never a half-visible artifact.
+#[tokio::test]
+async fn injected_faults_are_retried_or_retryable_and_never_half_visible() {
+    for (name, store, _guard) in backends() {
+        let plan = faults::FaultPlan {
+            put: 0.3,
+            get: 0.3,
+            stall: 0.05,
+            stall_for: std::time::Duration::from_millis(20),
+            seed: 11,
+        };
+        let (faulty, counts) = store.with_faults(plan);
+        let (mut committed, mut failed) = (0, 0);
+        for index in 0..12u8 {
+            let location = location(b"0123456789cdef"[usize::from(index)] as char);
+            let mut outcome = write_artifact(&faulty, &location).await;
+            // The job's retry, as a worker's requeued attempt would do it.
+            for _ in 0..5 {
+                match &outcome {
+                    Err(error) if error.is_retryable() => {
+                        outcome = write_artifact(&faulty, &location).await;
+                    }
+                    _ => break,
+                }
+            }
+            match outcome {
+                Ok(()) => committed += 1,
+                Err(error) => {
+                    assert!(error.is_retryable(), "{name}: {error}");
+                    failed += 1;
+                }
+            }
+            // Read back through the fault-free store: all or nothing.
+            if let Some(manifest) = read_manifest(&store, &location).await.unwrap() {
+                let rows =
+                    for_each_batch(&store, manifest.shards_of("level_1"), None, |_, _| Ok(()))
+                        .await
+                        .unwrap_or_else(|e| panic!("{name}: a committed shard does not read: {e}"));
+                assert_eq!(rows, 6, "{name}");
+                read_artifact_file(&store, &manifest, "cameras.json")
+                    .await
+                    .unwrap_or_else(|e| panic!("{name}: a committed file does not read: {e}"));
+            }
+        }
+        let injected = counts
+            .failed_puts
+            .load(std::sync::atomic::Ordering::Relaxed)
+            + counts
+                .failed_gets
+                .load(std::sync::atomic::Ordering::Relaxed);
+        eprintln!(
+            "{name}: {committed} committed, {failed} failed after retries; {injected} faults \
+             injected, {} stalls",
+            counts.stalls.load(std::sync::atomic::Ordering::Relaxed)
+        );
+        assert!(
+            injected >= 10,
+            "{name}: the plan injected faults ({injected})"
+        );
+        assert!(
+            committed >= 10,
+            "{name}: retries carried most writes ({committed})"
+        );
+    }
+}
+
+/// A non-retryable error is not retried: a bad key fails at once, naming it.
+#[tokio::test]
+async fn errors_that_retrying_cannot_help_fail_at_once() {
+    let store = Store::open("memory://").unwrap();
+    let started = std::time::Instant::now();
+    let error = store.get("a//b").await.unwrap_err();
+    assert!(!error.is_retryable());
+    assert!(error.to_string().contains("a//b"), "{error}");
+    let error = store.get("missing").await.unwrap_err();
+    assert!(matches!(error, StoreError::NotFound { .. }), "{error}");
+    assert!(started.elapsed() < std::time::Duration::from_millis(20));
+}

@@ -187,7 +187,19 @@ pub fn start_coordinator(
 
 /// Starts `nrgs-worker run` with one compute thread.
 pub fn start_worker(coordinator: &str, store: &str, name: &str, log: &Path) -> Result<Process> {
+    start_worker_with(coordinator, store, name, log, &[])
+}
+
+/// [`start_worker`] with extra environment variables (`NRGS_STORE_FAULTS`, say).
+pub fn start_worker_with(
+    coordinator: &str,
+    store: &str,
+    name: &str,
+    log: &Path,
+    env: &[(String, String)],
+) -> Result<Process> {
     let child = Command::new(binary("nrgs-worker"))
+        .envs(env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
         .args([
             "--threads",
             "1",

@@ -16,7 +16,7 @@ use nrgs_store::Store;
 use nrgs_store::artifact::read_manifest;
 use nrgs_tests::scene::{SceneSize, write_scene};
 use nrgs_tests::{
-    Api, Process, TestTimings, start_coordinator, start_worker, wait_for, wait_until,
+    Api, Process, TestTimings, start_coordinator, start_worker_with, wait_for, wait_until,
 };
 use nrgs_worker::stages::synth::{run_synth, scene_name};
 use std::collections::BTreeSet;
@@ -80,6 +80,8 @@ struct Cluster {
     coordinator: Process,
     api: Api,
     workers: Vec<Process>,
+    /// Environment of every worker it starts.
+    worker_env: Vec<(String, String)>,
 }
 
 impl Cluster {
@@ -91,7 +93,14 @@ impl Cluster {
         num_workers: usize,
         lease_ms: u64,
     ) -> Result<Cluster> {
-        Self::start_with(store_url, scenes, num_workers, TestTimings::lease(lease_ms)).await
+        Self::start_with(
+            store_url,
+            scenes,
+            num_workers,
+            TestTimings::lease(lease_ms),
+            &[],
+        )
+        .await
     }
 
     /// [`Cluster::start`] with the coordinator's timings given.
@@ -100,6 +109,7 @@ impl Cluster {
         scenes: &Scenes,
         num_workers: usize,
         timings: TestTimings,
+        worker_env: &[(String, String)],
     ) -> Result<Cluster> {
         let dir = tempfile::tempdir()?;
         let store_url =
@@ -129,6 +139,7 @@ impl Cluster {
             coordinator,
             api,
             workers: Vec::new(),
+            worker_env: worker_env.to_vec(),
         };
         for index in 0..num_workers {
             cluster.add_worker(&format!("w{index}"))?;
@@ -138,7 +149,13 @@ impl Cluster {
 
     fn add_worker(&mut self, name: &str) -> Result<()> {
         let log = self.dir.path().join(format!("{name}.log"));
-        let worker = start_worker(&self.api.base_url, &self.store_url, name, &log)?;
+        let worker = start_worker_with(
+            &self.api.base_url,
+            &self.store_url,
+            name,
+            &log,
+            &self.worker_env,
+        )?;
         self.workers.push(worker);
         Ok(())
     }

@@ -141,6 +141,11 @@ async fn params_that_would_exhaust_a_worker_are_refused_at_submission() {
     let (status, text) = post(&state, "/api/runs", body).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert!(message(&text).contains("MAX_LOSS_WEIGHT"), "{text}");
+    // Found by schemathesis: an empty axis made a grid of no cell, a "sweep" of the baseline.
+    let body = r#"{"dataset": "synth", "grid": {"gamma": [1], "lambda_cos": [1], "variance_weighted": []}}"#;
+    let (status, text) = post(&state, "/api/sweeps", body).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{text}");
+    assert!(message(&text).contains("variance_weighted"), "{text}");
     let body = r#"{"dataset": "synth", "evaluate": {"box_filter_size": 100000000}}"#;
     let (status, text) = post(&state, "/api/runs", body).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
@@ -287,6 +292,25 @@ async fn the_smaller_holes_of_the_api_are_closed() {
         assert_eq!(status, StatusCode::BAD_REQUEST, "{uri}: {text}");
         assert!(message(&text).contains("bogus"), "{text}");
     }
+    // A bad query string or path is a JSON 400 like every other error, not axum's text.
+    for uri in [
+        "/api/jobs?bogus=1",
+        "/api/results?limit=many",
+        "/api/jobs/%FF",
+    ] {
+        let (status, text) = call(&state, "GET", uri, Some(TOKEN), "").await;
+        assert_eq!(status, StatusCode::BAD_REQUEST, "{uri}: {text}");
+        let _ = message(&text);
+    }
+    // A worker name's limit is in characters, not bytes.
+    let name = "é".repeat(150);
+    let (status, text) = post(
+        &state,
+        "/api/workers",
+        &format!(r#"{{"name": "{name}", "threads": 1, "stages": ["lift"]}}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{text}");
     // Messages quote the user's input as typed.
     let (status, text) = post(
         &state,

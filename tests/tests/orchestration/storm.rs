@@ -1,6 +1,7 @@
 //! The kill storm: a `tiny` sweep of 8 trials on 2 scenes with two workers, while a worker is
 //! SIGKILLed (and restarted) 20 times at random moments and the coordinator 5 times (SIGKILL,
-//! then a restart on the same database and address). Then: the run succeeded; every job
+//! then a restart on the same database and address), and the workers' stores fail 2 % of
+//! their calls (`NRGS_STORE_FAULTS`). Then: the run succeeded; every job
 //! succeeded exactly once (one completion; its manifest names one attempt, whose shards are its
 //! own); results equal, bit for bit, those of a fault-free run of the same request.
 //!
@@ -93,7 +94,10 @@ async fn a_kill_storm_loses_nothing_and_changes_no_result() -> Result<()> {
         lease_ms: 1_500,
         max_attempts: 100,
     };
-    let mut cluster = Cluster::start_with(None, &scenes, 2, timings).await?;
+    // The workers' stores fail 2 % of their reads and writes and stall 1 % of their calls.
+    let store_faults = format!("put=0.02,get=0.02,stall=0.01:200ms,seed={seed}");
+    let worker_env = [(nrgs_store::FAULTS_ENV.to_string(), store_faults)];
+    let mut cluster = Cluster::start_with(None, &scenes, 2, timings, &worker_env).await?;
     let run = cluster.submit(&request).await?;
     assert_eq!(run.num_trials, 9, "8 grid cells and the baseline");
     let listen = cluster
@@ -135,8 +139,13 @@ async fn a_kill_storm_loses_nothing_and_changes_no_result() -> Result<()> {
                 cluster.workers[which].kill();
                 let name = cluster.workers[which].name.clone();
                 let log = cluster.dir.path().join(format!("{name}-{index}.log"));
-                cluster.workers[which] =
-                    start_worker(&cluster.api.base_url, &cluster.store_url, &name, &log)?;
+                cluster.workers[which] = start_worker_with(
+                    &cluster.api.base_url,
+                    &cluster.store_url,
+                    &name,
+                    &log,
+                    &cluster.worker_env,
+                )?;
                 worker_kills += 1;
                 0
             }

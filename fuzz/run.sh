@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Runs every fuzz target (or the ones named) for SECONDS each with libFuzzer through cargo-fuzz
+# on a nightly toolchain, over the corpora fuzz/seed.sh made, and prints per target the
+# executions, the coverage (edges) and the features libFuzzer reached and whether it crashed.
+# A crash leaves its input under fuzz/artifacts/<target>/ and makes the script fail.
+#
+#   bash fuzz/run.sh SECONDS [TARGET ...]
+set -uo pipefail
+cd "$(dirname "$0")"
+seconds=$1
+shift
+targets=("$@")
+if [ ${#targets[@]} -eq 0 ]; then
+    mapfile -t targets < <(cargo +nightly fuzz list)
+fi
+mkdir -p logs
+status=0
+printf '%-18s %12s %9s %9s %8s  %s\n' target executions exec/s coverage features result
+for target in "${targets[@]}"; do
+    mkdir -p "corpus/$target"
+    log="logs/$target.log"
+    cargo +nightly fuzz run -O "$target" "corpus/$target" -- \
+        -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 \
+        >"$log" 2>&1
+    rc=$?
+    runs=$(sed -n 's/^Done \([0-9]*\) runs in.*/\1/p' "$log" | tail -n 1)
+    rate=$(sed -n 's/^stat::average_exec_per_sec: *\([0-9]*\)/\1/p' "$log" | tail -n 1)
+    last=$(grep -E '^#[0-9]+' "$log" | tail -n 1)
+    cov=$(sed -n 's/.* cov: \([0-9]*\).*/\1/p' <<<"$last")
+    ft=$(sed -n 's/.* ft: \([0-9]*\).*/\1/p' <<<"$last")
+    if [ "$rc" = 0 ]; then
+        result=ok
+    else
+        result="CRASH (exit $rc; see fuzz/$log and fuzz/artifacts/$target/)"
+        status=1
+    fi
+    printf '%-18s %12s %9s %9s %8s  %s\n' "$target" "${runs:-?}" "${rate:-?}" "${cov:-?}" \
+        "${ft:-?}" "$result"
+done
+exit "$status"
