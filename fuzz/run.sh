@@ -5,6 +5,9 @@
 # A crash leaves its input under fuzz/artifacts/<target>/ and makes the script fail.
 #
 #   bash fuzz/run.sh SECONDS [TARGET ...]
+#
+# NRGS_FUZZ_BUILD=--dev runs the unoptimized build (quicker to build: CI's smoke runs); the
+# default is cargo-fuzz's optimized one.
 set -uo pipefail
 cd "$(dirname "$0")"
 seconds=$1
@@ -19,7 +22,7 @@ printf '%-18s %12s %9s %9s %8s  %s\n' target executions exec/s coverage features
 for target in "${targets[@]}"; do
     mkdir -p "corpus/$target"
     log="logs/$target.log"
-    cargo +nightly fuzz run -O "$target" "corpus/$target" -- \
+    cargo +nightly fuzz run "${NRGS_FUZZ_BUILD:--O}" "$target" "corpus/$target" -- \
         -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 \
         >"$log" 2>&1
     rc=$?
