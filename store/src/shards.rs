@@ -246,11 +246,7 @@ pub async fn read_shard(
             entry.sha256
         )));
     }
-    let builder =
-        ParquetRecordBatchReaderBuilder::try_new(bytes).map_err(|source| StoreError::Parquet {
-            key: entry.key.clone(),
-            source,
-        })?;
+    let builder = open_parquet(bytes).map_err(corrupt)?;
     let num_rows = builder.metadata().file_metadata().num_rows();
     if u64::try_from(num_rows).ok() != Some(entry.num_rows) {
         return Err(corrupt(format!(
@@ -274,6 +270,36 @@ pub async fn read_shard(
             key: entry.key.clone(),
             source,
         })
+}
+
+/// Opens Parquet bytes for reading, after checking what the `parquet` crate asserts instead of
+/// returning an error: every column chunk's start and length non-negative and inside the
+/// file. Found by fuzzing (fuzz/fuzz_targets/text_embeddings.rs): a footer with a negative
+/// chunk offset panicked the reader ("column start and length should not be negative"), which
+/// would have taken the worker down. The message says what is wrong, without the key.
+pub fn open_parquet(bytes: Bytes) -> Result<ParquetRecordBatchReaderBuilder<Bytes>, String> {
+    let file_len = bytes.len() as i64;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes)
+        .map_err(|e| format!("not a readable parquet file: {e}"))?;
+    for (index, row_group) in builder.metadata().row_groups().iter().enumerate() {
+        for column in row_group.columns() {
+            let start = column
+                .dictionary_page_offset()
+                .unwrap_or_else(|| column.data_page_offset());
+            let length = column.compressed_size();
+            let inside = start >= 0
+                && length >= 0
+                && start.checked_add(length).is_some_and(|end| end <= file_len);
+            if !inside {
+                return Err(format!(
+                    "not a readable parquet file: row group {index}, column {}: bytes {start} \
+                     to {start} + {length} are not inside the {file_len}-byte file",
+                    column.column_path()
+                ));
+            }
+        }
+    }
+    Ok(builder)
 }
 
 /// Reads every batch of the given shards in order, calling `visit` with the row index of the

@@ -60,15 +60,9 @@ async fn grids_past_the_limits_are_refused_at_once_and_write_nothing() {
             started.elapsed()
         );
     }
+    assert_eq!(row_counts(&state).await, before, "nothing written");
     // 1,000 trials (the limit) over 5 scenes would be 10,015 jobs: past MAX_JOBS_PER_RUN.
-    let scenes: Vec<String> = (0..5).map(|i| format!("\"s{i}\"")).collect();
-    let (status, _) = post(
-        &state,
-        "/api/datasets",
-        &format!(r#"{{"name": "wide", "scenes": [{}]}}"#, scenes.join(",")),
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK);
+    register_wide(&state, 5).await;
     let before_wide = row_counts(&state).await;
     let body = format!(
         r#"{{"dataset": "wide", "grid": {{"gamma": [{}], "lambda_cos": [{}]}}}}"#,
@@ -79,7 +73,18 @@ async fn grids_past_the_limits_are_refused_at_once_and_write_nothing() {
     assert_eq!(status, StatusCode::BAD_REQUEST, "{text}");
     assert!(message(&text).contains("MAX_JOBS_PER_RUN"), "{text}");
     assert_eq!(row_counts(&state).await, before_wide);
-    assert_eq!(before.len(), before_wide.len());
+}
+
+/// Registers the dataset `wide` of `num_scenes` scenes `s0`, `s1`, ….
+async fn register_wide(state: &AppState, num_scenes: usize) {
+    let scenes: Vec<String> = (0..num_scenes).map(|i| format!("\"s{i}\"")).collect();
+    let (status, text) = post(
+        state,
+        "/api/datasets",
+        &format!(r#"{{"name": "wide", "scenes": [{}]}}"#, scenes.join(",")),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{text}");
 }
 
 /// The largest run the limits allow is inserted in one transaction; it must stay short so a
@@ -87,14 +92,7 @@ async fn grids_past_the_limits_are_refused_at_once_and_write_nothing() {
 #[tokio::test]
 async fn the_largest_allowed_run_is_inserted_well_within_the_busy_timeout() {
     let (_dir, state) = state().await;
-    let scenes: Vec<String> = (0..10).map(|i| format!("\"s{i}\"")).collect();
-    let (status, _) = post(
-        &state,
-        "/api/datasets",
-        &format!(r#"{{"name": "wide", "scenes": [{}]}}"#, scenes.join(",")),
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK);
+    register_wide(&state, 10).await;
     // 83 γ × 6 seeds = 498 trials: 10 scenes × (2 + 2 × 498 + 1) = 9,990 jobs, just under.
     let gammas: Vec<String> = (0..83).map(|i| i.to_string()).collect();
     let body = format!(

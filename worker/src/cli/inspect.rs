@@ -187,9 +187,8 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
 }
 
 fn describe_parquet(bytes: Vec<u8>, file: &str) -> Result<Value> {
-    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
-        .map_err(|e| FormatError::new(file, format!("not a readable parquet file: {e}")))?;
+    let builder = nrgs_store::shards::open_parquet(bytes::Bytes::from(bytes))
+        .map_err(|e| FormatError::new(file, e))?;
     let metadata = builder.metadata().clone();
     let schema = builder.schema().clone();
     let fields: Vec<Value> = schema

@@ -9,7 +9,6 @@ use bytes::Bytes;
 use nrgs_schemas::arrow::text_embeddings_schema;
 use nrgs_store::columns::{fixed_list_f32, read_fixed_list_f32};
 use parquet::arrow::ArrowWriter;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::sync::Arc;
 
 /// Norms further than this from 1 are refused.
@@ -47,8 +46,8 @@ pub fn read_text_embeddings(
     expected_dim: Option<usize>,
 ) -> Result<TextEmbeddings, FormatError> {
     let error = |problem: String| FormatError::new(file, problem);
-    let reader = ParquetRecordBatchReaderBuilder::try_new(bytes)
-        .map_err(|e| error(format!("not a readable parquet file: {e}")))?
+    let reader = nrgs_store::shards::open_parquet(bytes)
+        .map_err(error)?
         .build()
         .map_err(|e| error(format!("not a readable parquet file: {e}")))?;
     let mut result = TextEmbeddings {
@@ -275,6 +274,7 @@ mod tests {
     /// pyarrow writes Snappy unless told otherwise, and others gzip or LZ4: all must read.
     #[test]
     fn every_common_compression_reads() {
+        use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
         use parquet::basic::{Compression, GzipLevel};
         use parquet::file::properties::WriterProperties;
         let embeddings = sample();
@@ -304,5 +304,19 @@ mod tests {
                 .unwrap_or_else(|e| panic!("{compression:?}: {e}"));
             assert_eq!(back, embeddings, "{compression:?}");
         }
+    }
+
+    /// Found by fuzzing: a footer whose column chunk starts at a negative offset made the
+    /// parquet crate panic; it is refused with a message.
+    #[test]
+    fn a_parquet_footer_with_a_negative_chunk_offset_is_refused_not_a_panic() {
+        let bytes = include_bytes!("testdata/negative_chunk_offset.parquet");
+        let error = read_text_embeddings(Bytes::from_static(bytes), "t.parquet", None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.starts_with("t.parquet: not a readable parquet file"),
+            "{error}"
+        );
     }
 }
