@@ -141,8 +141,10 @@ async fn user_strings_are_escaped_on_every_page() {
     )
     .await
     .unwrap();
-    sqlx::query("UPDATE jobs SET error = ? WHERE stage = 'ingest'")
+    // A job error and a progress message (both a worker's free text) carrying markup.
+    sqlx::query("UPDATE jobs SET error = ?, progress_message = ? WHERE stage = 'ingest'")
         .bind(format!("bad input {EVIL}"))
+        .bind(format!("reading {EVIL}"))
         .execute(&f.state.pool)
         .await
         .unwrap();
