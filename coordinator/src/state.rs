@@ -27,9 +27,8 @@ pub struct AppState {
     pub token: Arc<str>,
     /// Whether GET requests may come without a token (only when listening on loopback).
     pub open_reads: bool,
-    /// The object store the workers share, shown to clients.
-    pub store_url: Arc<str>,
-    /// That store, opened: a completion is accepted only once its manifest is in it.
+    /// The object store the workers share (its URL is shown to clients): a completion is
+    /// accepted only once its manifest is in it, and the dashboard reads pictures from it.
     pub store: nrgs_store::Store,
     pub max_body_bytes: usize,
     /// Wakes waiting lease requests when work may have become runnable.
@@ -52,7 +51,6 @@ impl AppState {
             timings,
             token: Arc::from(token),
             open_reads: false,
-            store_url: Arc::from(store.url()),
             store,
             max_body_bytes: crate::config::DEFAULT_MAX_BODY_BYTES,
             work_available: Arc::new(Notify::new()),

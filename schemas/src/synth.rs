@@ -542,9 +542,10 @@ impl SynthParams {
     /// Checks every value a user can get wrong; the message names it and what was expected.
     pub fn validate(&self) -> Result<(), String> {
         let sizes = self.sizes();
-        if self.num_scenes == 0 || self.num_scenes > 1000 {
+        let max_scenes = crate::limits::MAX_SCENES_PER_DATASET;
+        if self.num_scenes == 0 || self.num_scenes as usize > max_scenes {
             return Err(format!(
-                "num_scenes must be in 1..=1000, got {}",
+                "num_scenes must be in 1..={max_scenes}, got {}",
                 self.num_scenes
             ));
         }

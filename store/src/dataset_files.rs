@@ -8,26 +8,19 @@
 use crate::{Store, StoreError};
 use nrgs_schemas::artifact::{dataset_file_key, text_embeddings_key};
 use nrgs_schemas::plan::SceneFiles;
-use nrgs_schemas::{DatasetName, SceneName};
+use nrgs_schemas::{DatasetName, SceneName, Stage};
 use object_store::ObjectMeta;
 use sha2::{Digest, Sha256};
 
-/// Which stage reads a file of the scene's folder, by its path inside the folder.
-fn reader(relative: &str) -> Reader {
+/// The stage that reads a file of the scene's folder, by its path inside the folder.
+fn reader(relative: &str) -> Stage {
     if relative.starts_with("language_features/") {
-        Reader::Lift
+        Stage::Lift
     } else if relative.starts_with("label/") {
-        Reader::Evaluate
+        Stage::Evaluate
     } else {
-        Reader::Ingest
+        Stage::Ingest
     }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Reader {
-    Ingest,
-    Lift,
-    Evaluate,
 }
 
 /// One line of a digest: the key, the size and the ETag (or the modification time where the
@@ -56,28 +49,28 @@ pub async fn scene_files(
 ) -> Result<SceneFiles, StoreError> {
     let folder = dataset_file_key(dataset, scene, "");
     let folder = folder.trim_end_matches('/');
-    let mut lines: [Vec<String>; 3] = Default::default();
+    let (mut ingest, mut lift, mut evaluate) = (Vec::new(), Vec::new(), Vec::new());
     for object in store.list(folder).await? {
         let key = object.location.as_ref();
         let relative = key
             .strip_prefix(folder)
             .unwrap_or(key)
             .trim_start_matches('/');
-        let index = match reader(relative) {
-            Reader::Ingest => 0,
-            Reader::Lift => 1,
-            Reader::Evaluate => 2,
+        let lines = match reader(relative) {
+            Stage::Lift => &mut lift,
+            Stage::Evaluate => &mut evaluate,
+            _ => &mut ingest,
         };
-        lines[index].push(line(relative, &object));
+        lines.push(line(relative, &object));
     }
     let texts = text_embeddings_key(dataset);
     if let Some(object) = store.head(&texts).await? {
-        lines[2].push(line("../text_embeddings.parquet", &object));
+        evaluate.push(line("../text_embeddings.parquet", &object));
     }
     Ok(SceneFiles {
-        ingest: Some(digest(&lines[0])),
-        lift: Some(digest(&lines[1])),
-        evaluate: Some(digest(&lines[2])),
+        ingest: Some(digest(&ingest)),
+        lift: Some(digest(&lift)),
+        evaluate: Some(digest(&evaluate)),
     })
 }
 

@@ -77,6 +77,16 @@ impl FaultPlan {
     }
 }
 
+/// The next number of a SplitMix64 sequence: a fault schedule that replays from its seed on
+/// any machine (the store's faults here, the kill storm's in tests/).
+pub fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// How many faults were injected.
 #[derive(Debug, Default)]
 pub struct FaultCounts {
@@ -116,14 +126,10 @@ impl FaultyObjectStore {
         }
     }
 
-    /// A uniform draw in [0, 1) (SplitMix64).
+    /// A uniform draw in [0, 1).
     fn draw(&self) -> f64 {
         let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = *state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        (splitmix64(&mut state) >> 11) as f64 / (1u64 << 53) as f64
     }
 
     async fn before(&self, call: Call, location: &Path) -> Result<()> {

@@ -46,6 +46,16 @@ impl GaussianCloud {
         self.positions.len()
     }
 
+    /// Whether Gaussian `index`'s position, colour, opacity, scale and rotation are all finite
+    /// (its higher SH coefficients are not looked at).
+    pub fn attributes_finite(&self, index: usize) -> bool {
+        self.positions[index].iter().all(|v| v.is_finite())
+            && self.f_dc[index].iter().all(|v| v.is_finite())
+            && self.opacity_raw[index].is_finite()
+            && self.scale_raw[index].iter().all(|v| v.is_finite())
+            && self.rotation_raw[index].iter().all(|v| v.is_finite())
+    }
+
     pub fn is_empty(&self) -> bool {
         self.positions.is_empty()
     }

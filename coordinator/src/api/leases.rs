@@ -91,7 +91,8 @@ pub async fn complete(
         .map_err(|error| {
             AppError::Unavailable(format!(
                 "cannot check the store {} for {}: {error}",
-                state.store_url, completion.manifest_key
+                state.store.url(),
+                completion.manifest_key
             ))
         })?;
     if committed.is_none() {
@@ -99,7 +100,8 @@ pub async fn complete(
         return Err(AppError::Conflict(format!(
             "job {id:?}: the store {} has no manifest at {}; commit the artifact before \
              completing the job",
-            state.store_url, completion.manifest_key
+            state.store.url(),
+            completion.manifest_key
         )));
     }
     let result = leases::complete(&state.pool, &id, &completion)

@@ -4,7 +4,6 @@
 use super::{ApiJson, AppError};
 use super::{ApiPath, ApiQuery};
 use crate::db;
-use crate::scheduler;
 use crate::state::AppState;
 use axum::Json;
 use axum::extract::State;
@@ -23,15 +22,7 @@ pub async fn create(
             "a sweep needs a grid (gamma, lambda_cos, variants)".into(),
         ));
     }
-    let created = scheduler::submit(
-        &state.pool,
-        &state.store,
-        &request,
-        state.timings.max_attempts,
-    )
-    .await?;
-    state.work_available.notify_waiters();
-    Ok(Json(created))
+    super::runs::create(State(state), ApiJson(request)).await
 }
 
 async fn cells(state: &AppState, id: &str) -> Result<Vec<GridCell>, AppError> {

@@ -14,7 +14,6 @@ use nrgs_schemas::api::JobSpec;
 use nrgs_schemas::artifact::Manifest;
 use nrgs_schemas::evaluation::SceneEvaluation;
 use nrgs_schemas::{JobState, Stage};
-use nrgs_store::Store;
 use nrgs_store::artifact::{read_artifact_file, read_manifest};
 use serde::Deserialize;
 
@@ -38,15 +37,13 @@ async fn evaluate_manifest(state: &AppState, job_id: &str) -> Result<Manifest, P
         )));
     }
     let spec: JobSpec = serde_json::from_str(&job.spec_json).map_err(db::DbError::Json)?;
-    let store = Store::open(&state.store_url)
-        .map_err(|e| PageError::Internal(format!("cannot open the store: {e}")))?;
-    read_manifest(&store, &spec.output)
+    read_manifest(&state.store, &spec.output)
         .await
         .map_err(|e| PageError::Internal(format!("reading the manifest: {e}")))?
         .ok_or_else(|| {
             PageError::NotFound(format!(
                 "the store {} has no manifest at {} (was the store moved?)",
-                state.store_url,
+                state.store.url(),
                 spec.output.manifest_key()
             ))
         })
@@ -151,9 +148,7 @@ pub async fn file(
             "job {job_id} wrote no picture {name:?}"
         )));
     }
-    let store = Store::open(&state.store_url)
-        .map_err(|e| PageError::Internal(format!("cannot open the store: {e}")))?;
-    let bytes = read_artifact_file(&store, &manifest, &name)
+    let bytes = read_artifact_file(&state.store, &manifest, &name)
         .await
         .map_err(|e| PageError::Internal(format!("reading {name}: {e}")))?;
     Ok((

@@ -10,7 +10,6 @@ use bytes::Bytes;
 use nrgs_schemas::Stage;
 use nrgs_schemas::api::JobSpec;
 use nrgs_schemas::evaluation::{MetricsRow, SceneEvaluation, SceneFigures};
-use nrgs_store::Store;
 use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
 
 async fn page(state: &AppState, uri: &str) -> String {
@@ -158,7 +157,7 @@ async fn user_strings_are_escaped_on_every_page() {
         .unwrap()
         .unwrap();
     let spec: JobSpec = serde_json::from_str(&job.spec_json).unwrap();
-    let store = Store::open(&f.state.store_url).unwrap();
+    let store = f.state.store.clone();
     let mut writer = ArtifactWriter::begin(&store, spec.output.clone());
     let png = png_rgb8(2, 2);
     writer

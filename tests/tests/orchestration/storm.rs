@@ -16,20 +16,12 @@ use std::time::Instant;
 const WORKER_KILLS: usize = 20;
 const COORDINATOR_KILLS: usize = 5;
 
-/// SplitMix64: a schedule that replays from its seed on any machine.
+/// The fault schedule: a SplitMix64 sequence from the printed seed.
 struct Schedule(u64);
 
 impl Schedule {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
     fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
+        nrgs_store::faults::splitmix64(&mut self.0) % n
     }
 }
 

@@ -67,13 +67,7 @@ fn describe_ply(bytes: &[u8], file: &str) -> Result<Value> {
     // JSON has no NaN: a non-finite value would print as null. Count them instead, describe
     // the finite Gaussians, and say that ingest refuses the file.
     let finite: Vec<bool> = (0..cloud.len())
-        .map(|i| {
-            cloud.positions[i].iter().all(|v| v.is_finite())
-                && cloud.f_dc[i].iter().all(|v| v.is_finite())
-                && cloud.opacity_raw[i].is_finite()
-                && cloud.scale_raw[i].iter().all(|v| v.is_finite())
-                && cloud.rotation_raw[i].iter().all(|v| v.is_finite())
-        })
+        .map(|i| cloud.attributes_finite(i))
         .collect();
     let num_bad = finite.iter().filter(|&&ok| !ok).count();
     let positions: Vec<[f32; 3]> = (0..cloud.len())

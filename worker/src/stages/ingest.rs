@@ -167,12 +167,7 @@ pub async fn load_scene_cameras(
 /// Refuses non-finite attributes, naming the file and the first bad Gaussian.
 pub fn check_finite(cloud: &GaussianCloud, file: &str) -> Result<(), FormatError> {
     for index in 0..cloud.len() {
-        let finite = cloud.positions[index].iter().all(|v| v.is_finite())
-            && cloud.f_dc[index].iter().all(|v| v.is_finite())
-            && cloud.opacity_raw[index].is_finite()
-            && cloud.scale_raw[index].iter().all(|v| v.is_finite())
-            && cloud.rotation_raw[index].iter().all(|v| v.is_finite());
-        if !finite {
+        if !cloud.attributes_finite(index) {
             return Err(FormatError::new(
                 file,
                 format!("gaussian {index} has a non-finite attribute (NaN or infinity)"),
