@@ -20,3 +20,4 @@ pub mod summary;
 pub mod synth;
 #[cfg(test)]
 pub(crate) mod test_support;
+pub mod training;

@@ -88,13 +88,11 @@ fn run_request(args: &SubmitArgs) -> Result<RunRequest> {
     };
     let grid = match (args.gamma.is_empty(), args.lambda_cos.is_empty()) {
         (true, true) => None,
-        (false, false) => Some(SweepGrid {
-            gamma: args.gamma.clone(),
-            lambda_cos: args.lambda_cos.clone(),
-            variants: vec![Default::default()],
-            variance_weighted: vec![true],
-            base: Default::default(),
-        }),
+        (false, false) => Some(SweepGrid::over(
+            args.gamma.clone(),
+            args.lambda_cos.clone(),
+            Default::default(),
+        )),
         _ => bail!("a grid needs both --gamma and --lambda-cos"),
     };
     let mut request: RunRequest =

@@ -4,11 +4,13 @@
 //! (Table 4), the sweep heatmaps, the noise study over the runs given with `--noise-run`, the
 //! runtime per stage and scene, and the provenance of every number.
 
-use crate::charts::{BarGroup, bar_chart_svg, heatmap_svg};
+use crate::charts::{BarGroup, bar_chart_svg, heatmap_svg, training_svg};
 use crate::db::{self, DbError};
-use crate::summary::{METRICS, Rank, RunSummary, SceneTable, TrialInfo, trial_label};
+use crate::summary::{METRICS, Rank, RunSummary, SceneTable, Setting, trial_label};
+use crate::training::{SettingCurve, TrainingCache, setting_curves};
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::stage::RegularizeParams;
+use nrgs_store::Store;
 use sqlx::SqlitePool;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -29,17 +31,22 @@ pub struct ReportArgs {
     /// The coordinator's SQLite database.
     #[arg(long = "db", env = "NRGS_DB", default_value = crate::config::DEFAULT_DATABASE)]
     pub database: String,
+    /// The object store the run's artifacts are in (the training curves are read from the
+    /// regularize manifests there).
+    #[arg(long, env = "NRGS_STORE", default_value = crate::config::DEFAULT_STORE)]
+    pub store: String,
 }
 
-/// A value for a Markdown table: three decimals, best bold, second underlined.
+/// A value for a Markdown table: three decimals (the mean over seeds, `± std` with two seeds
+/// or more, `(n 1/2)` when seeds are missing), best bold, second underlined.
 fn cell(table: &SceneTable, row: usize, column: usize) -> String {
     let Some(value) = table.rows[row].values[column] else {
         return "–".into();
     };
-    let text = if table.ranked {
-        format!("{value:.3}")
-    } else {
-        format!("{value:.1}")
+    let text = match (table.ranked, table.rows[row].stats[column]) {
+        (true, Some(stat)) => stat.text(3),
+        (true, None) => format!("{value:.3}"),
+        (false, _) => format!("{value:.1}"),
     };
     let text = match table.rank(row, column) {
         Rank::Best => format!("**{text}**"),
@@ -70,31 +77,37 @@ pub fn markdown_table(table: &SceneTable, first_header: &str) -> String {
         }
         out.push('\n');
     }
+    for (column, best, second) in table.close_calls() {
+        let _ = write!(
+            out,
+            "\n{}: the best ({best}) and the second ({second}) are within one standard deviation over seeds; these seeds do not decide between them.\n",
+            table.columns[column]
+        );
+    }
     out
 }
 
-/// The trial that stands for the method in the noise study: the default params (γ = 3,
-/// λ_cos = 1, shared, variance-weighted) if the run has them, else the shared weighted trial
-/// with the best mean mIoU.
-pub fn method_trial(summary: &RunSummary) -> Option<&TrialInfo> {
+/// The setting that stands for the method in the noise study: the default params (γ = 3,
+/// λ_cos = 1, shared, variance-weighted) if the run has them, else the shared weighted
+/// setting with the best mean mIoU over seeds.
+pub fn method_setting(summary: &RunSummary) -> Option<&Setting> {
     let defaults = RegularizeParams::default();
-    let is_default = |t: &&TrialInfo| {
-        t.params.as_ref().is_some_and(|p| {
+    let is_default = |s: &&Setting| {
+        s.params.as_ref().is_some_and(|p| {
             p.gamma == defaults.gamma
                 && p.lambda_cos == defaults.lambda_cos
                 && p.variant == defaults.variant
                 && p.variance_weighted
         })
     };
-    summary.trials.iter().find(is_default).or_else(|| {
+    summary.settings.iter().find(is_default).or_else(|| {
         summary
-            .trials
+            .settings
             .iter()
-            .filter(|t| t.configuration() == Some((true, "shared")))
+            .filter(|s| s.configuration() == Some((true, "shared")))
             .max_by(|a, b| {
-                let a = summary.mean(&a.name, "miou").unwrap_or(f64::MIN);
-                let b = summary.mean(&b.name, "miou").unwrap_or(f64::MIN);
-                a.total_cmp(&b)
+                let mean = |s: &Setting| summary.stat(s, "miou").map_or(f64::MIN, |s| s.mean);
+                mean(a).total_cmp(&mean(b))
             })
     })
 }
@@ -113,32 +126,28 @@ impl NoiseLevel {
     /// The level of one run, with means over `scenes` only (the scenes every run of the
     /// study has, so that the levels compare the same scenes).
     fn of(summary: &RunSummary, scenes: &[String]) -> NoiseLevel {
-        let method = method_trial(summary).map(|t| t.name.clone());
-        let baseline = summary
-            .trials
-            .iter()
-            .find(|t| t.baseline)
-            .map(|t| t.name.clone());
+        let method = method_setting(summary);
+        let baseline = summary.settings.iter().find(|s| s.baseline);
         let means = METRICS
             .iter()
             .map(|(metric, _)| {
-                let over = |trial: &String| {
-                    crate::summary::mean(
-                        scenes
-                            .iter()
-                            .filter_map(|scene| summary.value(trial, scene, metric)),
-                    )
+                // Per seed the mean over `scenes`, then the mean over seeds.
+                let over = |setting: &Setting| {
+                    crate::summary::mean(setting.trials().filter_map(|trial| {
+                        crate::summary::mean(
+                            scenes
+                                .iter()
+                                .filter_map(|scene| summary.value(trial, scene, metric)),
+                        )
+                    }))
                 };
-                (
-                    baseline.as_ref().and_then(over),
-                    method.as_ref().and_then(over),
-                )
+                (baseline.and_then(over), method.and_then(over))
             })
             .collect();
         NoiseLevel {
             run_id: summary.info.id.clone(),
             dataset: summary.info.dataset.clone(),
-            method_trial: method,
+            method_trial: method.map(|s| s.name.clone()),
             means,
         }
     }
@@ -150,10 +159,17 @@ pub struct Report {
     pub noise: Vec<RunSummary>,
     /// `(name, threads)` of the workers that ran the main run's jobs.
     pub workers: Vec<(String, i64)>,
+    /// The main run's training curves per setting, or why they could not be read.
+    pub training: Result<Vec<SettingCurve>, String>,
 }
 
 impl Report {
-    pub async fn load(pool: &SqlitePool, run: &str, noise_runs: &[String]) -> Result<Report> {
+    pub async fn load(
+        pool: &SqlitePool,
+        store: &Store,
+        run: &str,
+        noise_runs: &[String],
+    ) -> Result<Report> {
         let load = |id: String| async move {
             RunSummary::load(pool, &id)
                 .await?
@@ -165,10 +181,15 @@ impl Report {
             noise.push(load(id.clone()).await?);
         }
         let workers = run_workers(pool, run).await?;
+        let training = setting_curves(pool, store, &TrainingCache::default(), &main, usize::MAX)
+            .await
+            .map(Option::unwrap_or_default)
+            .map_err(|e| e.to_string());
         Ok(Report {
             main,
             noise,
             workers,
+            training,
         })
     }
 
@@ -195,7 +216,7 @@ impl Report {
             info.jobs.failed,
         );
         md.push_str(
-            "Best of each column in **bold**, second <u>underlined</u>. Means are over the scenes that have the figure.\n\n",
+            "Seeds are replicates: each row is a setting, each cell the mean over its seeds with the sample standard deviation (`± std`, from two seeds on) and `(n k/m)` where only k of its m seeds have the figure. A mean over scenes is, per seed, the mean over the scenes that seed has, then the mean over seeds. Best of each column (by the mean) in **bold**, second <u>underlined</u>.\n\n",
         );
         for (n, (metric, label)) in METRICS.iter().enumerate() {
             let _ = writeln!(
@@ -238,18 +259,18 @@ impl Report {
                 ));
                 let _ = writeln!(md, "![mean {label}, {}]({name})\n", map.title);
                 let mut grid = format!("| γ \\ λ_cos ({label}, {}) |", map.title);
-                for lambda in &map.lambdas {
+                for lambda in &map.columns {
                     let _ = write!(grid, " {lambda} |");
                 }
                 grid.push_str("\n|---|");
-                grid.push_str(&"---:|".repeat(map.lambdas.len()));
+                grid.push_str(&"---:|".repeat(map.columns.len()));
                 grid.push('\n');
-                let best = map.best().map(|c| (c.gamma, c.lambda_cos));
-                for gamma in &map.gammas {
+                let best = map.best().map(|c| (c.row, c.column));
+                for gamma in &map.rows {
                     let _ = write!(grid, "| {gamma} |");
-                    for lambda in &map.lambdas {
-                        let value = map.cell(*gamma, *lambda).and_then(|c| c.value);
-                        let text = value.map_or("–".to_string(), |v| format!("{v:.3}"));
+                    for lambda in &map.columns {
+                        let stat = map.cell(*gamma, *lambda).and_then(|c| c.stat);
+                        let text = stat.map_or("–".to_string(), |s| s.text(3));
                         if best == Some((*gamma, *lambda)) {
                             let _ = write!(grid, " **{text}** |");
                         } else {
@@ -326,6 +347,40 @@ impl Report {
                     .into_string(),
             ));
             md.push_str("\n![mean mIoU per noise level](noise-miou.svg)\n\n");
+        }
+
+        md.push_str("## Training curves\n\n");
+        match &self.training {
+            Ok(curves) if !curves.is_empty() => {
+                figures.push((
+                    "training.svg".into(),
+                    training_svg("training loss per epoch (mean over scenes)", curves)
+                        .into_string(),
+                ));
+                md.push_str(
+                    "![training loss per epoch; band: lowest to highest seed](training.svg)\n\n",
+                );
+                md.push_str("| setting | seeds | epochs | first loss | final loss |\n|---|---:|---:|---:|---:|\n");
+                for curve in curves {
+                    let loss = |p: Option<&crate::training::CurvePoint>| {
+                        p.map_or("–".to_string(), |p| format!("{:.5}", p.mean))
+                    };
+                    let _ = writeln!(
+                        md,
+                        "| {} | {} | {} | {} | {} |",
+                        curve.label.replace('|', "\\|"),
+                        curve.seeds,
+                        curve.points.len(),
+                        loss(curve.points.first()),
+                        loss(curve.points.last())
+                    );
+                }
+                md.push('\n');
+            }
+            Ok(_) => md.push_str("No regularize job finished on every scene.\n\n"),
+            Err(error) => {
+                let _ = writeln!(md, "The training curves could not be read: {error}\n");
+            }
         }
 
         md.push_str("## Runtime per stage and scene (seconds, lease to completion)\n\n");
@@ -414,7 +469,9 @@ async fn run_workers(pool: &SqlitePool, run_id: &str) -> Result<Vec<(String, i64
 
 /// Writes the report into `out`; returns the Markdown file's path.
 pub async fn write(pool: &SqlitePool, args: &ReportArgs) -> Result<PathBuf> {
-    let report = Report::load(pool, &args.run, &args.noise_runs).await?;
+    let store =
+        Store::open(&args.store).with_context(|| format!("opening the store {}", args.store))?;
+    let report = Report::load(pool, &store, &args.run, &args.noise_runs).await?;
     let (markdown, figures) = report.render();
     write_files(&args.out, &markdown, &figures)
 }

@@ -110,10 +110,11 @@ pub fn normalize(
     ] {
         checked.map_err(|message| ScheduleError::Invalid(format!("{stage} params: {message}")))?;
     }
-    let mut candidates: Vec<(Option<String>, RegularizeParams)> = request
+    // (explicit name, params, the extra axes the name carries)
+    let mut candidates: Vec<(Option<String>, RegularizeParams, Vec<&str>)> = request
         .trials
         .iter()
-        .map(|trial| (trial.name.clone(), trial.params.clone()))
+        .map(|trial| (trial.name.clone(), trial.params.clone(), Vec::new()))
         .collect();
     if let Some(grid) = &request.grid {
         if grid.gamma.is_empty()
@@ -125,25 +126,48 @@ pub fn normalize(
                 "a grid needs at least one gamma, lambda_cos, variant and variance_weighted".into(),
             ));
         }
+        let extra = grid.extra_axes();
+        let swept: Vec<&str> = extra.iter().map(|(axis, _)| *axis).collect();
+        // Every combination of the extra axes' values (one empty combination without any).
+        let mut combinations: Vec<Vec<(&str, f64)>> = vec![Vec::new()];
+        for (axis, values) in &extra {
+            combinations = combinations
+                .into_iter()
+                .flat_map(|combination| {
+                    values.iter().map(move |&value| {
+                        let mut next = combination.clone();
+                        next.push((*axis, value));
+                        next
+                    })
+                })
+                .collect();
+        }
         for &gamma in &grid.gamma {
             for &lambda_cos in &grid.lambda_cos {
                 for &variant in &grid.variants {
                     for &variance_weighted in &grid.variance_weighted {
-                        let params = RegularizeParams {
-                            gamma,
-                            lambda_cos,
-                            variant,
-                            variance_weighted,
-                            ..grid.base.clone()
-                        };
-                        candidates.push((None, params));
+                        for combination in &combinations {
+                            let mut params = RegularizeParams {
+                                gamma,
+                                lambda_cos,
+                                variant,
+                                variance_weighted,
+                                ..grid.base.clone()
+                            };
+                            for &(axis, value) in combination {
+                                params.set_axis(axis, value).map_err(|message| {
+                                    ScheduleError::Invalid(format!("grid.{axis}: {message}"))
+                                })?;
+                            }
+                            candidates.push((None, params, swept.clone()));
+                        }
                     }
                 }
             }
         }
     }
     let mut trials: BTreeMap<String, RegularizeParams> = BTreeMap::new();
-    for (name, params) in candidates {
+    for (name, params, swept) in candidates {
         for &seed in &request.seeds {
             let params = RegularizeParams {
                 seed,
@@ -155,7 +179,7 @@ pub fn normalize(
             let name = match &name {
                 Some(name) if request.seeds.len() > 1 => format!("{name}_s{seed}"),
                 Some(name) => name.clone(),
-                None => params.trial_name(),
+                None => params.trial_name_swept(&swept),
             };
             validate_segment("trial name", &name)
                 .map_err(|e| ScheduleError::Invalid(e.to_string()))?;
@@ -241,13 +265,15 @@ fn check_size(request: &RunRequest, num_scenes: usize) -> Result<(), ScheduleErr
     }
     let mut cells: u64 = 0;
     if let Some(grid) = &request.grid {
-        let axes = [
+        let extra = grid.extra_axes();
+        let mut axes = vec![
             ("gamma", grid.gamma.len()),
             ("lambda_cos", grid.lambda_cos.len()),
             ("variants", grid.variants.len()),
             ("variance_weighted", grid.variance_weighted.len()),
         ];
-        for (axis, len) in axes {
+        axes.extend(extra.iter().map(|(axis, values)| (*axis, values.len())));
+        for &(axis, len) in &axes {
             if len > MAX_GRID_AXIS_VALUES {
                 return Err(ScheduleError::Invalid(format!(
                     "grid.{axis} has {len} values, more than {MAX_GRID_AXIS_VALUES} \
@@ -255,7 +281,9 @@ fn check_size(request: &RunRequest, num_scenes: usize) -> Result<(), ScheduleErr
                 )));
             }
         }
-        cells = axes.iter().map(|(_, len)| *len as u64).product();
+        cells = axes.iter().fold(1u64, |product, (_, len)| {
+            product.saturating_mul(*len as u64)
+        });
     }
     let trials = (cells + request.trials.len() as u64).saturating_mul(request.seeds.len() as u64);
     if trials > MAX_TRIALS_PER_RUN {

@@ -204,13 +204,7 @@ fn requests_with_bad_values_are_refused_with_a_clear_message() {
         message(serde_json::json!({"dataset": "d", "trials": [{"name": "../x"}]}))
             .contains("trial name")
     );
-    let grid = SweepGrid {
-        gamma: vec![f64::NAN],
-        lambda_cos: vec![1.0],
-        variants: vec![Default::default()],
-        variance_weighted: vec![true],
-        base: Default::default(),
-    };
+    let grid = SweepGrid::over(vec![f64::NAN], vec![1.0], Default::default());
     let mut nan = request(serde_json::json!({"dataset": "d"}));
     nan.grid = Some(grid);
     assert!(
@@ -295,4 +289,52 @@ async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit() {
     assert!(third.created);
     assert_eq!(keys_of("ingest").await.len(), 2);
     assert_eq!(keys_of("lift").await.len(), 3);
+}
+
+#[test]
+fn a_grid_over_epochs_and_hidden_width_names_each_trial_by_its_swept_values() {
+    let scenes = vec!["a".to_string()];
+    let plan = normalize(
+        &request(
+            serde_json::json!({"dataset": "d", "seeds": [0, 1], "grid": {
+            "gamma": [3], "lambda_cos": [1], "epochs": [10, 20], "hidden_width": [64, 128]}}),
+        ),
+        &scenes,
+    )
+    .unwrap();
+    let names: Vec<&str> = plan.trials.iter().map(|t| t.name.as_str()).collect();
+    assert_eq!(names.len(), 1 + 2 * 2 * 2, "{names:?}");
+    assert!(names.contains(&"g3_l1_shared_e20_w64_s1"), "{names:?}");
+    for trial in plan.trials.iter().filter(|t| t.params.is_some()) {
+        let params = trial.params.as_ref().unwrap();
+        assert_eq!(
+            RegularizeParams::from_trial_name(&trial.name, &RegularizeParams::default()).unwrap(),
+            *params,
+            "{}",
+            trial.name
+        );
+    }
+    // A grid over γ and λ_cos only keeps its names.
+    let plain = normalize(
+        &request(serde_json::json!({"dataset": "d", "grid": {"gamma": [3], "lambda_cos": [1]}})),
+        &scenes,
+    )
+    .unwrap();
+    assert_eq!(plain.trials[1].name, "g3_l1_shared_s0");
+    // Every axis counts toward the limits.
+    let wide: Vec<u32> = (1..=101).collect();
+    let error = normalize(
+        &request(serde_json::json!({"dataset": "d", "grid": {"gamma": [3], "lambda_cos": [1], "epochs": wide}})),
+        &scenes,
+    )
+    .map_or_else(|e| e.to_string(), |_| "accepted".to_string());
+    assert!(error.contains("grid.epochs has 101 values"), "{error}");
+    let error = normalize(
+        &request(serde_json::json!({"dataset": "d", "grid": {"gamma": [3], "lambda_cos": [1],
+            "epochs": [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11], "hidden_width": [8, 16, 24, 32, 40, 48, 56, 64, 72, 80],
+            "num_blocks": [1, 2, 3, 4, 5, 6, 7, 8, 9, 10], "batch_size": [2]}})),
+        &scenes,
+    )
+    .map_or_else(|e| e.to_string(), |_| "accepted".to_string());
+    assert!(error.contains("MAX_TRIALS_PER_RUN"), "{error}");
 }

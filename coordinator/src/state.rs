@@ -36,6 +36,8 @@ pub struct AppState {
     pub counters: Arc<Counters>,
     /// Run summaries the dashboard reuses while nothing changed.
     pub summaries: Arc<crate::summary::SummaryCache>,
+    /// Training curves of regularize jobs already read from the store.
+    pub training: Arc<crate::training::TrainingCache>,
 }
 
 impl AppState {
@@ -56,6 +58,7 @@ impl AppState {
             work_available: Arc::new(Notify::new()),
             counters: Arc::new(Counters::default()),
             summaries: Arc::default(),
+            training: Arc::default(),
         }
     }
 }

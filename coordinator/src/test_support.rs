@@ -43,6 +43,11 @@ pub(crate) struct Fixture {
 /// A run over two scenes: the baseline, a 2 × 2 grid and one equal-weights trial, with
 /// made-up scene figures `value(trial, scene)` and per-pair rows whose query is [`EVIL`].
 pub(crate) async fn fixture() -> Fixture {
+    fixture_with(&[0]).await
+}
+
+/// [`fixture`] with each setting run under `seeds` (each seed its own trial and figures).
+pub(crate) async fn fixture_with(seeds: &[u64]) -> Fixture {
     let (dir, pool) = open_temp().await;
     let store_dir = dir.path().join("store");
     std::fs::create_dir_all(&store_dir).unwrap();
@@ -61,6 +66,7 @@ pub(crate) async fn fixture() -> Fixture {
             "dataset": "synth",
             "grid": {"gamma": [0, 3], "lambda_cos": [0.5, 1]},
             "trials": [{"params": {"gamma": 3, "lambda_cos": 1, "variance_weighted": false}}],
+            "seeds": seeds,
         })),
         3,
     )

@@ -44,6 +44,9 @@ pub struct DemoArgs {
     /// Lambda_cos values of the sweep.
     #[arg(long = "lambda-cos", value_delimiter = ',', default_value = "0.5,1")]
     pub lambda_cos: Vec<f64>,
+    /// Seeds of every setting (each seed is a replicate: the tables show the mean ± std).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub seeds: Vec<u64>,
     /// Number of in-process workers.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
@@ -188,17 +191,16 @@ async fn run(args: DemoArgs) -> Result<()> {
     let mut request: RunRequest =
         serde_json::from_value(serde_json::json!({ "dataset": DATASET }))?;
     request.scenes = SceneSelection::All;
-    request.grid = Some(SweepGrid {
-        gamma: args.gamma.clone(),
-        lambda_cos: args.lambda_cos.clone(),
-        variants: vec![Default::default()],
-        variance_weighted: vec![true],
-        base: RegularizeParams {
+    request.grid = Some(SweepGrid::over(
+        args.gamma.clone(),
+        args.lambda_cos.clone(),
+        RegularizeParams {
             epochs: args.epochs.unwrap_or(RegularizeParams::default().epochs),
             ..Default::default()
         },
-    });
+    ));
     request.baseline = true;
+    request.seeds = args.seeds.clone();
     let created: RunCreated = coordinator.post("/api/runs", &request).await?;
     println!(
         "run {} {}: {} trials x {} scenes = {} jobs",
@@ -239,7 +241,7 @@ async fn run(args: DemoArgs) -> Result<()> {
     for (name, title) in METRICS {
         println!(
             "\n{title}\n\n{}",
-            markdown_table(&summary.scene_table(name), "trial")
+            markdown_table(&summary.scene_table(name), "setting")
         );
     }
     println!(

@@ -103,9 +103,73 @@ pub struct SweepGrid {
     #[serde(default = "default_variance_weighted")]
     #[schema(min_items = 1, max_items = 100)]
     pub variance_weighted: Vec<bool>,
+    /// Training epochs per setting; empty: `base`'s (not swept).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub epochs: Vec<u32>,
+    /// Hidden widths; empty: `base`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub hidden_width: Vec<u32>,
+    /// Residual block counts; empty: `base`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub num_blocks: Vec<u32>,
+    /// Positional-encoding frequency counts; empty: `base`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub pe_frequencies: Vec<u32>,
+    /// Batch sizes; empty: `base`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub batch_size: Vec<u32>,
+    /// Learning rates; empty: `base`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub learning_rate: Vec<f64>,
+    /// Weight decays; empty: `base`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(max_items = 100)]
+    pub weight_decay: Vec<f64>,
     /// The params not swept.
     #[serde(default)]
     pub base: RegularizeParams,
+}
+
+impl SweepGrid {
+    /// A grid over γ × λ_cos only (one shared, variance-weighted configuration) on `base`.
+    pub fn over(gamma: Vec<f64>, lambda_cos: Vec<f64>, base: RegularizeParams) -> SweepGrid {
+        SweepGrid {
+            gamma,
+            lambda_cos,
+            variants: default_variants(),
+            variance_weighted: default_variance_weighted(),
+            epochs: Vec::new(),
+            hidden_width: Vec::new(),
+            num_blocks: Vec::new(),
+            pe_frequencies: Vec::new(),
+            batch_size: Vec::new(),
+            learning_rate: Vec::new(),
+            weight_decay: Vec::new(),
+            base,
+        }
+    }
+
+    /// The axes beyond γ, λ_cos, variant and weighting that the grid sweeps (non-empty), in
+    /// [`crate::stage::TRIAL_NAME_AXES`] order, their values as numbers.
+    pub fn extra_axes(&self) -> Vec<(&'static str, Vec<f64>)> {
+        let whole = |v: &[u32]| v.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>();
+        let axes = [
+            ("epochs", whole(&self.epochs)),
+            ("hidden_width", whole(&self.hidden_width)),
+            ("num_blocks", whole(&self.num_blocks)),
+            ("pe_frequencies", whole(&self.pe_frequencies)),
+            ("batch_size", whole(&self.batch_size)),
+            ("learning_rate", self.learning_rate.clone()),
+            ("weight_decay", self.weight_decay.clone()),
+        ];
+        axes.into_iter().filter(|(_, v)| !v.is_empty()).collect()
+    }
 }
 
 fn default_variants() -> Vec<Variant> {
@@ -487,16 +551,121 @@ pub struct ResultRow {
     pub value: f64,
 }
 
-/// One cell of a sweep grid: the mean of a metric over the run's scenes.
+/// One figure over a setting's seeds: the mean, the sample standard deviation (`None` below
+/// two seeds) and how many of the setting's seeds have it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SeedStat {
+    pub mean: f64,
+    pub std: Option<f64>,
+    /// Seeds that have the figure.
+    pub n: u64,
+    /// Seeds the setting has (planned): `n < num_seeds` while a run is in progress or after
+    /// a failure.
+    pub num_seeds: u64,
+}
+
+/// One scene's figure over a setting's seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SceneStat {
+    pub scene: String,
+    #[serde(flatten)]
+    pub stat: SeedStat,
+}
+
+/// One cell of a sweep grid: a **setting** (the trials of the run that differ only in their
+/// seed) and a metric. Each seed's figure is its mean over the scenes it has; `mean`, `std`
+/// and `n` are over the seeds. With one seed a cell is one trial.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct GridCell {
+    /// The setting's name: the trial name without its `_s<seed>` (`g3_l1_shared`), or
+    /// `baseline`.
     pub trial: String,
     pub gamma: Option<f64>,
     pub lambda_cos: Option<f64>,
     pub variant: Option<String>,
+    pub variance_weighted: Option<bool>,
     pub metric: String,
+    /// Mean over seeds of each seed's mean over scenes.
     pub mean: f64,
+    /// Sample standard deviation over seeds; `None` below two seeds.
+    pub std: Option<f64>,
+    /// Seeds that have the figure.
+    pub n: u64,
+    /// Seeds the setting has.
+    pub num_seeds: u64,
+    /// Scenes with the figure (in any seed).
     pub num_scenes: u64,
+    /// The per-seed trials, by seed: `(seed, trial)`.
+    pub trials: Vec<(u64, String)>,
+    /// The setting's regularize params (the first seed's); `None` for the baseline.
+    pub params: Option<RegularizeParams>,
+    /// Per scene, over the seeds.
+    pub per_scene: Vec<SceneStat>,
+}
+
+/// The best setting of a sweep by the mean over seeds, and the second.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct BestCell {
+    #[serde(flatten)]
+    pub best: GridCell,
+    /// The setting with the next lower mean, if any.
+    pub second: Option<GridCell>,
+    /// Whether best and second are within one standard deviation (the larger of the two) of
+    /// each other: the ranking is then not decided by these seeds.
+    pub within_one_std: bool,
+}
+
+/// One epoch of a model's training: the mean batch loss (Eq. 9 of the paper).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct EpochLoss {
+    /// From 0.
+    pub epoch: u32,
+    pub loss: f64,
+}
+
+/// A regularize job's training curves, read from its manifest's `training_log`: one per
+/// model it trained (`shared`, or one per level set for the independent variant).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TrainingCurves {
+    pub job_id: String,
+    pub scene: String,
+    pub models: BTreeMap<String, Vec<EpochLoss>>,
+}
+
+impl TrainingCurves {
+    /// The curves in a regularize manifest's summary (`training_log`: per model a list of
+    /// `{epoch, loss, …}`).
+    pub fn from_summary(
+        job_id: &str,
+        scene: &str,
+        summary: &serde_json::Value,
+    ) -> Result<TrainingCurves, String> {
+        let log = summary
+            .get("training_log")
+            .and_then(|log| log.as_object())
+            .ok_or("the manifest's summary has no training_log object")?;
+        let mut models = BTreeMap::new();
+        for (model, epochs) in log {
+            let epochs: Vec<EpochLoss> = serde_json::from_value(epochs.clone())
+                .map_err(|e| format!("training_log.{model}: {e}"))?;
+            models.insert(model.clone(), epochs);
+        }
+        Ok(TrainingCurves {
+            job_id: job_id.to_string(),
+            scene: scene.to_string(),
+            models,
+        })
+    }
+
+    /// Per epoch the mean loss over the models (the epochs every model has).
+    pub fn mean_curve(&self) -> Vec<f64> {
+        let epochs = self.models.values().map(Vec::len).min().unwrap_or(0);
+        (0..epochs)
+            .map(|e| {
+                self.models.values().map(|m| m[e].loss).sum::<f64>() / self.models.len() as f64
+            })
+            .collect()
+    }
 }
 
 /// An error body: what went wrong, said for a person.

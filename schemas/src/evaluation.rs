@@ -16,8 +16,6 @@ pub mod metric {
     pub const LOCALIZATION_ACCURACY: &str = "localization_accuracy";
     /// Number of (frame, query) pairs of a scene.
     pub const NUM_PAIRS: &str = "num_pairs";
-    /// Wall time of the evaluation, in seconds.
-    pub const EVALUATE_SECONDS: &str = "evaluate_seconds";
     /// IoU of one (frame, query).
     pub const IOU: &str = "iou";
     /// 1 when one (frame, query) was localized, else 0.
@@ -88,8 +86,10 @@ impl SceneEvaluation {
     }
 
     /// The metric rows an evaluate job reports: the scene figures ([`metric::MIOU`],
-    /// [`metric::LOCALIZATION_ACCURACY`], [`metric::NUM_PAIRS`], [`metric::EVALUATE_SECONDS`])
-    /// and per (frame, query) [`metric::IOU`] and [`metric::HIT`].
+    /// [`metric::LOCALIZATION_ACCURACY`], [`metric::NUM_PAIRS`]) and per (frame, query)
+    /// [`metric::IOU`] and [`metric::HIT`]. The evaluation's wall time is not a result: it
+    /// stays in the manifest's summary (`seconds`), and the coordinator keeps every job's
+    /// runtime in its own table (`/api/runs/{id}/jobs.csv`).
     pub fn metric_rows(&self) -> Vec<MetricRow> {
         let scene = |metric: &str, value: f64| MetricRow {
             frame: None,
@@ -104,7 +104,6 @@ impl SceneEvaluation {
                 self.figures.localization_accuracy,
             ),
             scene(metric::NUM_PAIRS, self.figures.num_pairs as f64),
-            scene(metric::EVALUATE_SECONDS, self.seconds),
         ];
         for row in &self.rows {
             let hit = if row.hit { 1.0 } else { 0.0 };
@@ -194,7 +193,6 @@ mod tests {
                 ("miou", None),
                 ("localization_accuracy", None),
                 ("num_pairs", None),
-                ("evaluate_seconds", None),
                 ("iou", Some("mug")),
                 ("hit", Some("mug")),
                 ("iou", Some("cup")),
@@ -202,8 +200,8 @@ mod tests {
             ]
         );
         assert_eq!(rows[0].value, 0.25);
-        assert_eq!(rows[5].value, 1.0);
-        assert_eq!(rows[7].value, 0.0);
+        assert_eq!(rows[4].value, 1.0);
+        assert_eq!(rows[6].value, 0.0);
     }
 
     #[test]

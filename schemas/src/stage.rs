@@ -334,6 +334,18 @@ pub struct RegularizeParams {
     pub precision: FeaturePrecision,
 }
 
+/// The regularize fields a grid may sweep besides γ, λ_cos, the variant and the weighting,
+/// with the prefix of their segment in a trial name (`_e10`, `_w64`, …), in name order.
+pub const TRIAL_NAME_AXES: [(&str, &str); 7] = [
+    ("epochs", "e"),
+    ("hidden_width", "w"),
+    ("num_blocks", "b"),
+    ("pe_frequencies", "pe"),
+    ("batch_size", "bs"),
+    ("learning_rate", "lr"),
+    ("weight_decay", "wd"),
+];
+
 impl Default for RegularizeParams {
     fn default() -> Self {
         Self {
@@ -459,6 +471,14 @@ impl RegularizeParams {
     /// The name the coordinator gives a trial of these params when the request names none:
     /// `g{gamma}_l{lambda_cos}_{variant}[_unweighted]_s{seed}`, e.g. `g3_l1_shared_s0`.
     pub fn trial_name(&self) -> String {
+        self.trial_name_swept(&[])
+    }
+
+    /// [`RegularizeParams::trial_name`] with a segment for each of the `swept` fields of
+    /// [`TRIAL_NAME_AXES`] (the other axes a grid sweeps), in that table's order, before the
+    /// seed: `g3_l1_shared_e10_w64_s0`. The same params and axes always give the same name,
+    /// and a grid over γ and λ_cos only gives the names it always gave.
+    pub fn trial_name_swept(&self, swept: &[&str]) -> String {
         let mut name = format!(
             "g{}_l{}_{}",
             self.gamma,
@@ -468,8 +488,51 @@ impl RegularizeParams {
         if !self.variance_weighted {
             name.push_str("_unweighted");
         }
+        for (field, prefix) in TRIAL_NAME_AXES {
+            if swept.contains(&field) {
+                let value = self.numeric_field(field).expect("a numeric field");
+                name.push_str(&format!("_{prefix}{value}"));
+            }
+        }
         name.push_str(&format!("_s{}", self.seed));
         name
+    }
+
+    /// The value of a numeric field by its name (`gamma`, `epochs`, …), as a number.
+    pub fn numeric_field(&self, field: &str) -> Option<f64> {
+        Some(match field {
+            "gamma" => self.gamma,
+            "lambda_cos" => self.lambda_cos,
+            "seed" => self.seed as f64,
+            "hidden_width" => self.hidden_width.into(),
+            "num_blocks" => self.num_blocks.into(),
+            "pe_frequencies" => self.pe_frequencies.into(),
+            "epochs" => self.epochs.into(),
+            "batch_size" => self.batch_size.into(),
+            "learning_rate" => self.learning_rate,
+            "weight_decay" => self.weight_decay,
+            _ => return None,
+        })
+    }
+
+    /// Sets a field of [`TRIAL_NAME_AXES`] from a number (integers for the integer fields).
+    pub fn set_axis(&mut self, field: &str, value: f64) -> Result<(), String> {
+        let integer = || {
+            (value.fract() == 0.0 && (0.0..=u32::MAX as f64).contains(&value))
+                .then_some(value as u32)
+                .ok_or_else(|| format!("{field} must be a whole number, got {value}"))
+        };
+        match field {
+            "hidden_width" => self.hidden_width = integer()?,
+            "num_blocks" => self.num_blocks = integer()?,
+            "pe_frequencies" => self.pe_frequencies = integer()?,
+            "epochs" => self.epochs = integer()?,
+            "batch_size" => self.batch_size = integer()?,
+            "learning_rate" => self.learning_rate = value,
+            "weight_decay" => self.weight_decay = value,
+            _ => return Err(format!("{field} is not a swept field")),
+        }
+        Ok(())
     }
 
     /// Reads a name written by [`RegularizeParams::trial_name`] back into params: γ, λ_cos,
@@ -479,7 +542,9 @@ impl RegularizeParams {
         let expected = || {
             format!(
                 "trial name {name:?}: expected g<gamma>_l<lambda_cos>_<shared|independent>\
-                 [_unweighted][_s<seed>], e.g. g3_l1_shared_s0"
+                 [_unweighted][_e<epochs>][_w<hidden_width>][_b<num_blocks>]\
+                 [_pe<pe_frequencies>][_bs<batch_size>][_lr<learning_rate>]\
+                 [_wd<weight_decay>][_s<seed>], e.g. g3_l1_shared_s0 or g3_l1_shared_e10_w64_s0"
             )
         };
         let mut parts = name.split('_');
@@ -505,6 +570,19 @@ impl RegularizeParams {
         };
         let mut rest = parts.peekable();
         params.variance_weighted = rest.next_if_eq(&"unweighted").is_none();
+        // The swept fields' segments, in TRIAL_NAME_AXES order.
+        for (field, prefix) in TRIAL_NAME_AXES {
+            let value = rest.peek().and_then(|part| {
+                part.strip_prefix(prefix)
+                    .and_then(|value| value.parse::<f64>().ok())
+            });
+            if let Some(value) = value {
+                rest.next();
+                params
+                    .set_axis(field, value)
+                    .map_err(|message| format!("trial name {name:?}: {message}"))?;
+            }
+        }
         match (rest.next(), rest.next()) {
             (None, _) => {}
             (Some(seed), None) => {
@@ -639,6 +717,28 @@ mod tests {
             );
         }
         assert_eq!(RegularizeParams::default().trial_name(), "g3_l1_shared_s0");
+        // Swept fields beyond γ and λ_cos get a segment each, and read back.
+        let swept = RegularizeParams {
+            epochs: 10,
+            hidden_width: 64,
+            batch_size: 512,
+            learning_rate: 0.003,
+            seed: 2,
+            ..base.clone()
+        };
+        let name =
+            swept.trial_name_swept(&["hidden_width", "epochs", "batch_size", "learning_rate"]);
+        assert_eq!(name, "g3_l1_shared_e10_w64_bs512_lr0.003_s2");
+        assert_eq!(
+            RegularizeParams::from_trial_name(&name, &base).unwrap(),
+            swept
+        );
+        assert_eq!(swept.trial_name_swept(&["gamma"]), swept.trial_name());
+        assert!(
+            RegularizeParams::from_trial_name("g3_l1_shared_e2.5_s0", &base)
+                .unwrap_err()
+                .contains("epochs must be a whole number")
+        );
         let unseeded = RegularizeParams::from_trial_name("g0_l2_shared", &base).unwrap();
         assert_eq!(
             (unseeded.gamma, unseeded.lambda_cos, unseeded.seed),

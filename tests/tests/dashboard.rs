@@ -1,14 +1,15 @@
 //! The dashboard in a real browser: `nrgs-demo --serve` finishes a small sweep
-//! (2 `tiny` scenes, γ ∈ {0, 3}, λ_cos = 1, 1 epoch, two workers), then headless Chromium
-//! loads every page; the table cells and heatmap cells it rendered are checked against the
-//! REST results, the relevancy pictures are fetched, and a screenshot of the run page is
-//! saved under the target folder.
+//! (2 `tiny` scenes, 2 seeds × γ ∈ {0, 3} × λ_cos ∈ {0.5, 1}, 1 epoch, two workers), then
+//! headless Chromium loads every page; every table cell, heatmap cell and best it rendered,
+//! and every cell of `/api/sweeps/{id}/grid` and `/best`, is checked against the mean over
+//! seeds recomputed here from the long export (`results.csv`), the relevancy pictures are
+//! fetched, and a screenshot of the run page is saved under the target folder.
 //!
 //! Chromium comes from `NRGS_CHROMIUM` or `/usr/bin/chromium` (`.ci/run` installs Debian's
 //! package). Without it the test says so and passes, except under `CI=true`, where it fails.
 
 use anyhow::{Context, Result, bail, ensure};
-use nrgs_schemas::api::{GridCell, ResultRow, RunInfo};
+use nrgs_schemas::api::{BestCell, GridCell, RunInfo};
 use nrgs_tests::{Api, Process, TEST_TOKEN, binary};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -114,7 +115,16 @@ async fn every_page_renders_the_rest_results_in_headless_chromium() -> Result<()
     // A finished demo run, served.
     let log = std::fs::File::create(dir.path().join("demo.log"))?;
     let mut child = Command::new(binary("nrgs-demo"))
-        .args(["--scenes", "2", "--gamma", "0,3", "--lambda-cos", "1"])
+        .args([
+            "--scenes",
+            "2",
+            "--gamma",
+            "0,3",
+            "--lambda-cos",
+            "0.5,1",
+            "--seeds",
+            "0,1",
+        ])
         .args(["--epochs", "1", "--workers", "2", "--serve", "--data-dir"])
         .arg(dir.path().join("data"))
         .env("NRGS_TOKEN", TEST_TOKEN)
@@ -171,37 +181,193 @@ async fn every_page_renders_the_rest_results_in_headless_chromium() -> Result<()
         );
     }
 
-    let results: Vec<ResultRow> = api
-        .get(&format!("/api/runs/{id}/results?limit=100000"))
+    // The long export, and from it per (setting, metric) the mean over seeds of each seed's
+    // mean over scenes, and per (setting, scene, metric) the mean over seeds.
+    let csv = reqwest::get(format!("{url}/api/runs/{id}/results.csv"))
+        .await?
+        .error_for_status()?
+        .text()
         .await?;
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().context("a CSV header")?.split(',').collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|c| *c == name)
+            .context(name.to_string())
+    };
+    let (setting_c, seed_c, scene_c, frame_c) = (
+        column("setting")?,
+        column("seed")?,
+        column("scene")?,
+        column("frame")?,
+    );
+    // (metric, setting) → seed → scene → value
+    let mut long: BTreeMap<(String, String), BTreeMap<String, BTreeMap<String, f64>>> =
+        BTreeMap::new();
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        if !fields[frame_c].is_empty() {
+            continue;
+        }
+        for metric in ["miou", "localization_accuracy"] {
+            let value: f64 = fields[column(metric)?].parse()?;
+            long.entry((metric.to_string(), fields[setting_c].to_string()))
+                .or_default()
+                .entry(fields[seed_c].to_string())
+                .or_default()
+                .insert(fields[scene_c].to_string(), value);
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let expected = |metric: &str, setting: &str, scene: Option<&str>| -> Result<f64> {
+        let seeds = long
+            .get(&(metric.to_string(), setting.to_string()))
+            .with_context(|| format!("no {metric} of {setting} in the export"))?;
+        let per_seed: Vec<f64> = seeds
+            .values()
+            .map(|scenes| match scene {
+                Some(scene) => scenes[scene],
+                None => mean(&scenes.values().copied().collect::<Vec<_>>()),
+            })
+            .collect();
+        Ok(mean(&per_seed))
+    };
+    ensure!(
+        long.len() == 2 * 5,
+        "2 metrics × (baseline + 4 settings): {:?}",
+        long.keys()
+    );
+    for ((_, setting), seeds) in &long {
+        let want = if setting == "baseline" { 1 } else { 2 };
+        ensure!(
+            seeds.len() == want,
+            "{setting}: {want} seeds, got {seeds:?}"
+        );
+    }
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+
+    // REST: the grid and the best.
+    let grid: Vec<GridCell> = api.get(&format!("/api/sweeps/{id}/grid")).await?;
+    for metric in ["miou", "localization_accuracy"] {
+        let cells: Vec<&GridCell> = grid.iter().filter(|c| c.metric == metric).collect();
+        ensure!(
+            cells.len() == 5,
+            "{metric}: 5 grid cells, got {}",
+            cells.len()
+        );
+        for cell in &cells {
+            ensure!(
+                close(cell.mean, expected(metric, &cell.trial, None)?),
+                "grid {metric} {}: {} vs the export",
+                cell.trial,
+                cell.mean
+            );
+        }
+        let best: BestCell = api
+            .get(&format!("/api/sweeps/{id}/best?metric={metric}"))
+            .await?;
+        let mut ranked: Vec<(String, f64)> = long
+            .keys()
+            .filter(|(m, s)| m == metric && s != "baseline")
+            .map(|(_, s)| Ok((s.clone(), expected(metric, s, None)?)))
+            .collect::<Result<_>>()?;
+        ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+        ensure!(
+            best.best.trial == ranked[0].0,
+            "best {metric}: {best:?} vs {ranked:?}"
+        );
+        ensure!(best.second.as_ref().is_some_and(|s| s.trial == ranked[1].0));
+    }
+
+    // pandas, from the Parquet export's parameter columns alone, gives the same heatmap.
+    let parquet = reqwest::get(format!("{url}/api/runs/{id}/results.parquet"))
+        .await?
+        .error_for_status()?
+        .bytes()
+        .await?;
+    let parquet_path = dir.path().join("results.parquet");
+    std::fs::write(&parquet_path, &parquet)?;
+    let pandas = Command::new("python3")
+        .args(["-c", "import pandas, pyarrow"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if pandas {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/sweep_groupby.py");
+        for metric in ["miou", "localization_accuracy"] {
+            let output = Command::new("python3")
+                .arg(script)
+                .arg(&parquet_path)
+                .arg(metric)
+                .output()?;
+            ensure!(
+                output.status.success(),
+                "{script}: {}",
+                String::from_utf8_lossy(&output.stderr)
+            );
+            let cells: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout)?;
+            ensure!(cells.len() == 4, "pandas: 4 cells, got {cells:?}");
+            for cell in &cells {
+                let from_grid = grid
+                    .iter()
+                    .find(|g| {
+                        g.metric == metric
+                            && g.gamma == cell["gamma"].as_f64()
+                            && g.lambda_cos == cell["lambda_cos"].as_f64()
+                            && g.variant.as_deref() == cell["variant"].as_str()
+                            && g.variance_weighted == cell["variance_weighted"].as_bool()
+                    })
+                    .with_context(|| format!("no grid cell for pandas' {cell}"))?;
+                let mean = cell["mean"].as_f64().context("mean")?;
+                let std = cell["std"].as_f64().context("std")?;
+                ensure!(
+                    close(from_grid.mean, mean),
+                    "{metric} {cell} vs {from_grid:?}"
+                );
+                ensure!(
+                    (from_grid.std.context("std")? - std).abs() < 1e-12,
+                    "{metric} {cell} vs {from_grid:?}"
+                );
+                ensure!(cell["n"] == 2 && from_grid.n == 2);
+            }
+        }
+    } else if std::env::var("CI").is_ok_and(|v| v == "true") {
+        bail!("CI=true but python3 lacks pandas/pyarrow: .ci/run installs them");
+    } else {
+        eprintln!("skipping the pandas group-by: python3 with pandas and pyarrow not found");
+    }
+
+    // The run page's tables: a row per setting, every cell the mean over seeds.
     let dom = dump_dom(&chromium, &profile, &format!("{url}/runs/{id}"))?;
     let mut checked = 0;
     for metric in ["miou", "localization_accuracy"] {
         let cells = elements_with(table(&dom, &format!("table-{metric}"))?, "data-column");
-        let mut means: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
-        for row in results
-            .iter()
-            .filter(|r| r.metric == metric && r.frame.is_none())
-        {
-            let cell = cells
-                .iter()
-                .find(|c| c["data-trial"] == row.trial && c["data-column"] == row.scene)
-                .with_context(|| format!("no {metric} cell for {} {}", row.trial, row.scene))?;
+        ensure!(
+            cells.len() == 5 * 3,
+            "5 settings × (2 scenes + mean): {cells:?}"
+        );
+        for cell in &cells {
+            let setting = &cell["data-trial"];
+            let scene = (cell["data-column"] != "mean").then_some(cell["data-column"].as_str());
             let shown: f64 = cell["data-value"].parse()?;
             ensure!(
-                shown == row.value,
-                "{metric} {} {}: page {shown}, REST {}",
-                row.trial,
-                row.scene,
-                row.value
+                close(shown, expected(metric, setting, scene)?),
+                "{metric} {setting} {scene:?}: page {shown}"
             );
-            means.entry(&row.trial).or_default().push(row.value);
+            if setting != "baseline" {
+                ensure!(
+                    cell.contains_key("data-std"),
+                    "a spread over 2 seeds: {cell:?}"
+                );
+            }
             checked += 1;
         }
-        ensure!(means.len() == 3, "baseline + 2 trials: {means:?}");
-        let best = means
-            .iter()
-            .map(|(t, v)| (*t, v.iter().sum::<f64>() / v.len() as f64))
+        let best = long
+            .keys()
+            .filter(|(m, _)| m == metric)
+            .map(|(_, s)| Ok((s.clone(), expected(metric, s, None)?)))
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .unwrap();
         let cell = cells
@@ -209,22 +375,20 @@ async fn every_page_renders_the_rest_results_in_headless_chromium() -> Result<()
             .find(|c| c["data-trial"] == best.0 && c["data-column"] == "mean")
             .context("a mean cell")?;
         ensure!(
-            (cell["data-value"].parse::<f64>()? - best.1).abs() < 1e-12,
-            "mean of {}",
-            best.0
-        );
-        ensure!(
             cell.get("class").is_some_and(|c| c == "best"),
             "the best mean is bold: {cell:?}"
         );
     }
     ensure!(
-        checked == 12,
-        "2 metrics × 3 trials × 2 scenes, got {checked}"
+        checked == 30,
+        "2 metrics × 5 settings × 3 columns, got {checked}"
     );
+    // The per-seed view: one row per trial.
+    let dom = dump_dom(&chromium, &profile, &format!("{url}/runs/{id}?seeds=each"))?;
+    let rows = elements_with(table(&dom, "table-miou")?, "data-column");
+    ensure!(rows.len() == 9 * 3, "9 trials × 3 columns: {}", rows.len());
 
-    // The heatmaps against /api/sweeps/{id}/grid.
-    let grid: Vec<GridCell> = api.get(&format!("/api/sweeps/{id}/grid")).await?;
+    // The heatmaps against the export (and the grid).
     let dom = dump_dom(&chromium, &profile, &format!("{url}/runs/{id}/sweep"))?;
     let boxes: Vec<&str> = dom.split("class=\"heatmap-box\"").skip(1).collect();
     ensure!(
@@ -234,15 +398,24 @@ async fn every_page_renders_the_rest_results_in_headless_chromium() -> Result<()
     );
     for piece in boxes {
         let metric = elements_with(piece, "data-metric")[0]["data-metric"].clone();
-        let cells = elements_with(piece, "data-gamma");
-        ensure!(cells.len() == 2, "2 cells of {metric}: {cells:?}");
+        let cells = elements_with(piece, "data-row");
+        ensure!(cells.len() == 4, "4 cells of {metric}: {cells:?}");
         for cell in &cells {
-            let expected = grid
+            let want = expected(&metric, &cell["data-trial"], None)?;
+            ensure!(
+                close(cell["data-value"].parse::<f64>()?, want),
+                "{cell:?}: {want}"
+            );
+            ensure!(
+                cell["data-n"] == "2" && cell["data-short"] == "false",
+                "{cell:?}"
+            );
+            let from_grid = grid
                 .iter()
                 .find(|g| g.metric == metric && g.trial == cell["data-trial"])
                 .with_context(|| format!("no grid cell for {cell:?}"))?;
-            ensure!(cell["data-value"].parse::<f64>()? == expected.mean);
-            ensure!(cell["data-gamma"].parse::<f64>()? == expected.gamma.unwrap_or(f64::NAN));
+            ensure!(cell["data-value"].parse::<f64>()? == from_grid.mean);
+            ensure!(cell["data-row"].parse::<f64>()? == from_grid.gamma.unwrap_or(f64::NAN));
         }
         let best = grid
             .iter()

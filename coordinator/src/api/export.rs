@@ -1,22 +1,106 @@
 //! `/api/runs/{id}/results.csv` and `.parquet`: a run's results with one row per (trial,
-//! scene, frame, query) and one column per metric (the scene figures are the rows without
-//! frame and query). For pandas, polars, DuckDB or a spreadsheet.
+//! scene, frame, query): the keys, the trial's setting and every regularize parameter as its
+//! own column (so a frame groups by `gamma` or `seed` without parsing names; empty for the
+//! baseline), then one column per metric (the scene figures are the rows without frame and
+//! query). `/api/runs/{id}/jobs.csv`: one row per job of the run with its runtime. For
+//! pandas, polars, DuckDB or a spreadsheet.
 
 use super::ApiPath;
 use super::AppError;
 use crate::db;
 use crate::state::AppState;
-use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray};
+use crate::summary::RunSummary;
+use arrow_array::{ArrayRef, BooleanArray, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
+use nrgs_schemas::stage::RegularizeParams;
 use parquet::arrow::ArrowWriter;
+use serde_json::Value;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-/// The columns before the metric columns.
-pub const KEY_COLUMNS: [&str; 5] = ["run_id", "trial", "scene", "frame", "query"];
+/// The key columns; the parameter columns ([`param_columns`]) and the metric columns follow.
+pub const KEY_COLUMNS: [&str; 8] = [
+    "run_id", "dataset", "trial", "setting", "baseline", "scene", "frame", "query",
+];
+
+/// The parameter columns that come first, in this order; the others follow by name.
+const LEADING_PARAMS: [&str; 5] = ["gamma", "lambda_cos", "variant", "variance_weighted", "seed"];
+
+/// A column of the trials' regularize parameters: every field of [`RegularizeParams`] (as it
+/// serializes), [`LEADING_PARAMS`] first, with the Arrow type of its values.
+pub fn param_columns() -> Vec<(String, DataType)> {
+    let Ok(Value::Object(fields)) = serde_json::to_value(RegularizeParams::default()) else {
+        unreachable!("RegularizeParams serializes as an object");
+    };
+    let mut fields: Vec<(String, Value)> = fields.into_iter().collect();
+    fields.sort_by_key(|(name, _)| {
+        (
+            LEADING_PARAMS
+                .iter()
+                .position(|p| p == name)
+                .unwrap_or(LEADING_PARAMS.len()),
+            name.clone(),
+        )
+    });
+    fields
+        .into_iter()
+        .map(|(name, value)| {
+            let kind = match value {
+                Value::Bool(_) => DataType::Boolean,
+                Value::Number(n) if n.is_f64() => DataType::Float64,
+                Value::Number(_) => DataType::Int64,
+                _ => DataType::Utf8,
+            };
+            (name, kind)
+        })
+        .collect()
+}
+
+/// What the export says of each trial: its setting and its params as JSON fields.
+struct TrialColumns {
+    setting: String,
+    baseline: bool,
+    params: serde_json::Map<String, Value>,
+}
+
+fn trial_columns(summary: &RunSummary) -> BTreeMap<String, TrialColumns> {
+    let mut out = BTreeMap::new();
+    for setting in &summary.settings {
+        for trial in setting.trials() {
+            let params = summary
+                .trials
+                .iter()
+                .find(|t| t.name == trial)
+                .and_then(|t| t.params.as_ref())
+                .and_then(|p| match serde_json::to_value(p) {
+                    Ok(Value::Object(map)) => Some(map),
+                    _ => None,
+                })
+                .unwrap_or_default();
+            out.insert(
+                trial.to_string(),
+                TrialColumns {
+                    setting: setting.name.clone(),
+                    baseline: setting.baseline,
+                    params,
+                },
+            );
+        }
+    }
+    out
+}
+
+/// A parameter's JSON value as a CSV field (empty for none).
+fn param_text(value: Option<&Value>) -> String {
+    match value {
+        None | Some(Value::Null) => String::new(),
+        Some(Value::String(s)) => csv_field(s),
+        Some(other) => other.to_string(),
+    }
+}
 
 /// A run's results pivoted: the metric names (sorted) and the rows in result order.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -92,30 +176,46 @@ pub fn csv_field(text: &str) -> String {
     }
 }
 
-/// A run's results as CSV, one row per (trial, scene, frame, query).
-#[utoipa::path(get, path = "/api/runs/{id}/results.csv", params(("id" = String, Path)),
-    responses((status = 200, content_type = "text/csv", body = String), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
-pub async fn csv(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<String>,
-) -> Result<impl IntoResponse, AppError> {
-    require_run(&state, &id).await?;
-    let wide = wide_results(&state, &id).await?;
+async fn summary(state: &AppState, id: &str) -> Result<std::sync::Arc<RunSummary>, AppError> {
+    state
+        .summaries
+        .get(&state.pool, id)
+        .await?
+        .ok_or_else(|| AppError::NotFound(format!("unknown run {id:?}")))
+}
+
+/// The results as CSV text (see [`wide_batch`] for the columns).
+pub fn wide_csv(summary: &RunSummary, wide: &WideResults) -> String {
+    let trials = trial_columns(summary);
+    let params = param_columns();
+    let id = &summary.info.id;
     let mut out = KEY_COLUMNS.join(",");
+    for (name, _) in &params {
+        out.push(',');
+        out.push_str(&csv_field(name));
+    }
     for metric in &wide.metrics {
         out.push(',');
         out.push_str(&csv_field(metric));
     }
     out.push('\n');
     for ((trial, scene, frame, query), values) in &wide.rows {
+        let columns = trials.get(trial);
         let fields = [
-            csv_field(&id),
+            csv_field(id),
+            csv_field(&summary.info.dataset),
             csv_field(trial),
+            csv_field(columns.map_or(trial.as_str(), |c| c.setting.as_str())),
+            columns.is_some_and(|c| c.baseline).to_string(),
             csv_field(scene),
             csv_field(frame.as_deref().unwrap_or("")),
             csv_field(query.as_deref().unwrap_or("")),
         ];
         out.push_str(&fields.join(","));
+        for (name, _) in &params {
+            out.push(',');
+            out.push_str(&param_text(columns.and_then(|c| c.params.get(name))));
+        }
         for value in values {
             out.push(',');
             if let Some(v) = value {
@@ -124,6 +224,20 @@ pub async fn csv(
         }
         out.push('\n');
     }
+    out
+}
+
+/// A run's results as CSV, one row per (trial, scene, frame, query), with the trial's
+/// parameters as columns.
+#[utoipa::path(get, path = "/api/runs/{id}/results.csv", params(("id" = String, Path)),
+    responses((status = 200, content_type = "text/csv", body = String), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
+pub async fn csv(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<impl IntoResponse, AppError> {
+    require_run(&state, &id).await?;
+    let summary = summary(&state, &id).await?;
+    let wide = wide_results(&state, &id).await?;
     Ok((
         [
             (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
@@ -132,29 +246,43 @@ pub async fn csv(
                 format!("attachment; filename=\"{id}-results.csv\""),
             ),
         ],
-        out,
+        wide_csv(&summary, &wide),
     ))
 }
 
-/// The wide results as one Arrow batch.
-pub fn wide_batch(run_id: &str, wide: &WideResults) -> Result<RecordBatch, AppError> {
+/// The wide results as one Arrow batch: [`KEY_COLUMNS`], then [`param_columns`] (null for
+/// the baseline), then one `Float64` column per metric.
+pub fn wide_batch(summary: &RunSummary, wide: &WideResults) -> Result<RecordBatch, AppError> {
+    let trials = trial_columns(summary);
+    let params = param_columns();
+    let rows = &wide.rows;
+    let of = |trial: &str| trials.get(trial);
     let mut fields = vec![
         Field::new("run_id", DataType::Utf8, false),
+        Field::new("dataset", DataType::Utf8, false),
         Field::new("trial", DataType::Utf8, false),
+        Field::new("setting", DataType::Utf8, false),
+        Field::new("baseline", DataType::Boolean, false),
         Field::new("scene", DataType::Utf8, false),
         Field::new("frame", DataType::Utf8, true),
         Field::new("query", DataType::Utf8, true),
     ];
-    fields.extend(
-        wide.metrics
-            .iter()
-            .map(|m| Field::new(m, DataType::Float64, true)),
-    );
-    let rows = &wide.rows;
     let mut columns: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(rows.iter().map(|_| run_id))),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|_| summary.info.id.as_str()),
+        )),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|_| summary.info.dataset.as_str()),
+        )),
         Arc::new(StringArray::from_iter_values(
             rows.iter().map(|(k, _)| k.0.as_str()),
+        )),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|(k, _)| {
+            of(&k.0).map_or(k.0.as_str(), |c| c.setting.as_str())
+        }))),
+        Arc::new(BooleanArray::from_iter(
+            rows.iter()
+                .map(|(k, _)| Some(of(&k.0).is_some_and(|c| c.baseline))),
         )),
         Arc::new(StringArray::from_iter_values(
             rows.iter().map(|(k, _)| k.1.as_str()),
@@ -166,13 +294,78 @@ pub fn wide_batch(run_id: &str, wide: &WideResults) -> Result<RecordBatch, AppEr
             rows.iter().map(|(k, _)| k.3.as_deref()),
         )),
     ];
-    for m in 0..wide.metrics.len() {
+    for (name, kind) in &params {
+        let value = |k: &WideKey| of(&k.0).and_then(|c| c.params.get(name));
+        let column: ArrayRef = match kind {
+            DataType::Boolean => Arc::new(BooleanArray::from_iter(
+                rows.iter().map(|(k, _)| value(k).and_then(Value::as_bool)),
+            )),
+            DataType::Float64 => Arc::new(Float64Array::from_iter(
+                rows.iter().map(|(k, _)| value(k).and_then(Value::as_f64)),
+            )),
+            DataType::Int64 => Arc::new(Int64Array::from_iter(
+                rows.iter().map(|(k, _)| value(k).and_then(Value::as_i64)),
+            )),
+            _ => Arc::new(StringArray::from_iter(
+                rows.iter().map(|(k, _)| value(k).and_then(Value::as_str)),
+            )),
+        };
+        fields.push(Field::new(name, kind.clone(), true));
+        columns.push(column);
+    }
+    for (m, metric) in wide.metrics.iter().enumerate() {
+        fields.push(Field::new(metric, DataType::Float64, true));
         columns.push(Arc::new(Float64Array::from_iter(
             rows.iter().map(|(_, values)| values[m]),
         )));
     }
     RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
         .map_err(|e| AppError::Internal(format!("building the results table: {e}")))
+}
+
+/// A run's jobs as CSV: `job_id, stage, scene, state, trials, num_leases, worker,
+/// runtime_seconds, cache_hit`. The runtime is the last lease to the success (empty for a
+/// cache hit or a job that did not succeed); `trials` names the trials whose evaluate job is
+/// the job or depends on it directly (`;`-separated).
+#[utoipa::path(get, path = "/api/runs/{id}/jobs.csv", params(("id" = String, Path)),
+    responses((status = 200, content_type = "text/csv", body = String), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
+pub async fn jobs_csv(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<impl IntoResponse, AppError> {
+    require_run(&state, &id).await?;
+    let jobs = db::jobs::run_job_metrics(&state.pool, &id).await?;
+    let mut out = String::from(
+        "job_id,stage,scene,state,trials,num_leases,worker,runtime_seconds,cache_hit\n",
+    );
+    for job in &jobs {
+        let fields = [
+            csv_field(&job.id),
+            job.stage.as_str().to_string(),
+            csv_field(&job.scene),
+            job.state.as_str().to_string(),
+            csv_field(&job.trials),
+            job.num_leases.to_string(),
+            csv_field(job.worker.as_deref().unwrap_or("")),
+            job.runtime_ms
+                .filter(|_| job.state == nrgs_schemas::JobState::Succeeded)
+                .map(|ms| (ms.max(0) as f64 / 1000.0).to_string())
+                .unwrap_or_default(),
+            job.cache_hit.to_string(),
+        ];
+        out.push_str(&fields.join(","));
+        out.push('\n');
+    }
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}-jobs.csv\""),
+            ),
+        ],
+        out,
+    ))
 }
 
 /// A run's results as a zstd Parquet file, one row per (trial, scene, frame, query).
@@ -183,8 +376,9 @@ pub async fn parquet(
     ApiPath(id): ApiPath<String>,
 ) -> Result<impl IntoResponse, AppError> {
     require_run(&state, &id).await?;
+    let summary = summary(&state, &id).await?;
     let wide = wide_results(&state, &id).await?;
-    let batch = wide_batch(&id, &wide)?;
+    let batch = wide_batch(&summary, &wide)?;
     let internal = |e: parquet::errors::ParquetError| {
         AppError::Internal(format!("writing the results Parquet: {e}"))
     };

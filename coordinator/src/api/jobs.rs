@@ -134,3 +134,26 @@ pub async fn retry(
     state.work_available.notify_waiters();
     get(State(state), ApiPath(id)).await
 }
+
+impl From<crate::training::TrainingError> for AppError {
+    fn from(error: crate::training::TrainingError) -> Self {
+        use crate::training::TrainingError;
+        match error {
+            TrainingError::NotFound(message) => AppError::NotFound(message),
+            TrainingError::Store(message) => AppError::Unavailable(message),
+            TrainingError::Db(error) => AppError::from(error),
+        }
+    }
+}
+
+/// A succeeded regularize job's training curves: per model it trained, the mean batch loss of
+/// each epoch, as its manifest recorded them.
+#[utoipa::path(get, path = "/api/jobs/{id}/training", params(("id" = String, Path)),
+    responses((status = 200, body = nrgs_schemas::api::TrainingCurves), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+pub async fn training(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Json<nrgs_schemas::api::TrainingCurves>, AppError> {
+    let curves = state.training.get(&state.pool, &state.store, &id).await?;
+    Ok(Json(curves.as_ref().clone()))
+}

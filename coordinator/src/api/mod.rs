@@ -140,6 +140,7 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(jobs::list))
         .routes(routes!(jobs::get))
         .routes(routes!(jobs::retry))
+        .routes(routes!(jobs::training))
         .routes(routes!(workers::register, workers::list))
         .routes(routes!(leases::lease))
         .routes(routes!(leases::heartbeat))
@@ -150,6 +151,7 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(results::csv))
         .routes(routes!(export::csv))
         .routes(routes!(export::parquet))
+        .routes(routes!(export::jobs_csv))
         .split_for_parts();
     declare_common_answers(&mut openapi);
     (router, openapi)

@@ -3,11 +3,10 @@
 
 use super::{ApiJson, AppError};
 use super::{ApiPath, ApiQuery};
-use crate::db;
 use crate::state::AppState;
 use axum::Json;
 use axum::extract::State;
-use nrgs_schemas::api::{BASELINE_TRIAL, ErrorBody, GridCell, RunCreated, RunRequest};
+use nrgs_schemas::api::{BestCell, ErrorBody, GridCell, RunCreated, RunRequest};
 use serde::Deserialize;
 
 /// Submits a sweep: a run that must carry a grid.
@@ -25,36 +24,30 @@ pub async fn create(
     super::runs::create(State(state), ApiJson(request)).await
 }
 
-async fn cells(state: &AppState, id: &str) -> Result<Vec<GridCell>, AppError> {
-    if db::runs::get(&state.pool, id).await?.is_none() {
-        return Err(AppError::NotFound(format!("unknown sweep {id:?}")));
-    }
-    Ok(db::results::grid(&state.pool, id)
+async fn summary(
+    state: &AppState,
+    id: &str,
+) -> Result<std::sync::Arc<crate::summary::RunSummary>, AppError> {
+    state
+        .summaries
+        .get(&state.pool, id)
         .await?
-        .into_iter()
-        .map(|cell| GridCell {
-            trial: cell.trial,
-            gamma: cell.gamma,
-            lambda_cos: cell.lambda_cos,
-            variant: cell.variant,
-            metric: cell.metric,
-            mean: cell.mean,
-            num_scenes: cell.num_scenes as u64,
-        })
-        .collect())
+        .ok_or_else(|| AppError::NotFound(format!("unknown sweep {id:?}")))
 }
 
-/// Per trial and metric, the mean of the scene figures over the sweep's scenes.
+/// Per setting (the trials that differ only in their seed) and metric: the mean over seeds
+/// of each seed's mean over the sweep's scenes, the standard deviation and the count of
+/// seeds, and the same per scene.
 #[utoipa::path(get, path = "/api/sweeps/{id}/grid", params(("id" = String, Path)),
     responses((status = 200, body = Vec<GridCell>), (status = 404, body = ErrorBody)))]
 pub async fn grid(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Json<Vec<GridCell>>, AppError> {
-    Ok(Json(cells(&state, &id).await?))
+    Ok(Json(summary(&state, &id).await?.grid_cells()))
 }
 
-/// Which metric ranks the trials.
+/// Which metric ranks the settings.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
@@ -63,20 +56,19 @@ pub struct BestQuery {
     pub metric: Option<String>,
 }
 
-/// The trial (not the baseline) with the highest mean of a metric.
+/// The setting (not the baseline) with the highest mean over seeds of a metric, the second,
+/// and whether the two are within one standard deviation of each other.
 #[utoipa::path(get, path = "/api/sweeps/{id}/best", params(("id" = String, Path), BestQuery),
-    responses((status = 200, body = GridCell), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = BestCell), (status = 404, body = ErrorBody)))]
 pub async fn best(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
     ApiQuery(query): ApiQuery<BestQuery>,
-) -> Result<Json<GridCell>, AppError> {
+) -> Result<Json<BestCell>, AppError> {
     let metric = query.metric.unwrap_or_else(|| "miou".into());
-    cells(&state, &id)
+    summary(&state, &id)
         .await?
-        .into_iter()
-        .filter(|cell| cell.metric == metric && cell.trial != BASELINE_TRIAL)
-        .max_by(|a, b| a.mean.total_cmp(&b.mean))
+        .best(&metric)
         .map(Json)
         .ok_or_else(|| AppError::NotFound(format!("no results of metric {metric:?} yet")))
 }

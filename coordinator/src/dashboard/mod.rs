@@ -10,6 +10,7 @@ mod jobs;
 mod relevancy;
 mod runs;
 mod sweep;
+mod training;
 
 use crate::db::DbError;
 use crate::state::AppState;
@@ -28,6 +29,7 @@ pub fn routes() -> Router<AppState> {
         .route("/runs/{id}", get(runs::page))
         .route("/runs/{id}/sweep", get(sweep::page))
         .route("/runs/{id}/relevancy", get(relevancy::page))
+        .route("/runs/{id}/training", get(training::page))
         .route("/jobs/{id}/files/{*name}", get(relevancy::file))
         .route("/jobs", get(jobs::jobs))
         .route("/workers", get(jobs::workers))
@@ -104,6 +106,7 @@ td.text { text-align: left; max-width: 420px; overflow: hidden; text-overflow: e
 .state.blocked, .state.queued { color: #1d2330; }
 .state.active { background: #3b6fb6; }
 .muted { color: #69718a; } .error { color: #a3221c; }
+.spread { font-size: 85%; color: #69718a; } .short { font-size: 85%; color: #a3621c; }
 form.filters { display: flex; gap: 10px; align-items: end; margin: 8px 0; }
 form.filters label { display: flex; flex-direction: column; font-size: 12px; color: #69718a; }
 .gallery { display: flex; flex-wrap: wrap; gap: 12px; }

@@ -552,3 +552,51 @@ pub async fn list_page(
         .push_bind(filter.limit);
     query.build_query_as().fetch_all(pool).await
 }
+
+/// One job of a run as the job-metrics export shows it: what it was, how it ended, and how
+/// long it ran (its last lease to its success; `None` for a cache hit or a job that did not
+/// succeed).
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct JobMetricsRow {
+    pub id: String,
+    pub stage: Stage,
+    pub scene: String,
+    pub state: JobState,
+    /// The trials of the run whose evaluate job is this job or depends on it directly (a
+    /// regularize job; the lift, for the baseline), `;`-separated; empty for the others.
+    pub trials: String,
+    pub num_leases: i64,
+    /// The worker that completed it (its last lease).
+    pub worker: Option<String>,
+    pub runtime_ms: Option<i64>,
+    pub cache_hit: bool,
+}
+
+/// Every job of a run with its runtime, by stage, scene and id.
+pub async fn run_job_metrics(
+    pool: &SqlitePool,
+    run_id: &str,
+) -> Result<Vec<JobMetricsRow>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT j.id, j.stage, j.scene, j.state, \
+           coalesce((SELECT group_concat(trial, ';') FROM ( \
+             SELECT DISTINCT tj.trial FROM trial_jobs tj \
+             LEFT JOIN job_dependencies d ON d.job_id = tj.job_id \
+             WHERE tj.run_id = ?1 AND (tj.job_id = j.id OR d.depends_on = j.id) \
+             ORDER BY tj.trial)), '') AS trials, \
+           j.num_leases, \
+           (SELECT w.name FROM events e JOIN workers w ON w.id = e.worker_id \
+            WHERE e.job_id = j.id AND e.kind = 'leased' ORDER BY e.at_ms DESC, e.id DESC \
+            LIMIT 1) AS worker, \
+           (SELECT max(CASE WHEN e.kind = 'succeeded' THEN e.at_ms END) \
+                 - max(CASE WHEN e.kind = 'leased' THEN e.at_ms END) \
+            FROM events e WHERE e.job_id = j.id AND e.kind IN ('leased', 'succeeded')) \
+             AS runtime_ms, \
+           (j.state = 'succeeded' AND j.num_leases = 0) AS cache_hit \
+         FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id WHERE rj.run_id = ?1 \
+         ORDER BY j.depth, j.stage, j.scene, j.id",
+    )
+    .bind(run_id)
+    .fetch_all(pool)
+    .await
+}

@@ -226,3 +226,29 @@ async fn migration_0004_keeps_every_row_and_leaves_the_stages_to_rust() {
             .is_err()
     );
 }
+
+#[tokio::test]
+async fn migration_0005_drops_the_evaluate_seconds_rows_and_only_those() {
+    let folder = tempfile::tempdir().unwrap();
+    let pool = database_at_0003(folder.path()).await;
+    let migrator = sqlx::migrate!("../migrations");
+    migrator.run_to(4, &pool).await.unwrap();
+    sqlx::raw_sql(
+        "INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES \
+         ('ingest-1', 's', NULL, NULL, 'miou', 0.5), \
+         ('ingest-1', 's', NULL, NULL, 'evaluate_seconds', 12.5), \
+         ('ingest-1', 's', 'frame_00001', 'mug', 'iou', 0.25)",
+    )
+    .execute(&pool)
+    .await
+    .unwrap();
+    migrator.run(&pool).await.unwrap();
+    let left: Vec<(String, f64)> = sqlx::query_as(
+        "SELECT metric, value FROM results WHERE job_id = 'ingest-1' \
+             AND metric IN ('miou', 'evaluate_seconds', 'iou') ORDER BY id",
+    )
+    .fetch_all(&pool)
+    .await
+    .unwrap();
+    assert_eq!(left, [("miou".into(), 0.5), ("iou".into(), 0.25)]);
+}

@@ -118,34 +118,6 @@ pub async fn list(
     .await
 }
 
-/// Per trial and metric: the mean over scenes of the scene-level figures (rows without frame
-/// and query) of a run, with the trial's swept values.
-#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
-pub struct GridRecord {
-    pub trial: String,
-    pub gamma: Option<f64>,
-    pub lambda_cos: Option<f64>,
-    pub variant: Option<String>,
-    pub metric: String,
-    pub mean: f64,
-    pub num_scenes: i64,
-}
-
-/// The sweep grid of a run.
-pub async fn grid(pool: &SqlitePool, run_id: &str) -> Result<Vec<GridRecord>, sqlx::Error> {
-    sqlx::query_as(
-        "SELECT t.name AS trial, t.gamma, t.lambda_cos, t.variant, r.metric, \
-         avg(r.value) AS mean, count(DISTINCT tj.scene) AS num_scenes \
-         FROM trials t JOIN trial_jobs tj ON tj.run_id = t.run_id AND tj.trial = t.name \
-         JOIN results r ON r.job_id = tj.job_id \
-         WHERE t.run_id = ? AND r.frame IS NULL AND r.query IS NULL \
-         GROUP BY t.name, r.metric ORDER BY t.name, r.metric",
-    )
-    .bind(run_id)
-    .fetch_all(pool)
-    .await
-}
-
 /// A scene-level figure (a row without frame and query) of a run's trial.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct SceneFigure {

@@ -38,9 +38,14 @@ async fn the_reports_numbers_equal_the_rest_results() {
     let rows: Vec<ResultRow> = serde_json::from_slice(&body).unwrap();
     let (_, _, body) = get(&f.state, &format!("/api/sweeps/{}/grid", f.run_id)).await;
     let grid: Vec<GridCell> = serde_json::from_slice(&body).unwrap();
-    let report = Report::load(&f.state.pool, &f.run_id, std::slice::from_ref(&f.run_id))
-        .await
-        .unwrap();
+    let report = Report::load(
+        &f.state.pool,
+        &f.state.store,
+        &f.run_id,
+        std::slice::from_ref(&f.run_id),
+    )
+    .await
+    .unwrap();
     let (md, figures) = report.render();
     let labels: std::collections::BTreeMap<String, String> = report
         .main
@@ -87,7 +92,7 @@ async fn the_reports_numbers_equal_the_rest_results() {
         .1;
     for cell in grid
         .iter()
-        .filter(|c| c.metric == "miou" && c.trial.ends_with("shared_s0"))
+        .filter(|c| c.metric == "miou" && c.trial.ends_with("_shared"))
     {
         assert!(
             svg.contains(&format!(
@@ -102,7 +107,7 @@ async fn the_reports_numbers_equal_the_rest_results() {
 
     // The noise study: the method trial is the default γ = 3, λ_cos = 1 shared weighted one,
     // its gain is its mean minus the baseline's.
-    let method = "g3_l1_shared_s0";
+    let (method, method_trial) = ("g3_l1_shared", "g3_l1_shared_s0");
     let mean = |trial: &str| {
         let v: Vec<f64> = rows
             .iter()
@@ -116,10 +121,10 @@ async fn the_reports_numbers_equal_the_rest_results() {
     assert_eq!(study.len(), 1 + 2, "header + the main run + one noise run");
     assert_eq!(study[1][2], method);
     assert_eq!(study[1][3], format!("{:.3}", mean("baseline")));
-    assert_eq!(study[1][4], format!("{:.3}", mean(method)));
+    assert_eq!(study[1][4], format!("{:.3}", mean(method_trial)));
     assert_eq!(
         study[1][5],
-        format!("{:+.3}", mean(method) - mean("baseline"))
+        format!("{:+.3}", mean(method_trial) - mean("baseline"))
     );
     assert!(figures.iter().any(|(name, _)| name == "noise-miou.svg"));
     assert!(md.contains("## Provenance") && md.contains("\"dataset\": \"synth\""));
@@ -133,7 +138,7 @@ async fn the_reports_numbers_equal_the_rest_results() {
             .starts_with("# NRGS benchmark report")
     );
     assert!(out.join("heatmap-miou-0.svg").exists());
-    let error = Report::load(&f.state.pool, "run-nope", &[])
+    let error = Report::load(&f.state.pool, &f.state.store, "run-nope", &[])
         .await
         .err()
         .unwrap();
@@ -168,12 +173,16 @@ async fn the_tables_built_from_rest_equal_the_dashboards_and_the_results() {
         );
         assert_eq!(table.rows.len(), info.trials.len());
         for row in &table.rows {
+            // One seed: each setting's row is its one trial.
+            let setting = loaded.setting(&row.trial).expect("a row per setting");
+            assert_eq!(setting.replicates.len(), 1);
+            let trial = &setting.replicates[0].1;
             let mut present = Vec::new();
             for (column, scene) in info.scenes.iter().enumerate() {
                 let expected = rows
                     .iter()
                     .find(|r| {
-                        r.trial == row.trial
+                        r.trial == *trial
                             && r.scene == *scene
                             && r.metric == metric
                             && r.frame.is_none()
