@@ -65,7 +65,7 @@ async fn lease_cycles() -> anyhow::Result<()> {
     let server = server(&dir).await?;
     let base = server.url();
     let client = reqwest::Client::new();
-    let num_scenes = 2_000;
+    let num_scenes = 1_000; // MAX_SCENES_PER_DATASET
     register_dataset(&client, &base, num_scenes).await?;
     let run: RunCreated = post(
         &client,
@@ -78,6 +78,7 @@ async fn lease_cycles() -> anyhow::Result<()> {
     let mut tasks = Vec::new();
     for index in 0..CLIENTS {
         let (client, base) = (client.clone(), base.clone());
+        let store = server.state.store.clone();
         tasks.push(tokio::spawn(async move {
             let worker: WorkerInfo = post(
                 &client,
@@ -103,6 +104,13 @@ async fn lease_cycles() -> anyhow::Result<()> {
                     serde_json::json!({"lease_token": lease.lease_token, "done": 1, "total": 2}),
                 )
                 .await?;
+                // What a worker's commit leaves: the manifest the completion names.
+                store
+                    .put(
+                        &lease.job.output.manifest_key(),
+                        bytes::Bytes::from_static(b"{}"),
+                    )
+                    .await?;
                 post::<serde_json::Value>(
                     &client,
                     format!("{base}/api/jobs/{job}/complete"),
@@ -142,8 +150,9 @@ async fn results_latency() -> anyhow::Result<()> {
     let server = server(&dir).await?;
     let base = server.url();
     let client = reqwest::Client::new();
-    // 100 scenes x (ingest + lift + 49 regularize + 50 evaluate) = 10,100 jobs.
-    register_dataset(&client, &base, 100).await?;
+    // 99 scenes x (ingest + lift + 49 regularize + 50 evaluate) = 9,999 jobs (the most a run
+    // may have is MAX_JOBS_PER_RUN, 10,000).
+    register_dataset(&client, &base, 99).await?;
     let grid = [0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0];
     let run: RunCreated = post(
         &client,
@@ -152,7 +161,7 @@ async fn results_latency() -> anyhow::Result<()> {
     )
     .await?
     .unwrap();
-    // 20 rows for each of the 5,000 evaluate jobs = 100,000 result rows.
+    // 20 rows for each of the 4,950 evaluate jobs = 99,000 result rows.
     let pool = &server.state.pool;
     let evaluate_jobs: Vec<(String, String)> =
         sqlx::query_as("SELECT id, scene FROM jobs WHERE stage = 'evaluate'")
@@ -218,6 +227,8 @@ async fn results_latency() -> anyhow::Result<()> {
         format!("/runs/{}", run.run_id),
         format!("/runs/{}/sweep", run.run_id),
         format!("/runs/{}/sweep?scene=s0042", run.run_id),
+        format!("/runs/{}/training", run.run_id),
+        format!("/api/runs/{}/jobs.csv", run.run_id),
         "/jobs".to_string(),
         format!("/jobs?run={}&stage=evaluate&scene=s0042", run.run_id),
         "/workers".to_string(),
