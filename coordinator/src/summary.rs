@@ -202,6 +202,9 @@ pub struct RunSummary {
     pub settings: Vec<Setting>,
     /// `(trial, scene, metric) → value` of the scene-level figures.
     pub figures: BTreeMap<(String, String, String), f64>,
+    /// `(trial, metric) → ` the mean of its figures over the run's scenes that have it
+    /// ([`RunSummary::with_means`]; every table and grid asks for it many times).
+    pub trial_means: HashMap<(String, String), f64>,
     pub runtimes: Vec<StageRuntime>,
     /// First lease and last completion of the run's jobs (ms), when any ran.
     pub started_ms: Option<i64>,
@@ -250,15 +253,19 @@ impl RunSummary {
                 .cmp(&stage_order(&b.stage))
                 .then(a.scene.cmp(&b.scene))
         });
-        Ok(Some(RunSummary {
-            info,
-            settings: settings_of(&trials),
-            trials,
-            figures,
-            runtimes,
-            started_ms,
-            last_completed_ms,
-        }))
+        Ok(Some(
+            RunSummary {
+                info,
+                settings: settings_of(&trials),
+                trials,
+                figures,
+                trial_means: HashMap::new(),
+                runtimes,
+                started_ms,
+                last_completed_ms,
+            }
+            .with_means(),
+        ))
     }
 
     /// The summary of a run as REST shows it: the run (`GET /api/runs/{id}`) and its result
@@ -296,10 +303,12 @@ impl RunSummary {
             settings: settings_of(&trials),
             trials,
             figures,
+            trial_means: HashMap::new(),
             runtimes: Vec::new(),
             started_ms: None,
             last_completed_ms: None,
-        })
+        }
+        .with_means())
     }
 
     /// A scene-level figure.
@@ -311,12 +320,28 @@ impl RunSummary {
 
     /// The mean of a figure over the scenes that have it.
     pub fn mean(&self, trial: &str, metric: &str) -> Option<f64> {
-        mean(
-            self.info
-                .scenes
-                .iter()
-                .filter_map(|scene| self.value(trial, scene, metric)),
-        )
+        self.trial_means
+            .get(&(trial.to_string(), metric.to_string()))
+            .copied()
+    }
+
+    /// Fills [`RunSummary::trial_means`] from the figures of the run's scenes.
+    pub fn with_means(mut self) -> Self {
+        let scenes: std::collections::HashSet<&str> =
+            self.info.scenes.iter().map(String::as_str).collect();
+        let mut sums: HashMap<(String, String), (f64, usize)> = HashMap::new();
+        for ((trial, scene, metric), value) in &self.figures {
+            if scenes.contains(scene.as_str()) {
+                let entry = sums.entry((trial.clone(), metric.clone())).or_default();
+                entry.0 += value;
+                entry.1 += 1;
+            }
+        }
+        self.trial_means = sums
+            .into_iter()
+            .map(|(key, (sum, count))| (key, sum / count as f64))
+            .collect();
+        self
     }
 
     /// A setting's figure on one scene, over its seeds.
@@ -610,12 +635,14 @@ impl RunSummary {
     /// metric, the statistics over seeds (over scenes and per scene).
     pub fn grid_cells(&self) -> Vec<GridCell> {
         let mut out = Vec::new();
+        let mut metrics_of: HashMap<&str, Vec<&str>> = HashMap::new();
+        for (trial, metric) in self.trial_means.keys() {
+            metrics_of.entry(trial).or_default().push(metric);
+        }
         for setting in &self.settings {
-            let mut metrics: Vec<&str> = self
-                .figures
-                .keys()
-                .filter(|(trial, _, _)| setting.trials().any(|t| t == trial))
-                .map(|(_, _, metric)| metric.as_str())
+            let mut metrics: Vec<&str> = setting
+                .trials()
+                .flat_map(|trial| metrics_of.get(trial).into_iter().flatten().copied())
                 .collect();
             metrics.sort_unstable();
             metrics.dedup();
@@ -1181,10 +1208,12 @@ mod tests {
             settings: settings_of(&trials),
             trials,
             figures,
+            trial_means: HashMap::new(),
             runtimes: Vec::new(),
             started_ms: None,
             last_completed_ms: None,
-        };
+        }
+        .with_means();
         assert_eq!(summary.swept_axes(), ["gamma", "epochs", "hidden_width"]);
         let maps = summary.heatmaps_on("miou", None, "epochs", "hidden_width");
         assert_eq!(maps.len(), 1);

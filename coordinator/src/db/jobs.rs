@@ -566,7 +566,7 @@ pub struct JobMetricsRow {
     /// regularize job; the lift, for the baseline), `;`-separated; empty for the others.
     pub trials: String,
     pub num_leases: i64,
-    /// The worker that completed it (its last lease).
+    /// The worker that holds or last held its lease.
     pub worker: Option<String>,
     pub runtime_ms: Option<i64>,
     pub cache_hit: bool,
@@ -577,24 +577,30 @@ pub async fn run_job_metrics(
     pool: &SqlitePool,
     run_id: &str,
 ) -> Result<Vec<JobMetricsRow>, sqlx::Error> {
+    // Set-based (no per-job subquery): the trials each job serves, and each job's last lease
+    // and success from the event log, each grouped once.
     sqlx::query_as(
-        "SELECT j.id, j.stage, j.scene, j.state, \
-           coalesce((SELECT group_concat(trial, ';') FROM ( \
-             SELECT DISTINCT tj.trial FROM trial_jobs tj \
-             LEFT JOIN job_dependencies d ON d.job_id = tj.job_id \
-             WHERE tj.run_id = ?1 AND (tj.job_id = j.id OR d.depends_on = j.id) \
-             ORDER BY tj.trial)), '') AS trials, \
-           j.num_leases, \
-           (SELECT w.name FROM events e JOIN workers w ON w.id = e.worker_id \
-            WHERE e.job_id = j.id AND e.kind = 'leased' ORDER BY e.at_ms DESC, e.id DESC \
-            LIMIT 1) AS worker, \
-           (SELECT max(CASE WHEN e.kind = 'succeeded' THEN e.at_ms END) \
-                 - max(CASE WHEN e.kind = 'leased' THEN e.at_ms END) \
-            FROM events e WHERE e.job_id = j.id AND e.kind IN ('leased', 'succeeded')) \
-             AS runtime_ms, \
+        "WITH served AS ( \
+           SELECT tj.job_id AS job, tj.trial FROM trial_jobs tj WHERE tj.run_id = ?1 \
+           UNION \
+           SELECT d.depends_on AS job, tj.trial FROM trial_jobs tj \
+           JOIN job_dependencies d ON d.job_id = tj.job_id WHERE tj.run_id = ?1), \
+         trials AS ( \
+           SELECT job, group_concat(trial, ';') AS trials \
+           FROM (SELECT job, trial FROM served ORDER BY job, trial) GROUP BY job), \
+         times AS ( \
+           SELECT e.job_id, max(CASE WHEN e.kind = 'leased' THEN e.at_ms END) AS leased, \
+             max(CASE WHEN e.kind = 'succeeded' THEN e.at_ms END) AS done \
+           FROM run_jobs rj JOIN events e ON e.job_id = rj.job_id \
+           WHERE rj.run_id = ?1 AND e.kind IN ('leased', 'succeeded') GROUP BY e.job_id) \
+         SELECT j.id, j.stage, j.scene, j.state, coalesce(t.trials, '') AS trials, \
+           j.num_leases, w.name AS worker, times.done - times.leased AS runtime_ms, \
            (j.state = 'succeeded' AND j.num_leases = 0) AS cache_hit \
-         FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id WHERE rj.run_id = ?1 \
-         ORDER BY j.depth, j.stage, j.scene, j.id",
+         FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
+         LEFT JOIN trials t ON t.job = j.id \
+         LEFT JOIN times ON times.job_id = j.id \
+         LEFT JOIN workers w ON w.id = j.worker_id \
+         WHERE rj.run_id = ?1 ORDER BY j.depth, j.stage, j.scene, j.id",
     )
     .bind(run_id)
     .fetch_all(pool)
