@@ -35,6 +35,84 @@ pub struct ReportArgs {
     /// regularize manifests there).
     #[arg(long, env = "NRGS_STORE", default_value = crate::config::DEFAULT_STORE)]
     pub store: String,
+    /// `markdown`: report.md and its SVG figures; `latex`: those and `tables.tex`, the
+    /// tables as LaTeX (booktabs) for a paper.
+    #[arg(long, value_enum, default_value_t = ReportFormat::Markdown)]
+    pub format: ReportFormat,
+}
+
+/// What `report` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReportFormat {
+    Markdown,
+    Latex,
+}
+
+/// LaTeX for a piece of text: the special characters escaped, γ, λ and ± in math mode.
+pub fn latex_text(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '\\' => out.push_str("\\textbackslash{}"),
+            '&' | '%' | '$' | '#' | '_' | '{' | '}' => {
+                out.push('\\');
+                out.push(c);
+            }
+            '~' => out.push_str("\\textasciitilde{}"),
+            '^' => out.push_str("\\textasciicircum{}"),
+            'γ' => out.push_str("$\\gamma$"),
+            'λ' => out.push_str("$\\lambda$"),
+            '±' => out.push_str("$\\pm$"),
+            '·' => out.push_str("$\\cdot$"),
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+/// A table as a LaTeX (booktabs) `table` float: best of each column `\textbf`, second
+/// `\underline`, the mean ± std over seeds as the Markdown shows it. Needs
+/// `\usepackage{booktabs}`.
+pub fn latex_table(table: &SceneTable, first_header: &str, caption: &str) -> String {
+    let mut out = String::from("\\begin{table}[t]\n\\centering\n");
+    let _ = writeln!(out, "\\caption{{{}}}", latex_text(caption));
+    let _ = writeln!(
+        out,
+        "\\begin{{tabular}}{{l{}}}",
+        "r".repeat(table.columns.len())
+    );
+    out.push_str("\\toprule\n");
+    let mut header = vec![latex_text(first_header)];
+    header.extend(table.columns.iter().map(|c| latex_text(c)));
+    let _ = writeln!(out, "{} \\\\", header.join(" & "));
+    out.push_str("\\midrule\n");
+    for (r, row) in table.rows.iter().enumerate() {
+        let mut cells = vec![latex_text(&row.label)];
+        for c in 0..table.columns.len() {
+            let Some(value) = row.values[c] else {
+                cells.push("--".into());
+                continue;
+            };
+            let text = match (table.ranked, row.stats[c]) {
+                (true, Some(stat)) => stat.text(3),
+                (true, None) => format!("{value:.3}"),
+                (false, _) => format!("{value:.1}"),
+            };
+            let mut text = latex_text(&text);
+            text = match table.rank(r, c) {
+                Rank::Best => format!("\\textbf{{{text}}}"),
+                Rank::Second => format!("\\underline{{{text}}}"),
+                Rank::Other => text,
+            };
+            if table.is_partial_mean(r, c) {
+                text.push_str("$^*$");
+            }
+            cells.push(text);
+        }
+        let _ = writeln!(out, "{} \\\\", cells.join(" & "));
+    }
+    out.push_str("\\bottomrule\n\\end{tabular}\n\\end{table}\n");
+    out
 }
 
 /// A value for a Markdown table: three decimals (the mean over seeds, `± std` with two seeds
@@ -191,6 +269,34 @@ impl Report {
             workers,
             training,
         })
+    }
+
+    /// The main run's tables as LaTeX (booktabs): per-scene mIoU and localization accuracy,
+    /// and the ablation when the run has one.
+    pub fn latex(&self) -> String {
+        let s = &self.main;
+        let mut out = format!(
+            "% NRGS benchmark tables of run {} (dataset {}), written by nrgs-coordinator report.\n\
+             % Needs \\usepackage{{booktabs}}. Cells: mean over seeds, ± the sample std from two\n\
+             % seeds on; best \\textbf, second \\underline.\n\n",
+            s.info.id, s.info.dataset
+        );
+        for (metric, label) in METRICS {
+            out.push_str(&latex_table(
+                &s.scene_table(metric),
+                "setting",
+                &format!("{label} per scene ({})", s.info.dataset),
+            ));
+            out.push('\n');
+        }
+        if let Some(ablation) = s.ablation() {
+            out.push_str(&latex_table(
+                &ablation,
+                "configuration",
+                "Ablation (means over scenes)",
+            ));
+        }
+        out
     }
 
     /// The Markdown and the SVG figures `(file name, contents)`.
@@ -472,8 +578,27 @@ pub async fn write(pool: &SqlitePool, args: &ReportArgs) -> Result<PathBuf> {
     let store =
         Store::open(&args.store).with_context(|| format!("opening the store {}", args.store))?;
     let report = Report::load(pool, &store, &args.run, &args.noise_runs).await?;
-    let (markdown, figures) = report.render();
+    let (markdown, mut figures) = report.render();
+    if args.format == ReportFormat::Latex {
+        figures.push(("tables.tex".into(), report.latex()));
+    }
     write_files(&args.out, &markdown, &figures)
+}
+
+/// The report as a zip archive: `report.md`, its SVG figures and `tables.tex`.
+pub fn zip_archive(report: &Report) -> Result<Vec<u8>> {
+    use std::io::Write as _;
+    let (markdown, mut files) = report.render();
+    files.insert(0, ("report.md".into(), markdown));
+    files.push(("tables.tex".into(), report.latex()));
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let options =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    for (name, contents) in &files {
+        zip.start_file(name.as_str(), options)?;
+        zip.write_all(contents.as_bytes())?;
+    }
+    Ok(zip.finish()?.into_inner())
 }
 
 fn write_files(out: &Path, markdown: &str, figures: &[(String, String)]) -> Result<PathBuf> {

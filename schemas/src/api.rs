@@ -668,6 +668,14 @@ impl TrainingCurves {
     }
 }
 
+/// `POST /api/runs/{id}/retry-failed`: the jobs retried (those that failed of their own,
+/// upstream first) and how many failed only because of them and came back too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RetriedJobs {
+    pub retried: Vec<String>,
+    pub downstream: u64,
+}
+
 /// An error body: what went wrong, said for a person.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ErrorBody {

@@ -602,6 +602,87 @@ async fn a_sweep_gives_the_same_results_with_two_workers_as_with_one() -> Result
     Ok(())
 }
 
+/// A grid over `epochs × hidden_width` (γ and λ_cos fixed), two seeds, one synthetic scene,
+/// two workers: the trials are named by their swept values, the sweep page draws the
+/// heatmaps over those two axes, and each trial's training curve over REST is exactly the
+/// log its manifest holds, one point per epoch.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_grid_over_epochs_and_hidden_width_runs_and_its_heatmap_shows_those_axes() -> Result<()> {
+    let cluster = Cluster::start(None, &synth_scenes(1), 2, 3_000).await?;
+    let run = cluster
+        .submit(&serde_json::json!({
+            "dataset": DATASET,
+            "baseline": false,
+            "seeds": [0, 1],
+            "grid": {"gamma": [3], "lambda_cos": [1], "epochs": [1, 2], "hidden_width": [16, 32],
+                     "base": {"batch_size": 1024}},
+        }))
+        .await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(300))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
+    let info = cluster.run(&run.run_id).await?;
+    let mut trials = info.trials.clone();
+    trials.sort();
+    assert_eq!(trials.len(), 8);
+    assert!(
+        trials.contains(&"g3_l1_shared_e2_w16_s1".to_string()),
+        "{trials:?}"
+    );
+
+    let page = reqwest::Client::new()
+        .get(format!(
+            "{}/runs/{}/sweep?rows=epochs&columns=hidden_width",
+            cluster.api.base_url, run.run_id
+        ))
+        .bearer_auth(nrgs_tests::TEST_TOKEN)
+        .send()
+        .await?
+        .error_for_status()?
+        .text()
+        .await?;
+    assert!(page.contains("data-rows-axis=\"epochs\" data-columns-axis=\"hidden_width\""));
+    for (epochs, width) in [(1, 16), (1, 32), (2, 16), (2, 32)] {
+        let needle = format!(
+            "data-row=\"{epochs}\" data-column=\"{width}\" data-trial=\"g3_l1_shared_e{epochs}_w{width}\""
+        );
+        assert!(page.contains(&needle), "no cell {needle}");
+    }
+    assert_eq!(
+        page.matches("data-n=\"2\" data-seeds=\"2\"").count(),
+        2 * 4,
+        "every cell has both seeds, in both metrics' heatmaps"
+    );
+
+    // Training curves: REST equals the manifest, one point per epoch of the trial.
+    let store = Store::open(&cluster.store_url)?;
+    let jobs = cluster.jobs(&run.run_id).await?;
+    let regularize: Vec<&JobInfo> = jobs
+        .iter()
+        .filter(|j| j.stage.as_str() == "regularize")
+        .collect();
+    assert_eq!(regularize.len(), 8);
+    for job in regularize {
+        let curves: nrgs_schemas::api::TrainingCurves = cluster
+            .api
+            .get(&format!("/api/jobs/{}/training", job.id))
+            .await?;
+        let manifest = read_manifest(&store, &output_location(job)?)
+            .await?
+            .context("the regularize manifest")?;
+        let log = &manifest.summary["training_log"]["shared"];
+        let points = &curves.models["shared"];
+        let epochs = manifest.params["epochs"].as_u64().context("epochs")?;
+        assert_eq!(points.len() as u64, epochs, "{}", job.id);
+        for (point, logged) in points.iter().zip(log.as_array().context("a log")?) {
+            assert_eq!(point.loss, logged["loss"].as_f64().context("a loss")?);
+            assert!(point.loss.is_finite() && point.loss > 0.0);
+        }
+    }
+    Ok(())
+}
+
 /// Lifts of about a second each, so the run is still going when the coordinator dies.
 const MEDIUM: SceneSize = SceneSize {
     num_gaussians: 8_000,

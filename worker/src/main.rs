@@ -4,44 +4,8 @@ use anyhow::Result;
 /// cost an mmap/munmap and page faults each step with the system allocator.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-use clap::{Parser, Subcommand};
-use nrgs_worker::cli;
-use std::path::PathBuf;
-
-/// The NRGS worker: runs stages, inspects files, renders scenes.
-#[derive(Parser)]
-#[command(name = "nrgs-worker", version, about)]
-struct Cli {
-    /// Threads of the compute pool (rasterizer, lift, MLP); default: one per core.
-    #[arg(long, global = true, env = "NRGS_THREADS")]
-    threads: Option<usize>,
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Tell what a file holds: PLY, npy/npz, LERF label JSON, cameras.json, manifest, Parquet.
-    Inspect {
-        path: PathBuf,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Render one view of a scene to PNG and npy files.
-    Render(cli::render::RenderArgs),
-    /// Generate a synthetic dataset in the real on-disk formats, with known ground truth.
-    Synth(nrgs_worker::stages::synth::cli::SynthArgs),
-    /// Measure a dataset (or a PLY) against the targets of CLIP's embedding geometry and of
-    /// real trained 3DGS scenes.
-    Calibrate(nrgs_worker::calibrate::CalibrateArgs),
-    /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
-    #[command(alias = "work")]
-    Run(cli::run::RunArgs),
-    /// Run one stage of one scene locally.
-    #[command(subcommand)]
-    Stage(cli::stage::StageCommand),
-}
+use clap::Parser;
+use nrgs_worker::cli::{self, Cli, Command};
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()

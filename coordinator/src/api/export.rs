@@ -27,7 +27,13 @@ pub const KEY_COLUMNS: [&str; 8] = [
 ];
 
 /// The parameter columns that come first, in this order; the others follow by name.
-const LEADING_PARAMS: [&str; 5] = ["gamma", "lambda_cos", "variant", "variance_weighted", "seed"];
+const LEADING_PARAMS: [&str; 5] = [
+    "gamma",
+    "lambda_cos",
+    "variant",
+    "variance_weighted",
+    "seed",
+];
 
 /// A column of the trials' regularize parameters: every field of [`RegularizeParams`] (as it
 /// serializes), [`LEADING_PARAMS`] first, with the Arrow type of its values.
@@ -400,6 +406,33 @@ pub async fn parquet(
             (
                 header::CONTENT_DISPOSITION,
                 format!("attachment; filename=\"{id}-results.parquet\""),
+            ),
+        ],
+        bytes,
+    ))
+}
+
+/// A run's benchmark report as a zip archive (`report.md`, its SVG figures and
+/// `tables.tex`): what `nrgs-coordinator report` writes, from any host that reaches the
+/// coordinator.
+#[utoipa::path(get, path = "/api/runs/{id}/report", params(("id" = String, Path)),
+    responses((status = 200, content_type = "application/zip", body = Vec<u8>), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
+pub async fn report(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<impl IntoResponse, AppError> {
+    require_run(&state, &id).await?;
+    let report = crate::report::Report::load(&state.pool, &state.store, &id, &[])
+        .await
+        .map_err(|e| AppError::Internal(format!("loading the report of {id}: {e:#}")))?;
+    let bytes = crate::report::zip_archive(&report)
+        .map_err(|e| AppError::Internal(format!("zipping the report of {id}: {e:#}")))?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/zip".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}-report.zip\""),
             ),
         ],
         bytes,

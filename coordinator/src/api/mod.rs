@@ -133,6 +133,7 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(runs::create, runs::list))
         .routes(routes!(runs::get))
         .routes(routes!(runs::cancel))
+        .routes(routes!(runs::retry_failed))
         .routes(routes!(runs::results))
         .routes(routes!(sweeps::create))
         .routes(routes!(sweeps::grid))
@@ -152,6 +153,7 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(export::csv))
         .routes(routes!(export::parquet))
         .routes(routes!(export::jobs_csv))
+        .routes(routes!(export::report))
         .split_for_parts();
     declare_common_answers(&mut openapi);
     (router, openapi)

@@ -9,7 +9,7 @@ use crate::scheduler;
 use crate::state::AppState;
 use axum::Json;
 use axum::extract::State;
-use nrgs_schemas::api::{ErrorBody, ResultRow, RunCreated, RunInfo, RunRequest};
+use nrgs_schemas::api::{ErrorBody, ResultRow, RetriedJobs, RunCreated, RunInfo, RunRequest};
 
 /// Submits a run; the same request again returns the same run and creates no work.
 #[utoipa::path(post, path = "/api/runs", request_body = RunRequest,
@@ -87,6 +87,46 @@ pub async fn cancel(
     tx.commit().await?;
     let run = find(&state, &id).await?;
     Ok(Json(run_info(&state.pool, run).await?))
+}
+
+/// Retries every failed job of a run in one transaction: each job that failed of its own
+/// (the run's, or an ancestor outside it such as a synth job) gets a fresh attempt count,
+/// and the jobs that failed only because of it come back with it.
+#[utoipa::path(post, path = "/api/runs/{id}/retry-failed", params(("id" = String, Path)),
+    responses((status = 200, body = RetriedJobs), (status = 404, body = ErrorBody)))]
+pub async fn retry_failed(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Json<RetriedJobs>, AppError> {
+    find(&state, &id).await?;
+    let now = now_ms();
+    let mut tx = state.pool.begin().await?;
+    let roots = db::jobs::run_root_failures(&mut tx, &id).await?;
+    let mut downstream = 0;
+    for job in &roots {
+        db::jobs::retry(&mut tx, job, now).await?;
+        downstream += db::jobs::unblock_downstream(&mut tx, job, now).await?;
+        events::insert(
+            &mut tx,
+            &events::NewEvent {
+                kind: "retried",
+                job_id: Some(job),
+                run_id: Some(&id),
+                message: "retry-failed",
+                ..Default::default()
+            },
+            now,
+        )
+        .await?;
+    }
+    tx.commit().await?;
+    if !roots.is_empty() {
+        state.work_available.notify_waiters();
+    }
+    Ok(Json(RetriedJobs {
+        retried: roots,
+        downstream,
+    }))
 }
 
 /// The result rows of a run (filter by trial, scene, metric; paged).

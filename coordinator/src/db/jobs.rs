@@ -362,6 +362,21 @@ pub async fn retry(
     .await
 }
 
+/// The failed jobs a run depends on that failed of their own (not because of an upstream
+/// job): its own jobs and their ancestors outside it (a synthetic dataset's synth jobs),
+/// upstream first.
+pub async fn run_root_failures(tx: &mut Tx<'_>, run_id: &str) -> Result<Vec<String>, sqlx::Error> {
+    sqlx::query_scalar(
+        "WITH RECURSIVE up(id) AS (SELECT job_id FROM run_jobs WHERE run_id = ?1 \
+           UNION SELECT d.depends_on FROM job_dependencies d JOIN up ON d.job_id = up.id) \
+         SELECT j.id FROM jobs j WHERE j.id IN (SELECT id FROM up) \
+           AND j.state = 'failed' AND j.failed_upstream = 0 ORDER BY j.depth, j.id",
+    )
+    .bind(run_id)
+    .fetch_all(&mut **tx)
+    .await
+}
+
 /// `failed → blocked` for the jobs downstream of `id` that failed only because it did.
 pub async fn unblock_downstream(
     tx: &mut Tx<'_>,

@@ -1,4 +1,5 @@
-//! The `nrgs-worker` command line: one file per command.
+//! The `nrgs-worker` command line ([`Cli`]; `src/main.rs` dispatches it): one file per
+//! command.
 
 pub mod args;
 pub mod evaluate;
@@ -7,3 +8,41 @@ pub mod progress;
 pub mod render;
 pub mod run;
 pub mod stage;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// The NRGS worker: runs stages, inspects files, renders scenes.
+#[derive(Parser)]
+#[command(name = "nrgs-worker", version, about)]
+pub struct Cli {
+    /// Threads of the compute pool (rasterizer, lift, MLP); default: one per core.
+    #[arg(long, global = true, env = "NRGS_THREADS")]
+    pub threads: Option<usize>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Tell what a file holds: PLY, npy/npz, LERF label JSON, cameras.json, manifest, Parquet.
+    Inspect {
+        path: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render one view of a scene to PNG and npy files.
+    Render(render::RenderArgs),
+    /// Generate a synthetic dataset in the real on-disk formats, with known ground truth.
+    Synth(crate::stages::synth::cli::SynthArgs),
+    /// Measure a dataset (or a PLY) against the targets of CLIP's embedding geometry and of
+    /// real trained 3DGS scenes.
+    Calibrate(crate::calibrate::CalibrateArgs),
+    /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
+    #[command(alias = "work")]
+    Run(run::RunArgs),
+    /// Run one stage of one scene locally.
+    #[command(subcommand)]
+    Stage(stage::StageCommand),
+}
