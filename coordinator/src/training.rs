@@ -136,6 +136,16 @@ pub async fn setting_curves(
     summary: &RunSummary,
     max_jobs: usize,
 ) -> Result<Option<Vec<SettingCurve>>, TrainingError> {
+    let succeeded = summary
+        .info
+        .stages
+        .iter()
+        .find(|s| s.stage == Stage::Regularize)
+        .map_or(0, |s| s.jobs.succeeded);
+    if succeeded == 0 {
+        // Nothing trained yet: no query (the run page of a fresh sweep stays cheap).
+        return Ok(Some(Vec::new()));
+    }
     let jobs = regularize_jobs(pool, &summary.info.id).await?;
     if jobs.len() > max_jobs {
         return Ok(None);
