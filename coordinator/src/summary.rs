@@ -202,9 +202,10 @@ pub struct RunSummary {
     pub settings: Vec<Setting>,
     /// `(trial, scene, metric) → value` of the scene-level figures.
     pub figures: BTreeMap<(String, String, String), f64>,
-    /// `(trial, metric) → ` the mean of its figures over the run's scenes that have it
-    /// ([`RunSummary::with_means`]; every table and grid asks for it many times).
-    pub trial_means: HashMap<(String, String), f64>,
+    /// `(trial, metric) → ` the mean of its figures over the run's scenes that have it, and
+    /// how many scenes that is ([`RunSummary::with_means`]; every table and grid asks for it
+    /// many times).
+    pub trial_means: HashMap<(String, String), (f64, usize)>,
     pub runtimes: Vec<StageRuntime>,
     /// First lease and last completion of the run's jobs (ms), when any ran.
     pub started_ms: Option<i64>,
@@ -322,7 +323,7 @@ impl RunSummary {
     pub fn mean(&self, trial: &str, metric: &str) -> Option<f64> {
         self.trial_means
             .get(&(trial.to_string(), metric.to_string()))
-            .copied()
+            .map(|(mean, _)| *mean)
     }
 
     /// Fills [`RunSummary::trial_means`] from the figures of the run's scenes.
@@ -339,7 +340,7 @@ impl RunSummary {
         }
         self.trial_means = sums
             .into_iter()
-            .map(|(key, (sum, count))| (key, sum / count as f64))
+            .map(|(key, (sum, count))| (key, (sum / count as f64, count)))
             .collect();
         self
     }
@@ -366,10 +367,9 @@ impl RunSummary {
     /// Whether some (seed, scene) of a setting lacks the figure.
     pub fn incomplete(&self, setting: &Setting, metric: &str) -> bool {
         setting.trials().any(|trial| {
-            self.info
-                .scenes
-                .iter()
-                .any(|scene| self.value(trial, scene, metric).is_none())
+            self.trial_means
+                .get(&(trial.to_string(), metric.to_string()))
+                .is_none_or(|(_, count)| *count < self.info.scenes.len())
         })
     }
 
