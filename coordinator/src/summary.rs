@@ -488,16 +488,7 @@ impl RunSummary {
         }
         for setting in members {
             let (weighted, variant) = setting.configuration().unwrap_or((false, ""));
-            let label = format!(
-                "{} · {} MLP",
-                if weighted {
-                    "variance-weighted"
-                } else {
-                    "equal weights"
-                },
-                variant
-            );
-            rows.push(row(setting, label));
+            rows.push(row(setting, configuration_label(weighted, variant)));
         }
         Some(SceneTable::new(
             "ablation",
@@ -605,15 +596,7 @@ impl RunSummary {
                 }
             }
             out.push(Heatmap {
-                title: format!(
-                    "{} · {} MLP",
-                    if weighted {
-                        "variance-weighted"
-                    } else {
-                        "equal weights"
-                    },
-                    variant
-                ),
+                title: configuration_label(weighted, variant),
                 metric: metric.to_string(),
                 rows_axis: rows_axis.to_string(),
                 columns_axis: columns_axis.to_string(),
@@ -799,6 +782,17 @@ fn sort_trials(trials: &mut [TrialInfo]) {
 pub fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     let (sum, count) = values.fold((0.0, 0usize), |(s, c), v| (s + v, c + 1));
     (count > 0).then(|| sum / count as f64)
+}
+
+/// How a (variance weighting, variant) configuration is named: `variance-weighted · shared
+/// MLP`.
+pub fn configuration_label(weighted: bool, variant: &str) -> String {
+    let weighting = if weighted {
+        "variance-weighted"
+    } else {
+        "equal weights"
+    };
+    format!("{weighting} · {variant} MLP")
 }
 
 /// How a trial is named in a table.

@@ -166,6 +166,20 @@ pub async fn wide_results(state: &AppState, run_id: &str) -> Result<WideResults,
     Ok(WideResults { metrics, rows })
 }
 
+/// A download: its content type, a file name to save it under, and the bytes.
+fn attachment(content_type: &str, file_name: String, body: impl IntoResponse) -> impl IntoResponse {
+    (
+        [
+            (header::CONTENT_TYPE, content_type.to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{file_name}\""),
+            ),
+        ],
+        body,
+    )
+}
+
 async fn require_run(state: &AppState, id: &str) -> Result<(), AppError> {
     db::runs::get(&state.pool, id)
         .await?
@@ -244,14 +258,9 @@ pub async fn csv(
     require_run(&state, &id).await?;
     let summary = summary(&state, &id).await?;
     let wide = wide_results(&state, &id).await?;
-    Ok((
-        [
-            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}-results.csv\""),
-            ),
-        ],
+    Ok(attachment(
+        "text/csv; charset=utf-8",
+        format!("{id}-results.csv"),
         wide_csv(&summary, &wide),
     ))
 }
@@ -362,14 +371,9 @@ pub async fn jobs_csv(
         out.push_str(&fields.join(","));
         out.push('\n');
     }
-    Ok((
-        [
-            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}-jobs.csv\""),
-            ),
-        ],
+    Ok(attachment(
+        "text/csv; charset=utf-8",
+        format!("{id}-jobs.csv"),
         out,
     ))
 }
@@ -397,17 +401,9 @@ pub async fn parquet(
     .map_err(internal)?;
     writer.write(&batch).map_err(internal)?;
     writer.close().map_err(internal)?;
-    Ok((
-        [
-            (
-                header::CONTENT_TYPE,
-                "application/vnd.apache.parquet".to_string(),
-            ),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}-results.parquet\""),
-            ),
-        ],
+    Ok(attachment(
+        "application/vnd.apache.parquet",
+        format!("{id}-results.parquet"),
         bytes,
     ))
 }
@@ -427,14 +423,9 @@ pub async fn report(
         .map_err(|e| AppError::Internal(format!("loading the report of {id}: {e:#}")))?;
     let bytes = crate::report::zip_archive(&report)
         .map_err(|e| AppError::Internal(format!("zipping the report of {id}: {e:#}")))?;
-    Ok((
-        [
-            (header::CONTENT_TYPE, "application/zip".to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}-report.zip\""),
-            ),
-        ],
+    Ok(attachment(
+        "application/zip",
+        format!("{id}-report.zip"),
         bytes,
     ))
 }
