@@ -206,6 +206,9 @@ pub struct RunSummary {
     /// how many scenes that is ([`RunSummary::with_means`]; every table and grid asks for it
     /// many times).
     pub trial_means: HashMap<(String, String), (f64, usize)>,
+    /// `trial → metric → scene → value`: the figures again, for lookups by `&str` without
+    /// building a key (a table asks once per cell).
+    by_trial: HashMap<String, HashMap<String, HashMap<String, f64>>>,
     pub runtimes: Vec<StageRuntime>,
     /// First lease and last completion of the run's jobs (ms), when any ran.
     pub started_ms: Option<i64>,
@@ -261,6 +264,7 @@ impl RunSummary {
                 trials,
                 figures,
                 trial_means: HashMap::new(),
+                by_trial: HashMap::new(),
                 runtimes,
                 started_ms,
                 last_completed_ms,
@@ -305,6 +309,7 @@ impl RunSummary {
             trials,
             figures,
             trial_means: HashMap::new(),
+            by_trial: HashMap::new(),
             runtimes: Vec::new(),
             started_ms: None,
             last_completed_ms: None,
@@ -314,9 +319,7 @@ impl RunSummary {
 
     /// A scene-level figure.
     pub fn value(&self, trial: &str, scene: &str, metric: &str) -> Option<f64> {
-        self.figures
-            .get(&(trial.to_string(), scene.to_string(), metric.to_string()))
-            .copied()
+        self.by_trial.get(trial)?.get(metric)?.get(scene).copied()
     }
 
     /// The mean of a figure over the scenes that have it.
@@ -326,12 +329,20 @@ impl RunSummary {
             .map(|(mean, _)| *mean)
     }
 
-    /// Fills [`RunSummary::trial_means`] from the figures of the run's scenes.
+    /// Fills [`RunSummary::trial_means`] (from the figures of the run's scenes) and the
+    /// lookup index from the figures.
     pub fn with_means(mut self) -> Self {
         let scenes: std::collections::HashSet<&str> =
             self.info.scenes.iter().map(String::as_str).collect();
         let mut sums: HashMap<(String, String), (f64, usize)> = HashMap::new();
+        self.by_trial.clear();
         for ((trial, scene, metric), value) in &self.figures {
+            self.by_trial
+                .entry(trial.clone())
+                .or_default()
+                .entry(metric.clone())
+                .or_default()
+                .insert(scene.clone(), *value);
             if scenes.contains(scene.as_str()) {
                 let entry = sums.entry((trial.clone(), metric.clone())).or_default();
                 entry.0 += value;
@@ -1203,6 +1214,7 @@ mod tests {
             trials,
             figures,
             trial_means: HashMap::new(),
+            by_trial: HashMap::new(),
             runtimes: Vec::new(),
             started_ms: None,
             last_completed_ms: None,

@@ -27,7 +27,7 @@ pub const KEY_COLUMNS: [&str; 8] = [
 ];
 
 /// The parameter columns that come first, in this order; the others follow by name.
-const LEADING_PARAMS: [&str; 5] = [
+pub const LEADING_PARAMS: [&str; 5] = [
     "gamma",
     "lambda_cos",
     "variant",
