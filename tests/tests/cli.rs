@@ -295,6 +295,21 @@ async fn every_client_command_works_against_a_real_coordinator() -> Result<()> {
         cancelled.state == nrgs_schemas::RunState::Cancelled,
         "{cancelled:?}"
     );
+    // --watch draws until the run is finished: a cancelled one at once, one JSON line.
+    let watched = cli(
+        &url,
+        &[
+            "status",
+            &run.run_id,
+            "--watch",
+            "--json",
+            "--interval-ms",
+            "100",
+        ],
+    )?;
+    ensure!(watched.lines().count() == 1, "{watched}");
+    let last: serde_json::Value = json(watched.trim())?;
+    ensure!(last["run"]["state"] == "cancelled", "{last}");
 
     // Completions a shell accepts.
     let script = cli(&url, &["completions", "bash"])?;
