@@ -79,12 +79,14 @@ pub async fn page(
                 .map(move |map| (*metric, title.clone(), map))
         })
         .collect();
-    // Parallel coordinates: every regularized setting's swept values and its mean figure.
+    // Parallel coordinates: every regularized setting's swept values and its mean figure
+    // over scenes (on the page of the mean over scenes; a scene's page has its heatmaps).
     let mut parallel_axes: Vec<String> = axes.iter().map(|a| axis_label(a).to_string()).collect();
     parallel_axes.push(metric_label.to_string());
     let parallel: Vec<(String, Vec<f64>)> = summary
         .settings
         .iter()
+        .filter(|_| scene.is_none())
         .filter_map(|setting| {
             let params = setting.params.as_ref()?;
             let figure = summary.stat(setting, &metric)?.mean;
