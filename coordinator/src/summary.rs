@@ -203,7 +203,7 @@ pub struct RunSummary {
     /// `(trial, scene, metric) → value` of the scene-level figures.
     pub figures: BTreeMap<(String, String, String), f64>,
     /// `(trial, metric) → ` the mean of its figures over the run's scenes that have it, and
-    /// how many scenes that is ([`RunSummary::with_means`]; every table and grid asks for it
+    /// how many scenes that is (derived in [`RunSummary::new`]; every table and grid asks for it
     /// many times).
     pub trial_means: HashMap<(String, String), (f64, usize)>,
     /// `trial → metric → scene → value`: the figures again, for lookups by `&str` without
@@ -257,20 +257,13 @@ impl RunSummary {
                 .cmp(&stage_order(&b.stage))
                 .then(a.scene.cmp(&b.scene))
         });
-        Ok(Some(
-            RunSummary {
-                info,
-                settings: settings_of(&trials),
-                trials,
-                figures,
-                trial_means: HashMap::new(),
-                by_trial: HashMap::new(),
-                runtimes,
-                started_ms,
-                last_completed_ms,
-            }
-            .with_means(),
-        ))
+        Ok(Some(RunSummary::new(
+            info,
+            trials,
+            figures,
+            runtimes,
+            (started_ms, last_completed_ms),
+        )))
     }
 
     /// The summary of a run as REST shows it: the run (`GET /api/runs/{id}`) and its result
@@ -303,18 +296,13 @@ impl RunSummary {
                 )
             })
             .collect();
-        Ok(RunSummary {
+        Ok(RunSummary::new(
             info,
-            settings: settings_of(&trials),
             trials,
             figures,
-            trial_means: HashMap::new(),
-            by_trial: HashMap::new(),
-            runtimes: Vec::new(),
-            started_ms: None,
-            last_completed_ms: None,
-        }
-        .with_means())
+            Vec::new(),
+            (None, None),
+        ))
     }
 
     /// A scene-level figure.
@@ -329,9 +317,33 @@ impl RunSummary {
             .map(|(mean, _)| *mean)
     }
 
+    /// A summary of these trials and figures, with everything derived from them: the
+    /// settings, each trial's mean over the run's scenes and the lookup index. `times` is the
+    /// first lease and the last completion.
+    pub fn new(
+        info: RunInfo,
+        trials: Vec<TrialInfo>,
+        figures: BTreeMap<(String, String, String), f64>,
+        runtimes: Vec<StageRuntime>,
+        times: (Option<i64>, Option<i64>),
+    ) -> RunSummary {
+        RunSummary {
+            info,
+            settings: settings_of(&trials),
+            trials,
+            figures,
+            trial_means: HashMap::new(),
+            by_trial: HashMap::new(),
+            runtimes,
+            started_ms: times.0,
+            last_completed_ms: times.1,
+        }
+        .with_means()
+    }
+
     /// Fills [`RunSummary::trial_means`] (from the figures of the run's scenes) and the
     /// lookup index from the figures.
-    pub fn with_means(mut self) -> Self {
+    fn with_means(mut self) -> Self {
         let scenes: std::collections::HashSet<&str> =
             self.info.scenes.iter().map(String::as_str).collect();
         let mut sums: HashMap<(String, String), (f64, usize)> = HashMap::new();
@@ -1198,8 +1210,8 @@ mod tests {
                 }
             }
         }
-        let summary = RunSummary {
-            info: RunInfo {
+        let summary = RunSummary::new(
+            RunInfo {
                 id: "run-x".into(),
                 dataset: "d".into(),
                 state: nrgs_schemas::RunState::Succeeded,
@@ -1210,16 +1222,11 @@ mod tests {
                 stages: Vec::new(),
                 request: serde_json::Value::Null,
             },
-            settings: settings_of(&trials),
             trials,
             figures,
-            trial_means: HashMap::new(),
-            by_trial: HashMap::new(),
-            runtimes: Vec::new(),
-            started_ms: None,
-            last_completed_ms: None,
-        }
-        .with_means();
+            Vec::new(),
+            (None, None),
+        );
         assert_eq!(summary.swept_axes(), ["gamma", "epochs", "hidden_width"]);
         let maps = summary.heatmaps_on("miou", None, "epochs", "hidden_width");
         assert_eq!(maps.len(), 1);

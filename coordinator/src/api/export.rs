@@ -255,7 +255,7 @@ pub async fn csv(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<impl IntoResponse, AppError> {
-    require_run(&state, &id).await?;
+    // The summary answers 404 for an unknown run.
     let summary = summary(&state, &id).await?;
     let wide = wide_results(&state, &id).await?;
     Ok(attachment(
@@ -385,7 +385,7 @@ pub async fn parquet(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<impl IntoResponse, AppError> {
-    require_run(&state, &id).await?;
+    // The summary answers 404 for an unknown run.
     let summary = summary(&state, &id).await?;
     let wide = wide_results(&state, &id).await?;
     let batch = wide_batch(&summary, &wide)?;
