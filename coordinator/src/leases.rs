@@ -43,7 +43,7 @@ pub async fn claim(
         .await?
         .ok_or_else(|| DbError::NotFound(format!("worker {worker_id:?} is not registered")))?;
     let token = new_lease_token();
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     let Some(row) = jobs::claim(
         &mut tx,
         worker_id,
@@ -171,7 +171,7 @@ pub async fn complete(
     completion: &Completion,
 ) -> Result<(), DbError> {
     let now = now_ms();
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     let Some(row) = jobs::mark_succeeded(
         &mut tx,
         job_id,
@@ -231,7 +231,7 @@ pub async fn fail(
 ) -> Result<JobState, DbError> {
     let now = now_ms();
     let error = clip(&failure.error, MAX_MESSAGE_BYTES);
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     let Some(state) = jobs::mark_attempt_failed(
         &mut tx,
         job_id,
@@ -271,7 +271,7 @@ pub async fn fail(
 /// `leased → queued` without counting an attempt.
 pub async fn release(pool: &SqlitePool, job_id: &str, release: &Release) -> Result<(), DbError> {
     let now = now_ms();
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     if jobs::release(&mut tx, job_id, &release.lease_token, now).await? == 0 {
         tx.rollback().await?;
         return Err(conflict_or_missing(pool, job_id).await);
@@ -293,7 +293,7 @@ pub async fn release(pool: &SqlitePool, job_id: &str, release: &Release) -> Resu
 /// Requeues (or fails, after `max_attempts`) every expired lease; returns how many.
 pub async fn reap(pool: &SqlitePool, timings: &Timings) -> Result<usize, DbError> {
     let now = now_ms();
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     let reaped = jobs::reap_expired(&mut tx, backoff(timings), now).await?;
     for (job_id, state) in &reaped {
         if *state == JobState::Failed {

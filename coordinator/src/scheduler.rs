@@ -374,7 +374,7 @@ pub async fn submit(
     }
     let run_id = plan.run_id();
     let now = now_ms();
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     let created = runs::insert_if_absent(
         &mut tx,
         &runs::RunRow {

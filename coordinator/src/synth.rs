@@ -71,7 +71,7 @@ pub async fn submit_synth(
         .map_err(|problem| ScheduleError::Invalid(format!("synth params: {problem}")))?;
     let dataset = &request.name;
     let now = now_ms();
-    let mut tx = pool.begin().await?;
+    let mut tx = crate::db::begin_write(pool).await?;
     let registered = sqlx::query_scalar::<_, i64>("SELECT count(*) FROM datasets WHERE name = ?")
         .bind(dataset.as_str())
         .fetch_one(&mut *tx)

@@ -53,7 +53,7 @@ pub async fn register(
             all.len()
         )));
     }
-    let mut tx = state.pool.begin().await?;
+    let mut tx = crate::db::begin_write(&state.pool).await?;
     db::datasets::insert_dataset(&mut tx, body.name.as_str(), now_ms()).await?;
     for scene in &body.scenes {
         db::datasets::insert_scene(&mut tx, body.name.as_str(), scene.as_str()).await?;

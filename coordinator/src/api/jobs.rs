@@ -107,7 +107,7 @@ pub async fn retry(
     ApiPath(id): ApiPath<String>,
 ) -> Result<Json<JobInfo>, AppError> {
     let now = now_ms();
-    let mut tx = state.pool.begin().await?;
+    let mut tx = crate::db::begin_write(&state.pool).await?;
     let Some(new_state) = db::jobs::retry(&mut tx, &id, now).await? else {
         drop(tx);
         return Err(match db::jobs::get(&state.pool, &id).await? {

@@ -66,7 +66,7 @@ pub async fn cancel(
 ) -> Result<Json<RunInfo>, AppError> {
     find(&state, &id).await?;
     let now = now_ms();
-    let mut tx = state.pool.begin().await?;
+    let mut tx = crate::db::begin_write(&state.pool).await?;
     if db::runs::mark_cancelled(&mut tx, &id).await? == 0 {
         return Err(AppError::Conflict(format!(
             "run {id:?} is already cancelled"
@@ -100,7 +100,7 @@ pub async fn retry_failed(
 ) -> Result<Json<RetriedJobs>, AppError> {
     find(&state, &id).await?;
     let now = now_ms();
-    let mut tx = state.pool.begin().await?;
+    let mut tx = crate::db::begin_write(&state.pool).await?;
     let roots = db::jobs::run_root_failures(&mut tx, &id).await?;
     let mut downstream = 0;
     for job in &roots {

@@ -76,6 +76,15 @@ pub async fn open(database: &str) -> Result<SqlitePool, DbError> {
     Ok(pool)
 }
 
+/// Begins a transaction that will write. On SQLite it is `BEGIN IMMEDIATE`: the write lock is
+/// taken at the start, waiting out the busy timeout for it. A deferred transaction that reads
+/// first and writes later instead fails at its first write with `SQLITE_BUSY_SNAPSHOT` (517,
+/// "database is locked", no wait) whenever another connection committed in between, which a
+/// demo's workers registering while the synth dataset is created did (CI, 2026-12-18).
+pub async fn begin_write(pool: &SqlitePool) -> Result<Tx<'static>, sqlx::Error> {
+    pool.begin_with("BEGIN IMMEDIATE").await
+}
+
 /// Runs the migrations of `migrations/`.
 pub async fn migrate(pool: &SqlitePool) -> Result<(), DbError> {
     sqlx::migrate!("../migrations").run(pool).await?;
@@ -95,3 +104,5 @@ pub async fn open_temp() -> (tempfile::TempDir, SqlitePool) {
 mod migration_tests;
 #[cfg(test)]
 mod state_sql_tests;
+#[cfg(test)]
+mod transaction_tests;
