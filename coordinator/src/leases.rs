@@ -10,7 +10,7 @@ use nrgs_schemas::api::{
 };
 use nrgs_schemas::limits::{MAX_MESSAGE_BYTES, clip};
 use rand::RngCore;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
@@ -34,7 +34,7 @@ fn backoff(timings: &Timings) -> (i64, i64) {
 
 /// Claims the best runnable job of the stages the worker runs, or `None` when there is none.
 pub async fn claim(
-    pool: &SqlitePool,
+    pool: &Pool,
     timings: &Timings,
     worker_id: &str,
 ) -> Result<Option<Lease>, DbError> {
@@ -46,6 +46,7 @@ pub async fn claim(
     let mut tx = crate::db::begin_write(pool).await?;
     let Some(row) = jobs::claim(
         &mut tx,
+        crate::db::Backend::of(pool),
         worker_id,
         &stages_json,
         &token,
@@ -83,7 +84,7 @@ pub async fn claim(
 /// Claims a job, waiting up to `wait` (capped by `max_wait_ms`) for one to become runnable;
 /// wakes early when `notify` fires.
 pub async fn claim_waiting(
-    pool: &SqlitePool,
+    pool: &Pool,
     timings: &Timings,
     notify: &Arc<Notify>,
     worker_id: &str,
@@ -107,7 +108,7 @@ pub async fn claim_waiting(
 /// Extends the lease and records progress; answers `Cancel` for a cancelled job; a stale
 /// token is a [`DbError::Conflict`].
 pub async fn heartbeat(
-    pool: &SqlitePool,
+    pool: &Pool,
     timings: &Timings,
     job_id: &str,
     beat: &Heartbeat,
@@ -155,7 +156,7 @@ fn stale(job_id: &str, state: JobState) -> DbError {
     ))
 }
 
-async fn conflict_or_missing(pool: &SqlitePool, job_id: &str) -> DbError {
+async fn conflict_or_missing(pool: &Pool, job_id: &str) -> DbError {
     match jobs::state_and_token(pool, job_id).await {
         Ok(Some((state, _))) => stale(job_id, state),
         Ok(None) => DbError::NotFound(format!("job {job_id:?}")),
@@ -166,7 +167,7 @@ async fn conflict_or_missing(pool: &SqlitePool, job_id: &str) -> DbError {
 /// `leased → succeeded`: records the artifact (the cache entry) and the metric rows, and
 /// queues the dependents whose inputs are now all there. One transaction.
 pub async fn complete(
-    pool: &SqlitePool,
+    pool: &Pool,
     job_id: &str,
     completion: &Completion,
 ) -> Result<(), DbError> {
@@ -224,7 +225,7 @@ pub async fn complete(
 /// A failed attempt: retryable ones are requeued after a backoff while attempts are left;
 /// others (bad input) fail at once, with everything downstream. Returns the new state.
 pub async fn fail(
-    pool: &SqlitePool,
+    pool: &Pool,
     timings: &Timings,
     job_id: &str,
     failure: &Failure,
@@ -269,7 +270,7 @@ pub async fn fail(
 }
 
 /// `leased → queued` without counting an attempt.
-pub async fn release(pool: &SqlitePool, job_id: &str, release: &Release) -> Result<(), DbError> {
+pub async fn release(pool: &Pool, job_id: &str, release: &Release) -> Result<(), DbError> {
     let now = now_ms();
     let mut tx = crate::db::begin_write(pool).await?;
     if jobs::release(&mut tx, job_id, &release.lease_token, now).await? == 0 {
@@ -291,7 +292,7 @@ pub async fn release(pool: &SqlitePool, job_id: &str, release: &Release) -> Resu
 }
 
 /// Requeues (or fails, after `max_attempts`) every expired lease; returns how many.
-pub async fn reap(pool: &SqlitePool, timings: &Timings) -> Result<usize, DbError> {
+pub async fn reap(pool: &Pool, timings: &Timings) -> Result<usize, DbError> {
     let now = now_ms();
     let mut tx = crate::db::begin_write(pool).await?;
     let reaped = jobs::reap_expired(&mut tx, backoff(timings), now).await?;
@@ -318,7 +319,7 @@ pub async fn reap(pool: &SqlitePool, timings: &Timings) -> Result<usize, DbError
 /// Runs [`reap`] every `reaper_interval_ms` until the task is aborted; wakes waiting lease
 /// requests when it requeued something.
 pub fn spawn_reaper(
-    pool: SqlitePool,
+    pool: Pool,
     timings: Timings,
     notify: Arc<Notify>,
 ) -> tokio::task::JoinHandle<()> {

@@ -2,13 +2,13 @@
 //! retryable vs permanent failures, cancellation reaching the heartbeat, and promotion.
 
 use super::*;
-use crate::db::{self, open_temp};
+use crate::db;
 use crate::scheduler;
 use crate::test_support::{register, request};
 use nrgs_schemas::Stage;
 use nrgs_schemas::api::HeartbeatAction;
 
-async fn worker(pool: &SqlitePool, name: &str) -> String {
+async fn worker(pool: &Pool, name: &str) -> String {
     let id = format!("w-{name}");
     workers::insert(
         pool,
@@ -27,7 +27,7 @@ async fn worker(pool: &SqlitePool, name: &str) -> String {
 }
 
 /// A dataset of `scenes` scenes and a lift-only run over it.
-async fn lift_run(pool: &SqlitePool, scenes: &[&str]) -> String {
+async fn lift_run(pool: &Pool, scenes: &[&str]) -> String {
     register(pool, "synth", scenes).await;
     scheduler::submit(
         pool,
@@ -52,13 +52,12 @@ fn done(lease: &Lease) -> Completion {
     }
 }
 
-async fn state(pool: &SqlitePool, id: &str) -> JobState {
+async fn state(pool: &Pool, id: &str) -> JobState {
     jobs::get(pool, id).await.unwrap().unwrap().state
 }
 
-#[tokio::test]
-async fn concurrent_claimers_never_get_the_same_job() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn concurrent_claimers_never_get_the_same_job(pool) {
     let scenes: Vec<String> = (0..20).map(|i| format!("s{i:02}")).collect();
     let names: Vec<&str> = scenes.iter().map(String::as_str).collect();
     lift_run(&pool, &names).await;
@@ -84,10 +83,10 @@ async fn concurrent_claimers_never_get_the_same_job() {
     assert_eq!(count, 20, "every queued ingest was claimed");
     assert_eq!(all.len(), 20, "no job was claimed twice");
 }
+}
 
-#[tokio::test]
-async fn downstream_first_then_age() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn downstream_first_then_age(pool) {
     lift_run(&pool, &["a", "b"]).await;
     let w = worker(&pool, "w").await;
     let first = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -102,10 +101,10 @@ async fn downstream_first_then_age() {
         ("lift", "a")
     );
 }
+}
 
-#[tokio::test]
-async fn stale_tokens_are_conflicts_and_the_database_is_unchanged() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn stale_tokens_are_conflicts_and_the_database_is_unchanged(pool) {
     lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let lease = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -142,10 +141,10 @@ async fn stale_tokens_are_conflicts_and_the_database_is_unchanged() {
         Err(DbError::NotFound(_))
     ));
 }
+}
 
-#[tokio::test]
-async fn a_completion_must_name_the_expected_manifest() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn a_completion_must_name_the_expected_manifest(pool) {
     lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let lease = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -160,10 +159,10 @@ async fn a_completion_must_name_the_expected_manifest() {
     );
     assert_eq!(state(&pool, &lease.job.job_id).await, JobState::Leased);
 }
+}
 
-#[tokio::test]
-async fn the_reaper_requeues_expired_leases_until_max_attempts() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn the_reaper_requeues_expired_leases_until_max_attempts(pool) {
     lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let short = Timings {
@@ -206,10 +205,10 @@ async fn the_reaper_requeues_expired_leases_until_max_attempts() {
     );
     assert!(claim(&pool, &short, &w).await.unwrap().is_none());
 }
+}
 
-#[tokio::test]
-async fn a_retry_waits_for_its_backoff() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn a_retry_waits_for_its_backoff(pool) {
     lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let slow = Timings {
@@ -234,10 +233,10 @@ async fn a_retry_waits_for_its_backoff() {
         "still backing off"
     );
 }
+}
 
-#[tokio::test]
-async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back(pool) {
     lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let lease = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -268,10 +267,10 @@ async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back() {
     assert_eq!(again.job.job_id, id);
     assert_ne!(again.lease_token, lease.lease_token);
 }
+}
 
-#[tokio::test]
-async fn cancelling_a_run_reaches_the_heartbeat_of_its_running_job() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn cancelling_a_run_reaches_the_heartbeat_of_its_running_job(pool) {
     let run_id = lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let lease = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -300,10 +299,10 @@ async fn cancelling_a_run_reaches_the_heartbeat_of_its_running_job() {
         Err(DbError::Conflict(_))
     ));
 }
+}
 
-#[tokio::test]
-async fn a_release_requeues_without_counting_an_attempt() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn a_release_requeues_without_counting_an_attempt(pool) {
     lift_run(&pool, &["a"]).await;
     let w = worker(&pool, "w").await;
     let lease = claim(&pool, &timings(), &w).await.unwrap().unwrap();
@@ -321,13 +320,14 @@ async fn a_release_requeues_without_counting_an_attempt() {
         (lease.job.job_id.as_str(), 0)
     );
 }
+}
 
-#[tokio::test]
-async fn an_unknown_worker_cannot_claim() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn an_unknown_worker_cannot_claim(pool) {
     lift_run(&pool, &["a"]).await;
     assert!(matches!(
         claim(&pool, &timings(), "ghost").await,
         Err(DbError::NotFound(_))
     ));
+}
 }

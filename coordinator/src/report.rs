@@ -11,7 +11,7 @@ use crate::training::{SettingCurve, TrainingCache, setting_curves};
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::stage::RegularizeParams;
 use nrgs_store::Store;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -243,7 +243,7 @@ pub struct Report {
 
 impl Report {
     pub async fn load(
-        pool: &SqlitePool,
+        pool: &Pool,
         store: &Store,
         run: &str,
         noise_runs: &[String],
@@ -562,11 +562,11 @@ impl Report {
 }
 
 /// The workers that ran a run's jobs, with their thread counts.
-async fn run_workers(pool: &SqlitePool, run_id: &str) -> Result<Vec<(String, i64)>, DbError> {
+async fn run_workers(pool: &Pool, run_id: &str) -> Result<Vec<(String, i64)>, DbError> {
     Ok(sqlx::query_as(
         "SELECT DISTINCT w.name, w.threads FROM run_jobs rj \
          JOIN events e ON e.job_id = rj.job_id AND e.kind = 'leased' \
-         JOIN workers w ON w.id = e.worker_id WHERE rj.run_id = ? ORDER BY w.name",
+         JOIN workers w ON w.id = e.worker_id WHERE rj.run_id = $1 ORDER BY w.name",
     )
     .bind(run_id)
     .fetch_all(pool)
@@ -574,7 +574,7 @@ async fn run_workers(pool: &SqlitePool, run_id: &str) -> Result<Vec<(String, i64
 }
 
 /// Writes the report into `out`; returns the Markdown file's path.
-pub async fn write(pool: &SqlitePool, args: &ReportArgs) -> Result<PathBuf> {
+pub async fn write(pool: &Pool, args: &ReportArgs) -> Result<PathBuf> {
     let store =
         Store::open(&args.store).with_context(|| format!("opening the store {}", args.store))?;
     let report = Report::load(pool, &store, &args.run, &args.noise_runs).await?;

@@ -5,7 +5,7 @@
 use crate::db::{self, DbError};
 use nrgs_schemas::api::{JobCounts, RunInfo, StageCounts};
 use nrgs_schemas::{JobState, RunState, Stage};
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// Adds `count` jobs in `state` to the counts.
 pub fn add_count(counts: &mut JobCounts, state: JobState, count: u64) {
@@ -20,7 +20,7 @@ pub fn add_count(counts: &mut JobCounts, state: JobState, count: u64) {
 }
 
 /// A run's info by id; `None` for an unknown run.
-pub async fn run_info_by_id(pool: &SqlitePool, id: &str) -> Result<Option<RunInfo>, DbError> {
+pub async fn run_info_by_id(pool: &Pool, id: &str) -> Result<Option<RunInfo>, DbError> {
     match db::runs::get(pool, id).await? {
         Some(run) => Ok(Some(run_info(pool, run).await?)),
         None => Ok(None),
@@ -28,7 +28,7 @@ pub async fn run_info_by_id(pool: &SqlitePool, id: &str) -> Result<Option<RunInf
 }
 
 /// A run's info: its state and job counts per stage.
-pub async fn run_info(pool: &SqlitePool, run: db::runs::RunRow) -> Result<RunInfo, DbError> {
+pub async fn run_info(pool: &Pool, run: db::runs::RunRow) -> Result<RunInfo, DbError> {
     let mut total = JobCounts::default();
     let mut stages: Vec<StageCounts> = Stage::ALL
         .iter()

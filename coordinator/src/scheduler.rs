@@ -14,7 +14,7 @@ use nrgs_schemas::stage::RegularizeParams;
 use nrgs_schemas::{DatasetName, RunState, SceneName};
 use nrgs_store::Store;
 use sha2::{Digest, Sha256};
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::collections::BTreeMap;
 
 /// Why a run was refused.
@@ -307,7 +307,7 @@ fn check_size(request: &RunRequest, num_scenes: usize) -> Result<(), ScheduleErr
 /// keys and the run's identity: the same request over changed files is a new run whose
 /// changed stages are new artifacts.
 pub async fn scene_files(
-    pool: &SqlitePool,
+    pool: &Pool,
     store: &Store,
     dataset: &DatasetName,
     scenes: &[SceneName],
@@ -340,7 +340,7 @@ pub async fn scene_files(
 /// Submits a run: creates it and its jobs, or returns the existing run of the same request
 /// over the same files.
 pub async fn submit(
-    pool: &SqlitePool,
+    pool: &Pool,
     store: &Store,
     request: &RunRequest,
     max_attempts: u32,

@@ -2,7 +2,7 @@
 //! cache, the DAG's shape and the request validation.
 
 use super::*;
-use crate::db::{jobs, open_temp, results};
+use crate::db::{jobs, results};
 use crate::test_support::{register, request};
 use nrgs_schemas::api::{InputRole, JobSpec, SweepGrid};
 use nrgs_schemas::artifact::keys;
@@ -11,15 +11,15 @@ use nrgs_schemas::{DatasetName, JobState};
 
 /// [`super::submit`] over an empty store: every scene's files digest to the empty listing's.
 async fn submit(
-    pool: &SqlitePool,
+    pool: &Pool,
     request: &RunRequest,
     max_attempts: u32,
 ) -> Result<RunCreated, ScheduleError> {
     let store = Store::open("memory://").unwrap();
-    super::submit(pool, &store, request, max_attempts).await
+    crate::scheduler::submit(pool, &store, request, max_attempts).await
 }
 
-async fn jobs_by_stage(pool: &SqlitePool) -> BTreeMap<String, Vec<jobs::JobRow>> {
+async fn jobs_by_stage(pool: &Pool) -> BTreeMap<String, Vec<jobs::JobRow>> {
     let mut out: BTreeMap<String, Vec<jobs::JobRow>> = BTreeMap::new();
     let all = jobs::list(
         pool,
@@ -38,9 +38,8 @@ async fn jobs_by_stage(pool: &SqlitePool) -> BTreeMap<String, Vec<jobs::JobRow>>
     out
 }
 
-#[tokio::test]
-async fn a_sweep_expands_into_one_ingest_and_lift_per_scene_and_two_jobs_per_trial() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn a_sweep_expands_into_one_ingest_and_lift_per_scene_and_two_jobs_per_trial(pool) {
     register(&pool, "synth", &["a", "b"]).await;
     let sweep = request(serde_json::json!({
         "dataset": "synth",
@@ -78,10 +77,10 @@ async fn a_sweep_expands_into_one_ingest_and_lift_per_scene_and_two_jobs_per_tri
         "a registered dataset's files are digested"
     );
 }
+}
 
-#[tokio::test]
-async fn submitting_the_same_run_twice_creates_no_second_set_of_work() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn submitting_the_same_run_twice_creates_no_second_set_of_work(pool) {
     register(&pool, "synth", &["a", "b"]).await;
     let first = request(serde_json::json!({
         "dataset": "synth", "scenes": {"only": ["b", "a"]},
@@ -101,10 +100,10 @@ async fn submitting_the_same_run_twice_creates_no_second_set_of_work() {
     assert_eq!(total as u64, a.num_jobs);
     assert_eq!(db::runs::list(&pool, 10).await.unwrap().len(), 1);
 }
+}
 
-#[tokio::test]
-async fn two_runs_share_one_ingest_and_lift_per_scene() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn two_runs_share_one_ingest_and_lift_per_scene(pool) {
     register(&pool, "synth", &["a"]).await;
     let one = submit(
         &pool,
@@ -127,17 +126,17 @@ async fn two_runs_share_one_ingest_and_lift_per_scene() {
     // The baseline evaluate is the same job for both runs too.
     assert_eq!(jobs["evaluate"].len(), 3);
     assert_eq!(jobs["regularize"].len(), 2);
-    let lift_runs: i64 = sqlx::query_scalar("SELECT count(*) FROM run_jobs WHERE job_id = ?")
+    let lift_runs: i64 = sqlx::query_scalar("SELECT count(*) FROM run_jobs WHERE job_id = $1")
         .bind(&jobs["lift"][0].id)
         .fetch_one(&pool)
         .await
         .unwrap();
     assert_eq!(lift_runs, 2);
 }
+}
 
-#[tokio::test]
-async fn a_committed_artifact_makes_its_job_start_succeeded() {
-    let (_dir, pool) = open_temp().await;
+crate::db::conformance! {
+async fn a_committed_artifact_makes_its_job_start_succeeded(pool) {
     register(&pool, "synth", &["a"]).await;
     let dataset = DatasetName::new("synth").unwrap();
     let scene = SceneName::new("a").unwrap();
@@ -173,6 +172,7 @@ async fn a_committed_artifact_makes_its_job_start_succeeded() {
         JobState::Queued,
         "its input is already there"
     );
+}
 }
 
 #[test]
@@ -234,12 +234,11 @@ fn seeds_multiply_trials_and_names_follow_the_params() {
     );
 }
 
+crate::db::conformance! {
 /// Found by trying it: replacing `point_cloud.ply` after a committed ingest was silently a
 /// cache hit. A changed file is a new run whose stages from the first one reading it on are
 /// new artifacts; the same request over the same files is still the same run.
-#[tokio::test]
-async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit() {
-    let (_dir, pool) = open_temp().await;
+async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit(pool) {
     register(&pool, "real", &["a"]).await;
     let store = Store::open("memory://").unwrap();
     let put = |relative: &str, bytes: &'static [u8]| {
@@ -255,8 +254,8 @@ async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit() {
     put("point_cloud.ply", b"ply one").await;
     put("language_features/frame_00001_f.npy", b"f").await;
     let run = request(serde_json::json!({"dataset": "real", "baseline": true}));
-    let first = super::submit(&pool, &store, &run, 3).await.unwrap();
-    let again = super::submit(&pool, &store, &run, 3).await.unwrap();
+    let first = crate::scheduler::submit(&pool, &store, &run, 3).await.unwrap();
+    let again = crate::scheduler::submit(&pool, &store, &run, 3).await.unwrap();
     assert_eq!(
         (again.run_id.as_str(), again.created),
         (first.run_id.as_str(), false)
@@ -265,7 +264,7 @@ async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit() {
         let pool = pool.clone();
         async move {
             let mut keys: Vec<String> =
-                sqlx::query_scalar("SELECT cache_key FROM jobs WHERE stage = ?")
+                sqlx::query_scalar("SELECT cache_key FROM jobs WHERE stage = $1")
                     .bind(stage)
                     .fetch_all(&pool)
                     .await
@@ -278,17 +277,18 @@ async fn a_replaced_input_file_is_a_new_artifact_not_a_stale_cache_hit() {
     assert_eq!((ingest.len(), lift.len()), (1, 1));
     // A new feature file: the ingest is shared, the lift and the evaluation are new.
     put("language_features/frame_00002_f.npy", b"g").await;
-    let second = super::submit(&pool, &store, &run, 3).await.unwrap();
+    let second = crate::scheduler::submit(&pool, &store, &run, 3).await.unwrap();
     assert!(second.created && second.run_id != first.run_id);
     assert_eq!(keys_of("ingest").await, ingest);
     assert_eq!(keys_of("lift").await.len(), 2);
     assert_eq!(keys_of("evaluate").await.len(), 2);
     // A replaced PLY: everything is new.
     put("point_cloud.ply", b"ply two").await;
-    let third = super::submit(&pool, &store, &run, 3).await.unwrap();
+    let third = crate::scheduler::submit(&pool, &store, &run, 3).await.unwrap();
     assert!(third.created);
     assert_eq!(keys_of("ingest").await.len(), 2);
     assert_eq!(keys_of("lift").await.len(), 3);
+}
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! and the cache of run summaries.
 
 use crate::config::Timings;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
 use tokio::sync::Notify;
@@ -21,7 +21,7 @@ pub struct Counters {
 /// What every handler shares.
 #[derive(Clone)]
 pub struct AppState {
-    pub pool: SqlitePool,
+    pub pool: Pool,
     pub timings: Timings,
     /// The bearer token workers and mutating calls must send.
     pub token: Arc<str>,
@@ -43,7 +43,7 @@ pub struct AppState {
 impl AppState {
     /// State over a pool with the given timings, token and store; reads need the token too.
     pub fn new(
-        pool: SqlitePool,
+        pool: Pool,
         timings: Timings,
         token: &str,
         store: nrgs_store::Store,

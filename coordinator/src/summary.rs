@@ -14,7 +14,7 @@ use nrgs_schemas::Stage;
 use nrgs_schemas::api::{BestCell, GridCell, ResultRow, RunInfo, RunRequest, SceneStat, SeedStat};
 use nrgs_schemas::evaluation::metric;
 use nrgs_schemas::stage::RegularizeParams;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
@@ -217,7 +217,7 @@ pub struct RunSummary {
 
 impl RunSummary {
     /// Loads a run's summary; `None` for an unknown run.
-    pub async fn load(pool: &SqlitePool, run_id: &str) -> Result<Option<RunSummary>, DbError> {
+    pub async fn load(pool: &Pool, run_id: &str) -> Result<Option<RunSummary>, DbError> {
         let Some(info) = crate::runs::run_info_by_id(pool, run_id).await? else {
             return Ok(None);
         };
@@ -772,7 +772,7 @@ impl SummaryCache {
     /// The summary of a run, from the cache when nothing changed since it was loaded.
     pub async fn get(
         &self,
-        pool: &SqlitePool,
+        pool: &Pool,
         run_id: &str,
     ) -> Result<Option<Arc<RunSummary>>, DbError> {
         // The stamp is read before loading: a change committed during the load leaves the

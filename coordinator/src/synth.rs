@@ -18,7 +18,7 @@ use nrgs_schemas::SceneName;
 use nrgs_schemas::api::{JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest};
 use nrgs_schemas::plan;
 use nrgs_schemas::synth::{SynthParams, SynthTarget, scene_name};
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::collections::BTreeMap;
 
 /// The synth jobs of a dataset.
@@ -35,7 +35,7 @@ pub struct SynthJobs {
 /// Reads the synth jobs of `dataset`.
 pub async fn synth_jobs(tx: &mut Tx<'_>, dataset: &str) -> Result<SynthJobs, ScheduleError> {
     let rows: Vec<(String, String, String)> = sqlx::query_as(
-        "SELECT id, scene, spec_json FROM jobs WHERE stage = 'synth' AND dataset = ? ORDER BY id",
+        "SELECT id, scene, spec_json FROM jobs WHERE stage = 'synth' AND dataset = $1 ORDER BY id",
     )
     .bind(dataset)
     .fetch_all(&mut **tx)
@@ -60,7 +60,7 @@ pub async fn synth_jobs(tx: &mut Tx<'_>, dataset: &str) -> Result<SynthJobs, Sch
 /// Registers a synthetic dataset and enqueues its synth jobs; the same request again returns
 /// the same jobs with `created: false`.
 pub async fn submit_synth(
-    pool: &SqlitePool,
+    pool: &Pool,
     request: &SynthDatasetRequest,
     max_attempts: u32,
 ) -> Result<SynthDatasetCreated, ScheduleError> {
@@ -72,7 +72,7 @@ pub async fn submit_synth(
     let dataset = &request.name;
     let now = now_ms();
     let mut tx = crate::db::begin_write(pool).await?;
-    let registered = sqlx::query_scalar::<_, i64>("SELECT count(*) FROM datasets WHERE name = ?")
+    let registered = sqlx::query_scalar::<_, i64>("SELECT count(*) FROM datasets WHERE name = $1")
         .bind(dataset.as_str())
         .fetch_one(&mut *tx)
         .await?

@@ -10,11 +10,11 @@ use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use nrgs_schemas::api::{MetricRow, RunRequest};
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use tower::ServiceExt;
 
 /// Registers `dataset` with `scenes`.
-pub(crate) async fn register(pool: &SqlitePool, dataset: &str, scenes: &[&str]) {
+pub(crate) async fn register(pool: &Pool, dataset: &str, scenes: &[&str]) {
     let mut tx = pool.begin().await.unwrap();
     db::datasets::insert_dataset(&mut tx, dataset, 0)
         .await
@@ -74,7 +74,7 @@ pub(crate) async fn fixture_with(seeds: &[u64]) -> Fixture {
     .unwrap();
     let mut tx = pool.begin().await.unwrap();
     let trial_jobs: Vec<(String, String, String)> =
-        sqlx::query_as("SELECT trial, scene, job_id FROM trial_jobs WHERE run_id = ?")
+        sqlx::query_as("SELECT trial, scene, job_id FROM trial_jobs WHERE run_id = $1")
             .bind(&created.run_id)
             .fetch_all(&mut *tx)
             .await

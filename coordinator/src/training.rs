@@ -12,7 +12,7 @@ use nrgs_schemas::api::{JobSpec, TrainingCurves};
 use nrgs_schemas::{JobState, Stage};
 use nrgs_store::Store;
 use nrgs_store::artifact::read_manifest;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
@@ -46,7 +46,7 @@ impl TrainingCache {
     /// The curves of a succeeded regularize job, from its committed manifest.
     pub async fn get(
         &self,
-        pool: &SqlitePool,
+        pool: &Pool,
         store: &Store,
         job_id: &str,
     ) -> Result<Arc<TrainingCurves>, TrainingError> {
@@ -107,14 +107,14 @@ pub struct SettingCurve {
 
 /// `(trial, scene) → regularize job` of a run's succeeded regularize jobs.
 async fn regularize_jobs(
-    pool: &SqlitePool,
+    pool: &Pool,
     run_id: &str,
 ) -> Result<Vec<(String, String, String)>, sqlx::Error> {
     sqlx::query_as(
         "SELECT tj.trial, tj.scene, j.id FROM trial_jobs tj \
          JOIN job_dependencies d ON d.job_id = tj.job_id \
          JOIN jobs j ON j.id = d.depends_on \
-         WHERE tj.run_id = ? AND j.stage = 'regularize' AND j.state = 'succeeded' \
+         WHERE tj.run_id = $1 AND j.stage = 'regularize' AND j.state = 'succeeded' \
          ORDER BY tj.trial, tj.scene",
     )
     .bind(run_id)
@@ -130,7 +130,7 @@ pub const MAX_JOBS_DRAWN: usize = 400;
 /// succeeded regularize jobs. A trial's curve is, per epoch, the mean over its scenes (each
 /// the mean over its models); a trial is left out until every scene's job succeeded.
 pub async fn setting_curves(
-    pool: &SqlitePool,
+    pool: &Pool,
     store: &Store,
     cache: &TrainingCache,
     summary: &RunSummary,

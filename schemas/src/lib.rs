@@ -12,6 +12,8 @@ pub mod limits;
 pub mod plan;
 pub mod stage;
 pub mod state;
+#[cfg(feature = "sqlx")]
+mod sql_text;
 pub mod synth;
 
 pub use artifact::{ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key};

@@ -21,8 +21,6 @@ use std::fmt;
     utoipa::ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
-#[cfg_attr(feature = "sqlx", derive(sqlx::Type))]
-#[cfg_attr(feature = "sqlx", sqlx(rename_all = "snake_case"))]
 pub enum Stage {
     /// Generate one scene of a synthetic dataset (or the dataset's text embeddings) into the
     /// store, in the layout of a real one.

@@ -22,8 +22,6 @@ use std::fmt;
     utoipa::ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
-#[cfg_attr(feature = "sqlx", derive(sqlx::Type))]
-#[cfg_attr(feature = "sqlx", sqlx(rename_all = "snake_case"))]
 pub enum JobState {
     /// Waits for the jobs it depends on.
     Blocked,
@@ -78,8 +76,6 @@ impl JobState {
     utoipa::ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
-#[cfg_attr(feature = "sqlx", derive(sqlx::Type))]
-#[cfg_attr(feature = "sqlx", sqlx(rename_all = "snake_case"))]
 pub enum RunState {
     Active,
     Succeeded,

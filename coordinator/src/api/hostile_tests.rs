@@ -3,7 +3,7 @@
 //! artifact, long failure messages, and the smaller holes of the API (token scheme case,
 //! progress past its total, a negative offset, unknown filter values, the OpenAPI document).
 
-use super::tests::{TOKEN, call, post, row_counts, state};
+use super::tests::{TOKEN, call, post, row_counts, state_on};
 use crate::state::AppState;
 use axum::http::StatusCode;
 use bytes::Bytes;
@@ -26,12 +26,12 @@ fn message(text: &str) -> String {
         .message
 }
 
+crate::db::conformance! {
 /// A 200 × 200 grid made 80,003 jobs in a 45 s transaction during which heartbeats failed
 /// ("database is locked"); 1000 × 1000 never answered. Both are refused at once, naming the
 /// limit, and nothing is written.
-#[tokio::test]
-async fn grids_past_the_limits_are_refused_at_once_and_write_nothing() {
-    let (_dir, state) = state().await;
+async fn grids_past_the_limits_are_refused_at_once_and_write_nothing(pool) {
+    let state = state_on(pool);
     registered(&state).await;
     let before = row_counts(&state).await;
     let values = |n: usize| (0..n).map(|i| i.to_string()).collect::<Vec<_>>().join(",");
@@ -74,6 +74,7 @@ async fn grids_past_the_limits_are_refused_at_once_and_write_nothing() {
     assert!(message(&text).contains("MAX_JOBS_PER_RUN"), "{text}");
     assert_eq!(row_counts(&state).await, before_wide);
 }
+}
 
 /// Registers the dataset `wide` of `num_scenes` scenes `s0`, `s1`, ….
 async fn register_wide(state: &AppState, num_scenes: usize) {
@@ -87,11 +88,14 @@ async fn register_wide(state: &AppState, num_scenes: usize) {
     assert_eq!(status, StatusCode::OK, "{text}");
 }
 
-/// The largest run the limits allow is inserted in one transaction; it must stay short so a
-/// heartbeat waiting on it (busy timeout 10 s) never fails. Measured here, not assumed.
-#[tokio::test]
-async fn the_largest_allowed_run_is_inserted_well_within_the_busy_timeout() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+/// The largest run the limits allow is inserted in one transaction. On SQLite it holds the
+/// write lock, so it must stay well under the busy timeout (10 s) for a heartbeat waiting on it
+/// never to fail. PostgreSQL locks rows, not the database: heartbeats and claims go on beside
+/// it, and the bound is the submitting client's patience (30 s; it takes about 13 s on the
+/// 2-core machine, a statement per row over loopback). Measured here, not assumed.
+async fn the_largest_allowed_run_is_inserted_well_within_the_busy_timeout(pool) {
+    let state = state_on(pool);
     register_wide(&state, 10).await;
     // 83 γ × 6 seeds = 498 trials: 10 scenes × (2 + 2 × 498 + 1) = 9,990 jobs, just under.
     let gammas: Vec<String> = (0..83).map(|i| i.to_string()).collect();
@@ -105,18 +109,24 @@ async fn the_largest_allowed_run_is_inserted_well_within_the_busy_timeout() {
     assert_eq!(status, StatusCode::OK, "{text}");
     let created: nrgs_schemas::api::RunCreated = serde_json::from_str(&text).unwrap();
     assert_eq!(created.num_jobs, 10 * (2 + 2 * 498 + 1));
-    eprintln!("{} jobs inserted in {seconds:.2} s", created.num_jobs);
+    let backend = crate::db::Backend::of(&state.pool);
+    eprintln!("{} jobs inserted in {seconds:.2} s on {backend:?}", created.num_jobs);
+    let bound = match backend {
+        crate::db::Backend::Sqlite => 8.0,
+        crate::db::Backend::Postgres => 30.0,
+    };
     assert!(
-        seconds < 8.0,
+        seconds < bound,
         "{} jobs took {seconds:.1} s",
         created.num_jobs
     );
 }
+}
 
+crate::db::conformance! {
 /// `hidden_width: 100000000` was accepted and killed every worker that leased the job.
-#[tokio::test]
-async fn params_that_would_exhaust_a_worker_are_refused_at_submission() {
-    let (_dir, state) = state().await;
+async fn params_that_would_exhaust_a_worker_are_refused_at_submission(pool) {
+    let state = state_on(pool);
     registered(&state).await;
     let before = row_counts(&state).await;
     for (base, needle) in [
@@ -149,6 +159,7 @@ async fn params_that_would_exhaust_a_worker_are_refused_at_submission() {
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert!(message(&text).contains("MAX_FILTER_SIZE"), "{text}");
     assert_eq!(row_counts(&state).await, before);
+}
 }
 
 /// A worker of the `ingest` stage holding the lease of the first job.
@@ -185,12 +196,12 @@ async fn leased(state: &AppState) -> (String, String, String) {
     )
 }
 
+crate::db::conformance! {
 /// A completion posted before the manifest exists was accepted (204, `succeeded`): readers
 /// then looked for an artifact that was not there. It is refused until the manifest is in
 /// the store, and the job stays leased.
-#[tokio::test]
-async fn a_completion_without_its_manifest_in_the_store_is_refused() {
-    let (_dir, state) = state().await;
+async fn a_completion_without_its_manifest_in_the_store_is_refused(pool) {
+    let state = state_on(pool);
     let (job, token, key) = leased(&state).await;
     let body = format!(r#"{{"lease_token": "{token}", "manifest_key": "{key}"}}"#);
     let (status, text) = post(&state, &format!("/api/jobs/{job}/complete"), &body).await;
@@ -211,13 +222,14 @@ async fn a_completion_without_its_manifest_in_the_store_is_refused() {
     let (status, text) = post(&state, &format!("/api/jobs/{job}/complete"), &body).await;
     assert_eq!(status, StatusCode::NO_CONTENT, "{text}");
 }
+}
 
+crate::db::conformance! {
 /// A 10 MB failure message was refused with 413 ("larger than 0 bytes"); the job then
 /// expired three times and ended "lease expired", its cause lost. The limit is named, and a
 /// long message that fits is kept clipped.
-#[tokio::test]
-async fn long_failure_messages_are_kept_clipped_and_the_body_limit_is_named() {
-    let (_dir, state) = state().await;
+async fn long_failure_messages_are_kept_clipped_and_the_body_limit_is_named(pool) {
+    let state = state_on(pool);
     let (job, token, _) = leased(&state).await;
     let huge = "y".repeat(100_000);
     let body = format!(r#"{{"lease_token": "{token}", "error": "{huge}", "retryable": false}}"#);
@@ -252,10 +264,11 @@ async fn long_failure_messages_are_kept_clipped_and_the_body_limit_is_named() {
         &error[error.len() - 40..]
     );
 }
+}
 
-#[tokio::test]
-async fn the_smaller_holes_of_the_api_are_closed() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+async fn the_smaller_holes_of_the_api_are_closed(pool) {
+    let state = state_on(pool);
     let (job, token, _) = leased(&state).await;
     // The auth scheme is case-insensitive (RFC 7235).
     for scheme in ["bearer", "BEARER", "Bearer"] {
@@ -335,11 +348,12 @@ async fn the_smaller_holes_of_the_api_are_closed() {
         text.len()
     );
 }
+}
 
+crate::db::conformance! {
 /// The document declares the bearer scheme, and query parameters are `in: query`.
-#[tokio::test]
-async fn the_openapi_document_declares_its_security_and_query_parameters() {
-    let (_dir, state) = state().await;
+async fn the_openapi_document_declares_its_security_and_query_parameters(pool) {
+    let state = state_on(pool);
     let (status, text) = call(&state, "GET", "/api/openapi.json", None, "").await;
     assert_eq!(status, StatusCode::OK);
     let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -360,6 +374,7 @@ async fn the_openapi_document_declares_its_security_and_query_parameters() {
             .unwrap_or_else(|| panic!("{path} {name}"));
         assert_eq!(parameter["in"], "query", "{path} {name}");
     }
+}
 }
 
 use tower::ServiceExt;

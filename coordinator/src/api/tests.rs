@@ -3,7 +3,6 @@
 
 use crate::app::app;
 use crate::config::Timings;
-use crate::db::open_temp;
 use crate::state::AppState;
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
@@ -12,8 +11,14 @@ use tower::ServiceExt;
 
 pub(super) const TOKEN: &str = "test-token-123";
 
+/// The app's state on a fresh SQLite file (tests that are not about the database).
 pub(super) async fn state() -> (tempfile::TempDir, AppState) {
-    let (dir, pool) = open_temp().await;
+    let (dir, pool) = crate::db::open_temp().await;
+    (dir, state_on(pool))
+}
+
+/// The app's state on a database (each test gets a fresh one per backend).
+pub(super) fn state_on(pool: crate::db::Pool) -> AppState {
     let mut state = AppState::new(
         pool,
         Timings::for_tests(60_000),
@@ -21,7 +26,7 @@ pub(super) async fn state() -> (tempfile::TempDir, AppState) {
         nrgs_store::Store::open("memory://").unwrap(),
     );
     state.max_body_bytes = 64 * 1024;
-    (dir, state)
+    state
 }
 
 pub(super) async fn call(
@@ -72,9 +77,9 @@ pub(super) async fn row_counts(state: &AppState) -> Vec<i64> {
     counts
 }
 
-#[tokio::test]
-async fn mutating_calls_need_the_right_token() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+async fn mutating_calls_need_the_right_token(pool) {
+    let state = state_on(pool);
     let body = r#"{"name": "synth", "scenes": ["a"]}"#;
     let (status, text) = call(&state, "POST", "/api/datasets", None, body).await;
     assert_eq!(status, StatusCode::UNAUTHORIZED);
@@ -95,10 +100,11 @@ async fn mutating_calls_need_the_right_token() {
     let (status, _) = call(&open, "GET", "/api/runs", None, "").await;
     assert_eq!(status, StatusCode::OK);
 }
+}
 
-#[tokio::test]
-async fn bad_requests_get_4xx_with_a_clear_message_and_change_nothing() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+async fn bad_requests_get_4xx_with_a_clear_message_and_change_nothing(pool) {
+    let state = state_on(pool);
     let (status, _) = post(
         &state,
         "/api/datasets",
@@ -225,10 +231,11 @@ async fn bad_requests_get_4xx_with_a_clear_message_and_change_nothing() {
         "the database is unchanged"
     );
 }
+}
 
-#[tokio::test]
-async fn a_run_over_rest_from_submission_to_lease_and_results() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+async fn a_run_over_rest_from_submission_to_lease_and_results(pool) {
+    let state = state_on(pool);
     post(
         &state,
         "/api/datasets",
@@ -347,10 +354,11 @@ async fn a_run_over_rest_from_submission_to_lease_and_results() {
     assert_eq!(status, StatusCode::OK, "{text}");
     assert!(text.contains(r#""state":"cancelled""#));
 }
+}
 
 async fn synth_jobs_of(state: &AppState, dataset: &str) -> Vec<(String, String, String)> {
     sqlx::query_as(
-        "SELECT id, scene, state FROM jobs WHERE stage = 'synth' AND dataset = ? ORDER BY rowid",
+        "SELECT id, scene, state FROM jobs WHERE stage = 'synth' AND dataset = $1 ORDER BY rowid",
     )
     .bind(dataset)
     .fetch_all(&state.pool)
@@ -359,16 +367,16 @@ async fn synth_jobs_of(state: &AppState, dataset: &str) -> Vec<(String, String, 
 }
 
 async fn dependencies_of(state: &AppState, job: &str) -> Vec<String> {
-    sqlx::query_scalar("SELECT depends_on FROM job_dependencies WHERE job_id = ? ORDER BY 1")
+    sqlx::query_scalar("SELECT depends_on FROM job_dependencies WHERE job_id = $1 ORDER BY 1")
         .bind(job)
         .fetch_all(&state.pool)
         .await
         .unwrap()
 }
 
-#[tokio::test]
-async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene(pool) {
+    let state = state_on(pool);
     let body =
         r#"{"name": "gen", "scenes": 3, "params": {"seed": 4, "noise": {"missing_rate": 0.1}}}"#;
     let (status, text) = post(&state, "/api/datasets/synth", body).await;
@@ -450,7 +458,7 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
     // Scene 1's synth job succeeds: only its ingest is promoted.
     let now = crate::db::now_ms();
     let mut tx = state.pool.begin().await.unwrap();
-    sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = ?")
+    sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = $1")
         .bind(&created.jobs[1])
         .execute(&mut *tx)
         .await
@@ -467,10 +475,11 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene() {
             .unwrap();
     assert_eq!(states, ["blocked", "queued", "blocked"]);
 }
+}
 
-#[tokio::test]
-async fn bad_synth_requests_get_400_or_409_and_write_nothing() {
-    let (_dir, state) = state().await;
+crate::db::conformance! {
+async fn bad_synth_requests_get_400_or_409_and_write_nothing(pool) {
+    let state = state_on(pool);
     let (status, _) = post(
         &state,
         "/api/datasets",
@@ -541,4 +550,5 @@ async fn bad_synth_requests_get_400_or_409_and_write_nothing() {
         assert!(error.message.contains(needle), "{body}: {}", error.message);
         assert_eq!(row_counts(&state).await, before, "{body} wrote rows");
     }
+}
 }

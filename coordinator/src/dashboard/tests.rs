@@ -164,7 +164,7 @@ async fn user_strings_are_escaped_on_every_page() {
     .await
     .unwrap();
     // A job error and a progress message (both a worker's free text) carrying markup.
-    sqlx::query("UPDATE jobs SET error = ?, progress_message = ? WHERE stage = 'ingest'")
+    sqlx::query("UPDATE jobs SET error = $1, progress_message = $2 WHERE stage = 'ingest'")
         .bind(format!("bad input {EVIL}"))
         .bind(format!("reading {EVIL}"))
         .execute(&f.state.pool)
@@ -227,7 +227,7 @@ async fn user_strings_are_escaped_on_every_page() {
         })
         .await
         .unwrap();
-    sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = ?")
+    sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = $1")
         .bind(&job_id)
         .execute(&f.state.pool)
         .await
@@ -560,7 +560,7 @@ async fn a_setting_missing_a_seed_says_so() {
     let f = fixture_with(&[0, 1]).await;
     sqlx::query(
         "DELETE FROM results WHERE job_id IN (SELECT job_id FROM trial_jobs \
-         WHERE run_id = ? AND trial = 'g0_l1_shared_s1')",
+         WHERE run_id = $1 AND trial = 'g0_l1_shared_s1')",
     )
     .bind(&f.run_id)
     .execute(&f.state.pool)
@@ -591,7 +591,7 @@ async fn commit_training_logs(f: &crate::test_support::Fixture) {
     let jobs: Vec<(String, String, String)> = sqlx::query_as(
         "SELECT tj.trial, tj.scene, d.depends_on FROM trial_jobs tj \
          JOIN job_dependencies d ON d.job_id = tj.job_id JOIN jobs j ON j.id = d.depends_on \
-         WHERE tj.run_id = ? AND j.stage = 'regularize'",
+         WHERE tj.run_id = $1 AND j.stage = 'regularize'",
     )
     .bind(&f.run_id)
     .fetch_all(&f.state.pool)
@@ -617,7 +617,7 @@ async fn commit_training_logs(f: &crate::test_support::Fixture) {
             })
             .await
             .unwrap();
-        sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = ?")
+        sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = $1")
             .bind(job_id)
             .execute(&f.state.pool)
             .await
@@ -638,7 +638,7 @@ async fn training_curves_equal_the_manifests_logs() {
         .unwrap();
     let regularize: String = sqlx::query_scalar(
         "SELECT d.depends_on FROM job_dependencies d JOIN jobs j ON j.id = d.depends_on \
-         WHERE d.job_id = ? AND j.stage = 'regularize'",
+         WHERE d.job_id = $1 AND j.stage = 'regularize'",
     )
     .bind(&job_id)
     .fetch_one(&f.state.pool)

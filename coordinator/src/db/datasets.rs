@@ -1,11 +1,11 @@
 //! Registered datasets and their scenes.
 
 use super::Tx;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// Registers a dataset (again: no change).
 pub async fn insert_dataset(tx: &mut Tx<'_>, name: &str, now_ms: i64) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT OR IGNORE INTO datasets (name, registered_at_ms) VALUES (?, ?)")
+    sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ($1, $2) ON CONFLICT DO NOTHING")
         .bind(name)
         .bind(now_ms)
         .execute(&mut **tx)
@@ -15,7 +15,7 @@ pub async fn insert_dataset(tx: &mut Tx<'_>, name: &str, now_ms: i64) -> Result<
 
 /// Adds a scene to a dataset (again: no change).
 pub async fn insert_scene(tx: &mut Tx<'_>, dataset: &str, scene: &str) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT OR IGNORE INTO scenes (dataset, name) VALUES (?, ?)")
+    sqlx::query("INSERT INTO scenes (dataset, name) VALUES ($1, $2) ON CONFLICT DO NOTHING")
         .bind(dataset)
         .bind(scene)
         .execute(&mut **tx)
@@ -24,9 +24,9 @@ pub async fn insert_scene(tx: &mut Tx<'_>, dataset: &str, scene: &str) -> Result
 }
 
 /// Whether a dataset is registered.
-pub async fn exists(pool: &SqlitePool, name: &str) -> Result<bool, sqlx::Error> {
+pub async fn exists(pool: &Pool, name: &str) -> Result<bool, sqlx::Error> {
     Ok(
-        sqlx::query_scalar::<_, i64>("SELECT count(*) FROM datasets WHERE name = ?")
+        sqlx::query_scalar::<_, i64>("SELECT count(*) FROM datasets WHERE name = $1")
             .bind(name)
             .fetch_one(pool)
             .await?
@@ -35,15 +35,15 @@ pub async fn exists(pool: &SqlitePool, name: &str) -> Result<bool, sqlx::Error> 
 }
 
 /// All dataset names.
-pub async fn list(pool: &SqlitePool) -> Result<Vec<String>, sqlx::Error> {
+pub async fn list(pool: &Pool) -> Result<Vec<String>, sqlx::Error> {
     sqlx::query_scalar("SELECT name FROM datasets ORDER BY name")
         .fetch_all(pool)
         .await
 }
 
 /// A dataset's scenes, by name.
-pub async fn scenes(pool: &SqlitePool, dataset: &str) -> Result<Vec<String>, sqlx::Error> {
-    sqlx::query_scalar("SELECT name FROM scenes WHERE dataset = ? ORDER BY name")
+pub async fn scenes(pool: &Pool, dataset: &str) -> Result<Vec<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT name FROM scenes WHERE dataset = $1 ORDER BY name")
         .bind(dataset)
         .fetch_all(pool)
         .await

@@ -1,7 +1,7 @@
 //! The event log: one row per notable transition, for people and for tests.
 
 use super::Tx;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// An event to record.
 #[derive(Debug, Clone, Default)]
@@ -17,7 +17,7 @@ pub struct NewEvent<'a> {
 pub async fn insert(tx: &mut Tx<'_>, event: &NewEvent<'_>, now_ms: i64) -> Result<(), sqlx::Error> {
     sqlx::query(
         "INSERT INTO events (at_ms, kind, job_id, run_id, worker_id, message) \
-         VALUES (?, ?, ?, ?, ?, ?)",
+         VALUES ($1, $2, $3, $4, $5, $6)",
     )
     .bind(now_ms)
     .bind(event.kind)
@@ -32,11 +32,11 @@ pub async fn insert(tx: &mut Tx<'_>, event: &NewEvent<'_>, now_ms: i64) -> Resul
 
 /// How many events of a kind a job has (e.g. how many times it was leased).
 pub async fn count_for_job(
-    pool: &SqlitePool,
+    pool: &Pool,
     job_id: &str,
     kind: &str,
 ) -> Result<i64, sqlx::Error> {
-    sqlx::query_scalar("SELECT count(*) FROM events WHERE job_id = ? AND kind = ?")
+    sqlx::query_scalar("SELECT count(*) FROM events WHERE job_id = $1 AND kind = $2")
         .bind(job_id)
         .bind(kind)
         .fetch_one(pool)
@@ -46,7 +46,7 @@ pub async fn count_for_job(
 /// A stamp that changes whenever a job changes state or a result is stored (every
 /// transition writes an event; results come with their job's completion): the newest event
 /// and result ids. Both are `INTEGER PRIMARY KEY` maxima, so this costs two index lookups.
-pub async fn change_stamp(pool: &SqlitePool) -> Result<(i64, i64), sqlx::Error> {
+pub async fn change_stamp(pool: &Pool) -> Result<(i64, i64), sqlx::Error> {
     sqlx::query_as(
         "SELECT (SELECT coalesce(max(id), 0) FROM events), \
          (SELECT coalesce(max(id), 0) FROM results)",

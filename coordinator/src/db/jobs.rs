@@ -4,9 +4,9 @@
 //! SQL names states by their stored text (`JobState::as_str`); a test checks every state
 //! literal in these statements against the enum.
 
-use super::Tx;
+use super::{Backend, Tx};
 use nrgs_schemas::{JobState, Stage};
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// The columns every job query returns (a macro so that queries stay `&'static str`).
 macro_rules! job_columns {
@@ -69,7 +69,7 @@ pub async fn insert_if_absent(tx: &mut Tx<'_>, job: &NewJob<'_>) -> Result<bool,
     Ok(sqlx::query(
         "INSERT INTO jobs (id, cache_key, stage, depth, dataset, scene, spec_json, state, \
          priority, max_attempts, manifest_key, created_at_ms, updated_at_ms) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?12) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $12) \
          ON CONFLICT (cache_key) DO NOTHING",
     )
     .bind(job.id)
@@ -92,7 +92,7 @@ pub async fn insert_if_absent(tx: &mut Tx<'_>, job: &NewJob<'_>) -> Result<bool,
 
 /// Raises a shared job's priority to at least that of a run that needs it.
 pub async fn raise_priority(tx: &mut Tx<'_>, id: &str, priority: i64) -> Result<(), sqlx::Error> {
-    sqlx::query("UPDATE jobs SET priority = ?2 WHERE id = ?1 AND priority < ?2")
+    sqlx::query("UPDATE jobs SET priority = $2 WHERE id = $1 AND priority < $2")
         .bind(id)
         .bind(priority)
         .execute(&mut **tx)
@@ -105,7 +105,7 @@ pub async fn find_by_cache_key(
     tx: &mut Tx<'_>,
     cache_key: &str,
 ) -> Result<Option<(String, JobState)>, sqlx::Error> {
-    sqlx::query_as("SELECT id, state FROM jobs WHERE cache_key = ?")
+    sqlx::query_as("SELECT id, state FROM jobs WHERE cache_key = $1")
         .bind(cache_key)
         .fetch_optional(&mut **tx)
         .await
@@ -113,7 +113,7 @@ pub async fn find_by_cache_key(
 
 /// The state of a job, inside a transaction.
 pub async fn state_in_tx(tx: &mut Tx<'_>, id: &str) -> Result<Option<JobState>, sqlx::Error> {
-    sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?")
+    sqlx::query_scalar("SELECT state FROM jobs WHERE id = $1")
         .bind(id)
         .fetch_optional(&mut **tx)
         .await
@@ -125,7 +125,8 @@ pub async fn insert_dependency(
     job_id: &str,
     depends_on: &str,
 ) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT OR IGNORE INTO job_dependencies (job_id, depends_on) VALUES (?, ?)")
+    sqlx::query("INSERT INTO job_dependencies (job_id, depends_on) VALUES ($1, $2) \
+         ON CONFLICT DO NOTHING")
         .bind(job_id)
         .bind(depends_on)
         .execute(&mut **tx)
@@ -138,8 +139,8 @@ pub async fn revive_cancelled(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<
     Ok(sqlx::query(
         "UPDATE jobs SET state = CASE WHEN EXISTS (SELECT 1 FROM job_dependencies d \
          JOIN jobs u ON u.id = d.depends_on WHERE d.job_id = jobs.id AND u.state != 'succeeded') \
-         THEN 'blocked' ELSE 'queued' END, attempt = 0, error = NULL, updated_at_ms = ?2 \
-         WHERE id = ?1 AND state = 'cancelled'",
+         THEN 'blocked' ELSE 'queued' END, attempt = 0, error = NULL, updated_at_ms = $2 \
+         WHERE id = $1 AND state = 'cancelled'",
     )
     .bind(id)
     .bind(now_ms)
@@ -148,40 +149,71 @@ pub async fn revive_cancelled(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<
     .rows_affected())
 }
 
-/// Claims the best runnable job of the given stages (priority, then downstream-first, then
-/// age): one statement, so two claimers never get the same job.
+/// The claim: the best runnable job of the given stages (priority, then downstream-first,
+/// then age) leased in one statement, so two claimers never get the same job. The stage list
+/// is a JSON array; on PostgreSQL the candidate row is locked `FOR UPDATE SKIP LOCKED`, so
+/// concurrent claimers take different rows instead of queueing on one.
+macro_rules! claim_sql {
+    ($stages:literal, $lock:literal) => {
+        concat!(
+            "UPDATE jobs SET state = 'leased', worker_id = $1, lease_token = $2, \
+             lease_expires_at_ms = $3, updated_at_ms = $4, progress_done = 0, progress_total = 0, \
+             progress_message = '', num_leases = num_leases + 1 \
+             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND not_before_ms <= $4 \
+               AND stage IN (",
+            $stages,
+            ") ORDER BY priority DESC, depth DESC, created_at_ms, rowid LIMIT 1",
+            $lock,
+            ") AND state = 'queued' RETURNING ",
+            job_columns!()
+        )
+    };
+}
+
+/// Claims the best runnable job of the given stages (`stages_json`, a JSON array of stage
+/// names) for a worker under a fresh lease token.
 pub async fn claim(
     tx: &mut Tx<'_>,
+    backend: Backend,
     worker_id: &str,
     stages_json: &str,
     lease_token: &str,
     now_ms: i64,
     expires_at_ms: i64,
 ) -> Result<Option<JobRow>, sqlx::Error> {
-    sqlx::query_as(concat!(
-        "UPDATE jobs SET state = 'leased', worker_id = ?1, lease_token = ?2, \
-         lease_expires_at_ms = ?3, updated_at_ms = ?4, progress_done = 0, progress_total = 0, \
-         progress_message = '', num_leases = num_leases + 1 \
-         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND not_before_ms <= ?4 \
-           AND stage IN (SELECT value FROM json_each(?5)) \
-           ORDER BY priority DESC, depth DESC, created_at_ms, rowid LIMIT 1) \
-         AND state = 'queued' RETURNING ",
-        job_columns!(),
-        ""
-    ))
-    .bind(worker_id)
-    .bind(lease_token)
-    .bind(expires_at_ms)
-    .bind(now_ms)
-    .bind(stages_json)
-    .fetch_optional(&mut **tx)
-    .await
+    let sql = match backend {
+        Backend::Sqlite => claim_sql!("SELECT value FROM json_each($5)", ""),
+        Backend::Postgres => claim_sql!(
+            "SELECT json_array_elements_text(CAST($5 AS json))",
+            " FOR UPDATE SKIP LOCKED"
+        ),
+    };
+    sqlx::query_as(sql)
+        .bind(worker_id)
+        .bind(lease_token)
+        .bind(expires_at_ms)
+        .bind(now_ms)
+        .bind(stages_json)
+        .fetch_optional(&mut **tx)
+        .await
+}
+
+/// The backoff before attempt `attempt + 1`: `base << attempt`, the shift capped at 30, the
+/// whole capped at `max` (CASE, as SQLite has no LEAST and PostgreSQL no scalar min).
+macro_rules! backoff_sql {
+    ($base:literal, $max:literal) => {
+        concat!(
+            "CASE WHEN (", $base, " << CAST(CASE WHEN attempt < 30 THEN attempt ELSE 30 END AS INTEGER)) < ",
+            $max, " THEN (", $base,
+            " << CAST(CASE WHEN attempt < 30 THEN attempt ELSE 30 END AS INTEGER)) ELSE ", $max, " END"
+        )
+    };
 }
 
 /// Extends a live lease and records progress; `None` when the job is not leased under
 /// this token.
 pub async fn heartbeat(
-    pool: &SqlitePool,
+    pool: &Pool,
     id: &str,
     lease_token: &str,
     expires_at_ms: i64,
@@ -189,9 +221,9 @@ pub async fn heartbeat(
     now_ms: i64,
 ) -> Result<Option<i64>, sqlx::Error> {
     sqlx::query_scalar(
-        "UPDATE jobs SET lease_expires_at_ms = ?3, progress_done = ?4, progress_total = ?5, \
-         progress_message = ?6, updated_at_ms = ?7 \
-         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2 RETURNING lease_expires_at_ms",
+        "UPDATE jobs SET lease_expires_at_ms = $3, progress_done = $4, progress_total = $5, \
+         progress_message = $6, updated_at_ms = $7 \
+         WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING lease_expires_at_ms",
     )
     .bind(id)
     .bind(lease_token)
@@ -206,10 +238,10 @@ pub async fn heartbeat(
 
 /// The state and lease token of a job (to tell a cancelled job from a stale token).
 pub async fn state_and_token(
-    pool: &SqlitePool,
+    pool: &Pool,
     id: &str,
 ) -> Result<Option<(JobState, Option<String>)>, sqlx::Error> {
-    sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = ?")
+    sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await
@@ -224,10 +256,11 @@ pub async fn mark_succeeded(
     now_ms: i64,
 ) -> Result<Option<JobRow>, sqlx::Error> {
     sqlx::query_as(concat!(
-        "UPDATE jobs SET state = 'succeeded', manifest_key = ?3, error = NULL, \
+        "UPDATE jobs SET state = 'succeeded', manifest_key = $3, error = NULL, \
          num_completions = num_completions + 1, lease_expires_at_ms = NULL, \
-         progress_done = max(progress_done, progress_total), updated_at_ms = ?4 \
-         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2 RETURNING ",
+         progress_done = CASE WHEN progress_done > progress_total THEN progress_done \
+         ELSE progress_total END, updated_at_ms = $4 \
+         WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING ",
         job_columns!(),
         ""
     ))
@@ -251,15 +284,19 @@ pub async fn mark_attempt_failed(
     now_ms: i64,
 ) -> Result<Option<JobState>, sqlx::Error> {
     sqlx::query_scalar(
-        "UPDATE jobs SET state = CASE WHEN ?4 AND attempt + 1 < max_attempts THEN 'queued' \
-         ELSE 'failed' END, attempt = attempt + 1, error = ?3, lease_expires_at_ms = NULL, \
-         not_before_ms = ?7 + min(?5 << min(attempt, 30), ?6), updated_at_ms = ?7 \
-         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2 RETURNING state",
+        concat!(
+            "UPDATE jobs SET state = CASE WHEN $4 <> 0 AND attempt + 1 < max_attempts \
+             THEN 'queued' ELSE 'failed' END, attempt = attempt + 1, error = $3, \
+             lease_expires_at_ms = NULL, not_before_ms = $7 + ",
+            backoff_sql!("$5", "$6"),
+            ", updated_at_ms = $7 \
+             WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING state"
+        ),
     )
     .bind(id)
     .bind(lease_token)
     .bind(error)
-    .bind(retryable)
+    .bind(i64::from(retryable))
     .bind(backoff.0)
     .bind(backoff.1)
     .bind(now_ms)
@@ -275,8 +312,8 @@ pub async fn release(
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
-        "UPDATE jobs SET state = 'queued', lease_expires_at_ms = NULL, updated_at_ms = ?3 \
-         WHERE id = ?1 AND state = 'leased' AND lease_token = ?2",
+        "UPDATE jobs SET state = 'queued', lease_expires_at_ms = NULL, updated_at_ms = $3 \
+         WHERE id = $1 AND state = 'leased' AND lease_token = $2",
     )
     .bind(id)
     .bind(lease_token)
@@ -293,14 +330,15 @@ pub async fn reap_expired(
     backoff: (i64, i64),
     now_ms: i64,
 ) -> Result<Vec<(String, JobState)>, sqlx::Error> {
-    sqlx::query_as(
+    sqlx::query_as(concat!(
         "UPDATE jobs SET state = CASE WHEN attempt + 1 < max_attempts THEN 'queued' \
          ELSE 'failed' END, attempt = attempt + 1, \
          error = 'lease expired: worker ' || coalesce(worker_id, '?') || ' stopped heartbeating', \
-         lease_expires_at_ms = NULL, not_before_ms = ?3 + min(?1 << min(attempt, 30), ?2), \
-         updated_at_ms = ?3 \
-         WHERE state = 'leased' AND lease_expires_at_ms < ?3 RETURNING id, state",
-    )
+         lease_expires_at_ms = NULL, not_before_ms = $3 + ",
+        backoff_sql!("$1", "$2"),
+        ", updated_at_ms = $3 \
+         WHERE state = 'leased' AND lease_expires_at_ms < $3 RETURNING id, state"
+    ))
     .bind(backoff.0)
     .bind(backoff.1)
     .bind(now_ms)
@@ -315,8 +353,8 @@ pub async fn promote_dependents(
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
-        "UPDATE jobs SET state = 'queued', updated_at_ms = ?2 WHERE state = 'blocked' \
-         AND id IN (SELECT job_id FROM job_dependencies WHERE depends_on = ?1) \
+        "UPDATE jobs SET state = 'queued', updated_at_ms = $2 WHERE state = 'blocked' \
+         AND id IN (SELECT job_id FROM job_dependencies WHERE depends_on = $1) \
          AND NOT EXISTS (SELECT 1 FROM job_dependencies d JOIN jobs u ON u.id = d.depends_on \
            WHERE d.job_id = jobs.id AND u.state != 'succeeded')",
     )
@@ -330,10 +368,10 @@ pub async fn promote_dependents(
 /// `blocked → failed` for everything downstream of a job that failed for good.
 pub async fn fail_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
-        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
+        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
            UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
          UPDATE jobs SET state = 'failed', failed_upstream = 1, \
-           error = 'upstream job ' || ?1 || ' failed', updated_at_ms = ?2 \
+           error = 'upstream job ' || $1 || ' failed', updated_at_ms = $2 \
          WHERE state = 'blocked' AND id IN (SELECT id FROM down)",
     )
     .bind(id)
@@ -353,8 +391,8 @@ pub async fn retry(
         "UPDATE jobs SET state = CASE WHEN EXISTS (SELECT 1 FROM job_dependencies d \
          JOIN jobs u ON u.id = d.depends_on WHERE d.job_id = jobs.id AND u.state != 'succeeded') \
          THEN 'blocked' ELSE 'queued' END, attempt = 0, error = NULL, failed_upstream = 0, \
-         not_before_ms = 0, updated_at_ms = ?2 \
-         WHERE id = ?1 AND state IN ('failed', 'cancelled') RETURNING state",
+         not_before_ms = 0, updated_at_ms = $2 \
+         WHERE id = $1 AND state IN ('failed', 'cancelled') RETURNING state",
     )
     .bind(id)
     .bind(now_ms)
@@ -367,7 +405,7 @@ pub async fn retry(
 /// upstream first.
 pub async fn run_root_failures(tx: &mut Tx<'_>, run_id: &str) -> Result<Vec<String>, sqlx::Error> {
     sqlx::query_scalar(
-        "WITH RECURSIVE up(id) AS (SELECT job_id FROM run_jobs WHERE run_id = ?1 \
+        "WITH RECURSIVE up(id) AS (SELECT job_id FROM run_jobs WHERE run_id = $1 \
            UNION SELECT d.depends_on FROM job_dependencies d JOIN up ON d.job_id = up.id) \
          SELECT j.id FROM jobs j WHERE j.id IN (SELECT id FROM up) \
            AND j.state = 'failed' AND j.failed_upstream = 0 ORDER BY j.depth, j.id",
@@ -384,10 +422,10 @@ pub async fn unblock_downstream(
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
-        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
+        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
            UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
          UPDATE jobs SET state = 'blocked', failed_upstream = 0, error = NULL, attempt = 0, \
-           updated_at_ms = ?2 \
+           updated_at_ms = $2 \
          WHERE state = 'failed' AND failed_upstream = 1 AND id IN (SELECT id FROM down)",
     )
     .bind(id)
@@ -405,9 +443,9 @@ pub async fn cancel_for_run(
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
     Ok(sqlx::query(
-        "UPDATE jobs SET state = 'cancelled', updated_at_ms = ?2 \
+        "UPDATE jobs SET state = 'cancelled', updated_at_ms = $2 \
          WHERE state IN ('blocked', 'queued', 'leased') \
-         AND id IN (SELECT job_id FROM run_jobs WHERE run_id = ?1) \
+         AND id IN (SELECT job_id FROM run_jobs WHERE run_id = $1) \
          AND NOT EXISTS (SELECT 1 FROM run_jobs rj JOIN runs r ON r.id = rj.run_id \
            WHERE rj.job_id = jobs.id AND r.state = 'active')",
     )
@@ -419,11 +457,11 @@ pub async fn cancel_for_run(
 }
 
 /// One job.
-pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
+pub async fn get(pool: &Pool, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
     sqlx::query_as(concat!(
         "SELECT ",
         job_columns!(),
-        " FROM jobs WHERE id = ?"
+        " FROM jobs WHERE id = $1"
     ))
     .bind(id)
     .fetch_optional(pool)
@@ -441,14 +479,14 @@ pub struct JobFilter {
 }
 
 /// Jobs matching a filter, oldest first.
-pub async fn list(pool: &SqlitePool, filter: &JobFilter) -> Result<Vec<JobRow>, sqlx::Error> {
+pub async fn list(pool: &Pool, filter: &JobFilter) -> Result<Vec<JobRow>, sqlx::Error> {
     sqlx::query_as(concat!(
         "SELECT ",
         job_columns!(),
-        " FROM jobs WHERE (?1 IS NULL OR id IN \
-         (SELECT job_id FROM run_jobs WHERE run_id = ?1)) AND (?2 IS NULL OR state = ?2) \
-         AND (?3 IS NULL OR stage = ?3) AND (?4 IS NULL OR scene = ?4) \
-         ORDER BY created_at_ms, rowid LIMIT ?5"
+        " FROM jobs WHERE ($1 IS NULL OR id IN \
+         (SELECT job_id FROM run_jobs WHERE run_id = $1)) AND ($2 IS NULL OR state = $2) \
+         AND ($3 IS NULL OR stage = $3) AND ($4 IS NULL OR scene = $4) \
+         ORDER BY created_at_ms, rowid LIMIT $5"
     ))
     .bind(&filter.run_id)
     .bind(filter.state)
@@ -461,12 +499,12 @@ pub async fn list(pool: &SqlitePool, filter: &JobFilter) -> Result<Vec<JobRow>, 
 
 /// `(stage, state, count)` of a run's jobs.
 pub async fn counts_for_run(
-    pool: &SqlitePool,
+    pool: &Pool,
     run_id: &str,
 ) -> Result<Vec<(Stage, JobState, i64)>, sqlx::Error> {
     sqlx::query_as(
         "SELECT j.stage, j.state, count(*) FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
-         WHERE rj.run_id = ? GROUP BY j.stage, j.state",
+         WHERE rj.run_id = $1 GROUP BY j.stage, j.state",
     )
     .bind(run_id)
     .fetch_all(pool)
@@ -474,7 +512,7 @@ pub async fn counts_for_run(
 }
 
 /// `(stage, state, count)` over all jobs (for `/metrics`).
-pub async fn counts_all(pool: &SqlitePool) -> Result<Vec<(Stage, JobState, i64)>, sqlx::Error> {
+pub async fn counts_all(pool: &Pool) -> Result<Vec<(Stage, JobState, i64)>, sqlx::Error> {
     sqlx::query_as("SELECT stage, state, count(*) FROM jobs GROUP BY stage, state")
         .fetch_all(pool)
         .await
@@ -495,11 +533,11 @@ pub struct StageTimes {
 /// Runtimes of a run's jobs that ran (cache hits have no events and are left out), aggregated
 /// in SQL so that a run of 10k jobs returns a few rows.
 pub async fn run_stage_times(
-    pool: &SqlitePool,
+    pool: &Pool,
     run_id: &str,
 ) -> Result<Vec<StageTimes>, sqlx::Error> {
     sqlx::query_as(
-        "SELECT stage, scene, count(*) AS jobs, sum(done - leased) AS total_ms, \
+        "SELECT stage, scene, count(*) AS jobs, CAST(sum(done - leased) AS BIGINT) AS total_ms, \
          min(first_leased) AS first_leased_ms, max(done) AS last_succeeded_ms FROM ( \
            SELECT j.stage, j.scene, \
              min(CASE WHEN e.kind = 'leased' THEN e.at_ms END) AS first_leased, \
@@ -507,7 +545,7 @@ pub async fn run_stage_times(
              max(CASE WHEN e.kind = 'succeeded' THEN e.at_ms END) AS done \
            FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
            JOIN events e ON e.job_id = rj.job_id AND e.kind IN ('leased', 'succeeded') \
-           WHERE rj.run_id = ? GROUP BY j.id) \
+           WHERE rj.run_id = $1 GROUP BY j.id) AS per_job \
          WHERE leased IS NOT NULL AND done IS NOT NULL GROUP BY stage, scene",
     )
     .bind(run_id)
@@ -538,34 +576,50 @@ pub struct JobPageRow {
 /// given become conditions, so SQLite can use `jobs_updated` (no filter), `jobs_scene` or
 /// the run's `run_jobs` rows.
 pub async fn list_page(
-    pool: &SqlitePool,
+    pool: &Pool,
     filter: &JobFilter,
 ) -> Result<Vec<JobPageRow>, sqlx::Error> {
-    let mut query = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+    let mut sql = String::from(
         "SELECT id, stage, scene, state, attempt, max_attempts, worker_id, lease_expires_at_ms, \
          progress_done, progress_total, progress_message, error, updated_at_ms, \
          (SELECT max(at_ms) FROM events e WHERE e.job_id = jobs.id AND e.kind = 'leased') \
-         AS leased_at_ms FROM jobs WHERE 1",
+         AS leased_at_ms FROM jobs WHERE TRUE",
     );
+    let mut next = 0;
+    let mut placeholder = || {
+        next += 1;
+        format!("${next}")
+    };
+    if filter.run_id.is_some() {
+        sql += &format!(
+            " AND id IN (SELECT job_id FROM run_jobs WHERE run_id = {})",
+            placeholder()
+        );
+    }
+    if filter.state.is_some() {
+        sql += &format!(" AND state = {}", placeholder());
+    }
+    if filter.stage.is_some() {
+        sql += &format!(" AND stage = {}", placeholder());
+    }
+    if filter.scene.is_some() {
+        sql += &format!(" AND scene = {}", placeholder());
+    }
+    sql += &format!(" ORDER BY updated_at_ms DESC LIMIT {}", placeholder());
+    let mut query = sqlx::query_as(sqlx::AssertSqlSafe(sql));
     if let Some(run_id) = &filter.run_id {
-        query
-            .push(" AND id IN (SELECT job_id FROM run_jobs WHERE run_id = ")
-            .push_bind(run_id)
-            .push(")");
+        query = query.bind(run_id);
     }
     if let Some(state) = filter.state {
-        query.push(" AND state = ").push_bind(state);
+        query = query.bind(state);
     }
     if let Some(stage) = filter.stage {
-        query.push(" AND stage = ").push_bind(stage);
+        query = query.bind(stage);
     }
     if let Some(scene) = &filter.scene {
-        query.push(" AND scene = ").push_bind(scene);
+        query = query.bind(scene);
     }
-    query
-        .push(" ORDER BY updated_at_ms DESC LIMIT ")
-        .push_bind(filter.limit);
-    query.build_query_as().fetch_all(pool).await
+    query.bind(filter.limit).fetch_all(pool).await
 }
 
 /// One job of a run as the job-metrics export shows it: what it was, how it ended, and how
@@ -584,38 +638,39 @@ pub struct JobMetricsRow {
     /// The worker that holds or last held its lease.
     pub worker: Option<String>,
     pub runtime_ms: Option<i64>,
+    #[sqlx(try_from = "super::IntFlag")]
     pub cache_hit: bool,
 }
 
 /// Every job of a run with its runtime, by stage, scene and id.
 pub async fn run_job_metrics(
-    pool: &SqlitePool,
+    pool: &Pool,
     run_id: &str,
 ) -> Result<Vec<JobMetricsRow>, sqlx::Error> {
     // Set-based (no per-job subquery): the trials each job serves, and each job's last lease
     // and success from the event log, each grouped once.
     sqlx::query_as(
         "WITH served AS ( \
-           SELECT tj.job_id AS job, tj.trial FROM trial_jobs tj WHERE tj.run_id = ?1 \
+           SELECT tj.job_id AS job, tj.trial FROM trial_jobs tj WHERE tj.run_id = $1 \
            UNION \
            SELECT d.depends_on AS job, tj.trial FROM trial_jobs tj \
-           JOIN job_dependencies d ON d.job_id = tj.job_id WHERE tj.run_id = ?1), \
+           JOIN job_dependencies d ON d.job_id = tj.job_id WHERE tj.run_id = $1), \
          trials AS ( \
-           SELECT job, group_concat(trial, ';') AS trials \
-           FROM (SELECT job, trial FROM served ORDER BY job, trial) GROUP BY job), \
+           SELECT job, string_agg(trial, ';' ORDER BY trial) AS trials \
+           FROM served GROUP BY job), \
          times AS ( \
            SELECT e.job_id, max(CASE WHEN e.kind = 'leased' THEN e.at_ms END) AS leased, \
              max(CASE WHEN e.kind = 'succeeded' THEN e.at_ms END) AS done \
            FROM run_jobs rj JOIN events e ON e.job_id = rj.job_id \
-           WHERE rj.run_id = ?1 AND e.kind IN ('leased', 'succeeded') GROUP BY e.job_id) \
+           WHERE rj.run_id = $1 AND e.kind IN ('leased', 'succeeded') GROUP BY e.job_id) \
          SELECT j.id, j.stage, j.scene, j.state, coalesce(t.trials, '') AS trials, \
            j.num_leases, w.name AS worker, times.done - times.leased AS runtime_ms, \
-           (j.state = 'succeeded' AND j.num_leases = 0) AS cache_hit \
+           CASE WHEN j.state = 'succeeded' AND j.num_leases = 0 THEN 1 ELSE 0 END AS cache_hit \
          FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
          LEFT JOIN trials t ON t.job = j.id \
          LEFT JOIN times ON times.job_id = j.id \
          LEFT JOIN workers w ON w.id = j.worker_id \
-         WHERE rj.run_id = ?1 ORDER BY j.depth, j.stage, j.scene, j.id",
+         WHERE rj.run_id = $1 ORDER BY j.depth, j.stage, j.scene, j.id",
     )
     .bind(run_id)
     .fetch_all(pool)

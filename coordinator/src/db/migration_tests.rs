@@ -3,9 +3,24 @@
 //! foreign keys.
 
 use super::jobs::JobRow;
-use sqlx::SqlitePool;
-use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions};
-use std::str::FromStr;
+use super::Pool as SqlitePool;
+
+/// A pool of one connection on a SQLite file, through the Any driver as the coordinator opens
+/// it, with foreign keys on; one connection, so the PRAGMAs a check reads are the migration's.
+async fn one_connection(url: &str) -> SqlitePool {
+    sqlx::any::install_default_drivers();
+    sqlx::any::AnyPoolOptions::new()
+        .max_connections(1)
+        .after_connect(|connection, _| {
+            Box::pin(async move {
+                sqlx::Executor::execute(connection, "PRAGMA foreign_keys = ON").await?;
+                Ok(())
+            })
+        })
+        .connect(&format!("{url}?mode=rwc"))
+        .await
+        .unwrap()
+}
 
 const OLD_ROWS: &str = "
 INSERT INTO datasets (name, registered_at_ms) VALUES ('d', 1);
@@ -81,17 +96,8 @@ const SYNTH_JOB: &str = "INSERT INTO jobs (id, cache_key, stage, depth, dataset,
 async fn migration_0003_keeps_every_row_index_and_reference() {
     let folder = tempfile::tempdir().unwrap();
     let url = format!("sqlite://{}/old.db", folder.path().display());
-    let options = SqliteConnectOptions::from_str(&url)
-        .unwrap()
-        .create_if_missing(true)
-        .foreign_keys(true);
-    let pool = SqlitePoolOptions::new()
-        // One connection: the PRAGMA checked at the end is the migration's own.
-        .max_connections(1)
-        .connect_with(options)
-        .await
-        .unwrap();
-    let migrator = sqlx::migrate!("../migrations");
+    let pool = one_connection(&url).await;
+    let migrator = sqlx::migrate!("../migrations/sqlite");
     migrator.run_to(2, &pool).await.unwrap();
     sqlx::raw_sql(OLD_ROWS).execute(&pool).await.unwrap();
     assert!(
@@ -158,16 +164,8 @@ async fn migration_0003_keeps_every_row_index_and_reference() {
 /// A database at 0003 with rows, one connection (the PRAGMAs checked are the migration's own).
 async fn database_at_0003(folder: &std::path::Path) -> SqlitePool {
     let url = format!("sqlite://{}/old.db", folder.display());
-    let options = SqliteConnectOptions::from_str(&url)
-        .unwrap()
-        .create_if_missing(true)
-        .foreign_keys(true);
-    let pool = SqlitePoolOptions::new()
-        .max_connections(1)
-        .connect_with(options)
-        .await
-        .unwrap();
-    let migrator = sqlx::migrate!("../migrations");
+    let pool = one_connection(&url).await;
+    let migrator = sqlx::migrate!("../migrations/sqlite");
     migrator.run_to(2, &pool).await.unwrap();
     sqlx::raw_sql(OLD_ROWS).execute(&pool).await.unwrap();
     migrator.run_to(3, &pool).await.unwrap();
@@ -181,7 +179,7 @@ async fn migration_0004_keeps_every_row_and_leaves_the_stages_to_rust() {
     let pool = database_at_0003(folder.path()).await;
     let (jobs_before, others_before) = (jobs(&pool).await, other_tables(&pool).await);
     assert_eq!(jobs_before.len(), 4);
-    sqlx::migrate!("../migrations").run(&pool).await.unwrap();
+    sqlx::migrate!("../migrations/sqlite").run(&pool).await.unwrap();
     assert_eq!(jobs(&pool).await, jobs_before);
     assert_eq!(other_tables(&pool).await, others_before);
     let indexes: Vec<String> = sqlx::query_scalar(
@@ -231,7 +229,7 @@ async fn migration_0004_keeps_every_row_and_leaves_the_stages_to_rust() {
 async fn migration_0005_drops_the_evaluate_seconds_rows_and_only_those() {
     let folder = tempfile::tempdir().unwrap();
     let pool = database_at_0003(folder.path()).await;
-    let migrator = sqlx::migrate!("../migrations");
+    let migrator = sqlx::migrate!("../migrations/sqlite");
     migrator.run_to(4, &pool).await.unwrap();
     sqlx::raw_sql(
         "INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES \

@@ -1,6 +1,9 @@
-//! The coordinator's SQLite state: one pool in WAL mode, migrations from `migrations/`, and
-//! one function per statement in the files below. Every state change is a guarded UPDATE whose
-//! zero-row outcome the caller turns into a typed [`DbError::Conflict`].
+//! The coordinator's state: SQLite (one file in WAL mode, the default) or PostgreSQL, chosen by
+//! the URL, through one `sqlx::AnyPool`. Migrations per backend live in `migrations/sqlite/`
+//! and `migrations/postgres/`. The SQL is written once, in the dialect both accept (`$N`
+//! placeholders, `ON CONFLICT`, `CASE` for scalar min/max, integers for flags); the one
+//! statement that differs, the claim, is chosen by [`Backend`]. Every state change is a
+//! guarded UPDATE whose zero-row outcome the caller turns into a typed [`DbError::Conflict`].
 
 pub mod datasets;
 pub mod events;
@@ -9,13 +12,51 @@ pub mod results;
 pub mod runs;
 pub mod workers;
 
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-use sqlx::{Sqlite, SqlitePool, Transaction};
-use std::str::FromStr;
+use sqlx::any::AnyPoolOptions;
+use sqlx::{Any, AnyPool, Executor, Transaction};
 use std::time::Duration;
 
+/// The coordinator's database pool (SQLite or PostgreSQL).
+pub type Pool = AnyPool;
+
 /// A transaction on the coordinator database.
-pub type Tx<'a> = Transaction<'a, Sqlite>;
+pub type Tx<'a> = Transaction<'a, Any>;
+
+/// Which engine a pool talks to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+impl Backend {
+    /// The backend a database argument names: `postgres://` / `postgresql://` URLs are
+    /// PostgreSQL; anything else is a SQLite path or `sqlite:` URL.
+    pub fn of_url(database: &str) -> Backend {
+        if database.starts_with("postgres://") || database.starts_with("postgresql://") {
+            Backend::Postgres
+        } else {
+            Backend::Sqlite
+        }
+    }
+
+    /// The backend of an open pool.
+    pub fn of(pool: &Pool) -> Backend {
+        Backend::of_url(pool.connect_options().database_url.as_str())
+    }
+}
+/// A flag column as stored: an integer, 0 or 1, on both backends (the Any driver decodes
+/// SQLite's integers as integers only). Rows read it into a `bool` with
+/// `#[sqlx(try_from = "IntFlag")]`; statements bind `i64::from(flag)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, sqlx::Type)]
+#[sqlx(transparent)]
+pub struct IntFlag(pub i64);
+
+impl From<IntFlag> for bool {
+    fn from(flag: IntFlag) -> bool {
+        flag.0 != 0
+    }
+}
 
 /// Why a database call failed.
 #[derive(Debug, thiserror::Error)]
@@ -31,6 +72,10 @@ pub enum DbError {
     /// The database itself failed; its text stays in the logs.
     #[error("database: {0}")]
     Sqlx(#[from] sqlx::Error),
+    /// The database could not be opened at all (unreachable server, bad credentials, a
+    /// missing database, an unwritable path).
+    #[error("cannot open the database {url}: {message}")]
+    Connect { url: String, message: String },
     #[error("migration: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
     /// A stored JSON document did not parse (a bug or a hand-edited database).
@@ -46,9 +91,43 @@ pub fn now_ms() -> i64 {
         .unwrap_or(0)
 }
 
-/// Opens (creating if needed) the database at a path or `sqlite:` URL, in WAL mode, and runs
-/// the migrations. `sqlite::memory:` gives a private in-memory database (one connection).
-pub async fn open(database: &str) -> Result<SqlitePool, DbError> {
+/// A database URL as it may be printed: the password, if any, replaced by `***`.
+pub fn redacted(database: &str) -> String {
+    match url::Url::parse(database) {
+        Ok(mut url) if url.password().is_some() => {
+            let _ = url.set_password(Some("***"));
+            url.to_string()
+        }
+        _ => database.to_string(),
+    }
+}
+
+/// How long a request waits for a pooled connection before the database counts as
+/// unavailable (the API then answers 503).
+const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Opens the database and runs its migrations. `postgres://…` opens PostgreSQL (the database
+/// must exist); anything else is a SQLite path or `sqlite:` URL, created if needed and opened
+/// in WAL mode, with `sqlite::memory:` a private in-memory database (one connection).
+pub async fn open(database: &str) -> Result<Pool, DbError> {
+    sqlx::any::install_default_drivers();
+    let pool = match Backend::of_url(database) {
+        Backend::Postgres => AnyPoolOptions::new()
+            .max_connections(16)
+            .acquire_timeout(ACQUIRE_TIMEOUT)
+            .connect(database)
+            .await
+            .map_err(|error| DbError::Connect {
+                url: redacted(database),
+                message: error.to_string(),
+            })?,
+        Backend::Sqlite => open_sqlite(database).await?,
+    };
+    migrate(&pool).await?;
+    Ok(pool)
+}
+
+async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
     let memory = database.contains(":memory:") || database.contains("mode=memory");
     let url = if database.starts_with("sqlite:") {
         database.to_string()
@@ -58,22 +137,30 @@ pub async fn open(database: &str) -> Result<SqlitePool, DbError> {
         {
             std::fs::create_dir_all(parent).map_err(sqlx::Error::Io)?;
         }
-        format!("sqlite://{database}")
+        format!("sqlite://{database}?mode=rwc")
     };
-    let mut options = SqliteConnectOptions::from_str(&url)?
-        .create_if_missing(true)
-        .foreign_keys(true)
-        .busy_timeout(Duration::from_secs(10))
-        .synchronous(SqliteSynchronous::Normal);
-    if !memory {
-        options = options.journal_mode(SqliteJournalMode::Wal);
-    }
-    let pool = SqlitePoolOptions::new()
+    // The Any driver takes SQLite's options from the URL only; the rest are set per connection.
+    let pragmas = if memory {
+        "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000;"
+    } else {
+        "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000; PRAGMA journal_mode = WAL; \
+         PRAGMA synchronous = NORMAL;"
+    };
+    AnyPoolOptions::new()
         .max_connections(if memory { 1 } else { 8 })
-        .connect_with(options)
-        .await?;
-    migrate(&pool).await?;
-    Ok(pool)
+        .acquire_timeout(ACQUIRE_TIMEOUT)
+        .after_connect(move |connection, _| {
+            Box::pin(async move {
+                connection.execute(pragmas).await?;
+                Ok(())
+            })
+        })
+        .connect(&url)
+        .await
+        .map_err(|error| DbError::Connect {
+            url: url.clone(),
+            message: error.to_string(),
+        })
 }
 
 /// Begins a transaction that will write. On SQLite it is `BEGIN IMMEDIATE`: the write lock is
@@ -81,27 +168,100 @@ pub async fn open(database: &str) -> Result<SqlitePool, DbError> {
 /// first and writes later instead fails at its first write with `SQLITE_BUSY_SNAPSHOT` (517,
 /// "database is locked", no wait) whenever another connection committed in between, which a
 /// demo's workers registering while the synth dataset is created did (CI, 2026-12-18).
-pub async fn begin_write(pool: &SqlitePool) -> Result<Tx<'static>, sqlx::Error> {
-    pool.begin_with("BEGIN IMMEDIATE").await
+/// PostgreSQL's row locks need nothing of the kind.
+pub async fn begin_write(pool: &Pool) -> Result<Tx<'static>, sqlx::Error> {
+    match Backend::of(pool) {
+        Backend::Sqlite => pool.begin_with("BEGIN IMMEDIATE").await,
+        Backend::Postgres => pool.begin().await,
+    }
 }
 
-/// Runs the migrations of `migrations/`.
-pub async fn migrate(pool: &SqlitePool) -> Result<(), DbError> {
-    sqlx::migrate!("../migrations").run(pool).await?;
+/// Runs the backend's migrations (`migrations/sqlite/` or `migrations/postgres/`).
+pub async fn migrate(pool: &Pool) -> Result<(), DbError> {
+    match Backend::of(pool) {
+        Backend::Sqlite => sqlx::migrate!("../migrations/sqlite").run(pool).await?,
+        Backend::Postgres => sqlx::migrate!("../migrations/postgres").run(pool).await?,
+    }
     Ok(())
 }
 
 /// A fresh database in a temporary folder (file-backed, WAL, several connections).
 #[cfg(test)]
-pub async fn open_temp() -> (tempfile::TempDir, SqlitePool) {
+pub async fn open_temp() -> (tempfile::TempDir, Pool) {
     let folder = tempfile::tempdir().unwrap();
     let path = folder.path().join("test.db");
     let pool = open(path.to_str().unwrap()).await.unwrap();
     (folder, pool)
 }
 
+/// A fresh, empty PostgreSQL database on the server of `NRGS_TEST_POSTGRES_URL`, migrated;
+/// `None` when the variable is not set. Each call creates its own database (`nrgs_test_<n>`),
+/// so tests run in parallel without sharing rows; the server is a throwaway one (CI's is
+/// deleted with its folder), so nothing drops them.
+#[cfg(test)]
+pub async fn open_temp_postgres() -> Option<Pool> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let server = std::env::var("NRGS_TEST_POSTGRES_URL").ok()?;
+    sqlx::any::install_default_drivers();
+    let name = format!(
+        "nrgs_test_{}_{}_{}",
+        std::process::id(),
+        now_ms(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    );
+    let admin = AnyPoolOptions::new()
+        .max_connections(1)
+        .connect(&server)
+        .await
+        .unwrap_or_else(|error| panic!("NRGS_TEST_POSTGRES_URL={server}: {error}"));
+    admin
+        .execute(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+        .await
+        .unwrap();
+    admin.close().await;
+    let mut url = url::Url::parse(&server).unwrap();
+    url.set_path(&name);
+    Some(open(url.as_str()).await.unwrap())
+}
+
+/// Runs a database test once per backend: `sqlite` on a fresh file always, `postgres` on a
+/// fresh database when `NRGS_TEST_POSTGRES_URL` is set (it passes, saying so, when not). The
+/// body gets the pool as `$pool`. This is the conformance suite: every test written with it
+/// holds on both engines.
+#[cfg(test)]
+macro_rules! conformance {
+    ($(#[$meta:meta])* async fn $name:ident($pool:ident) $body:block) => {
+        $(#[$meta])*
+        mod $name {
+            #[allow(unused_imports)]
+            use super::*;
+
+            async fn case($pool: $crate::db::Pool) $body
+
+            #[tokio::test]
+            async fn sqlite() {
+                let (_folder, pool) = $crate::db::open_temp().await;
+                case(pool).await
+            }
+
+            #[tokio::test]
+            async fn postgres() {
+                match $crate::db::open_temp_postgres().await {
+                    Some(pool) => case(pool).await,
+                    None => eprintln!("skipped: NRGS_TEST_POSTGRES_URL is not set"),
+                }
+            }
+        }
+    };
+}
+#[cfg(test)]
+pub(crate) use conformance;
+
 #[cfg(test)]
 mod migration_tests;
+#[cfg(test)]
+mod schema_tests;
 #[cfg(test)]
 mod state_sql_tests;
 #[cfg(test)]

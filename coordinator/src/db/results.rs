@@ -2,7 +2,7 @@
 
 use super::Tx;
 use nrgs_schemas::api::MetricRow;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// Records a committed artifact (the cache entry of its key).
 pub async fn insert_artifact(
@@ -16,7 +16,7 @@ pub async fn insert_artifact(
 ) -> Result<(), sqlx::Error> {
     sqlx::query(
         "INSERT INTO artifacts (cache_key, stage, dataset, scene, manifest_key, job_id, \
-         committed_at_ms) VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (cache_key) DO UPDATE SET \
+         committed_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (cache_key) DO UPDATE SET \
          manifest_key = excluded.manifest_key, job_id = excluded.job_id, \
          committed_at_ms = excluded.committed_at_ms",
     )
@@ -37,7 +37,7 @@ pub async fn artifact_manifest(
     tx: &mut Tx<'_>,
     cache_key: &str,
 ) -> Result<Option<String>, sqlx::Error> {
-    sqlx::query_scalar("SELECT manifest_key FROM artifacts WHERE cache_key = ?")
+    sqlx::query_scalar("SELECT manifest_key FROM artifacts WHERE cache_key = $1")
         .bind(cache_key)
         .fetch_optional(&mut **tx)
         .await
@@ -50,24 +50,40 @@ pub async fn insert_metrics(
     scene: &str,
     rows: &[MetricRow],
 ) -> Result<(), sqlx::Error> {
-    sqlx::query("DELETE FROM results WHERE job_id = ?")
+    sqlx::query("DELETE FROM results WHERE job_id = $1")
         .bind(job_id)
         .execute(&mut **tx)
         .await?;
-    // 6 parameters a row; SQLite allows 32766 per statement.
+    // 6 parameters a row; SQLite allows 32766 per statement and PostgreSQL 65535.
     for chunk in rows.chunks(5_000) {
-        let mut builder = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-            "INSERT INTO results (job_id, scene, frame, query, metric, value) ",
-        );
-        builder.push_values(chunk, |mut row, metric| {
-            row.push_bind(job_id)
-                .push_bind(scene)
-                .push_bind(&metric.frame)
-                .push_bind(&metric.query)
-                .push_bind(&metric.metric)
-                .push_bind(metric.value);
-        });
-        builder.build().execute(&mut **tx).await?;
+        let mut sql =
+            String::from("INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES ");
+        for row in 0..chunk.len() {
+            let first = row * 6;
+            if row > 0 {
+                sql.push_str(", ");
+            }
+            sql += &format!(
+                "(${}, ${}, ${}, ${}, ${}, ${})",
+                first + 1,
+                first + 2,
+                first + 3,
+                first + 4,
+                first + 5,
+                first + 6
+            );
+        }
+        let mut query = sqlx::query(sqlx::AssertSqlSafe(sql));
+        for metric in chunk {
+            query = query
+                .bind(job_id)
+                .bind(scene)
+                .bind(&metric.frame)
+                .bind(&metric.query)
+                .bind(&metric.metric)
+                .bind(metric.value);
+        }
+        query.execute(&mut **tx).await?;
     }
     Ok(())
 }
@@ -98,15 +114,15 @@ pub struct ResultFilter {
 
 /// The result rows of evaluate jobs, labelled by run and trial.
 pub async fn list(
-    pool: &SqlitePool,
+    pool: &Pool,
     filter: &ResultFilter,
 ) -> Result<Vec<ResultRecord>, sqlx::Error> {
     sqlx::query_as(
         "SELECT tj.run_id, tj.trial, tj.scene, r.job_id, r.frame, r.query, r.metric, r.value \
          FROM trial_jobs tj JOIN results r ON r.job_id = tj.job_id \
-         WHERE (?1 IS NULL OR tj.run_id = ?1) AND (?2 IS NULL OR tj.trial = ?2) \
-         AND (?3 IS NULL OR tj.scene = ?3) AND (?4 IS NULL OR r.metric = ?4) \
-         ORDER BY tj.run_id, tj.trial, tj.scene, r.id LIMIT ?5 OFFSET ?6",
+         WHERE ($1 IS NULL OR tj.run_id = $1) AND ($2 IS NULL OR tj.trial = $2) \
+         AND ($3 IS NULL OR tj.scene = $3) AND ($4 IS NULL OR r.metric = $4) \
+         ORDER BY tj.run_id, tj.trial, tj.scene, r.id LIMIT $5 OFFSET $6",
     )
     .bind(&filter.run_id)
     .bind(&filter.trial)
@@ -129,13 +145,13 @@ pub struct SceneFigure {
 
 /// The scene-level figures of a run (served by the partial index `results_scene_level`).
 pub async fn scene_figures(
-    pool: &SqlitePool,
+    pool: &Pool,
     run_id: &str,
 ) -> Result<Vec<SceneFigure>, sqlx::Error> {
     sqlx::query_as(
         "SELECT tj.trial, tj.scene, r.metric, r.value FROM trial_jobs tj \
          JOIN results r ON r.job_id = tj.job_id \
-         WHERE tj.run_id = ? AND r.frame IS NULL AND r.query IS NULL",
+         WHERE tj.run_id = $1 AND r.frame IS NULL AND r.query IS NULL",
     )
     .bind(run_id)
     .fetch_all(pool)

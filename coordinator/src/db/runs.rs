@@ -2,7 +2,7 @@
 
 use super::Tx;
 use nrgs_schemas::RunState;
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// A run as stored.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
@@ -26,7 +26,7 @@ macro_rules! run_columns {
 pub async fn insert_if_absent(tx: &mut Tx<'_>, run: &RunRow) -> Result<bool, sqlx::Error> {
     Ok(sqlx::query(
         "INSERT INTO runs (id, request_hash, dataset, request_json, state, priority, created_at_ms) \
-         VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+         VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT DO NOTHING",
     )
     .bind(&run.id)
     .bind(&run.request_hash)
@@ -42,11 +42,11 @@ pub async fn insert_if_absent(tx: &mut Tx<'_>, run: &RunRow) -> Result<bool, sql
 }
 
 /// One run.
-pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<RunRow>, sqlx::Error> {
+pub async fn get(pool: &Pool, id: &str) -> Result<Option<RunRow>, sqlx::Error> {
     sqlx::query_as(concat!(
         "SELECT ",
         run_columns!(),
-        " FROM runs WHERE id = ?"
+        " FROM runs WHERE id = $1"
     ))
     .bind(id)
     .fetch_optional(pool)
@@ -54,11 +54,11 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<RunRow>, sqlx::Er
 }
 
 /// All runs, newest first.
-pub async fn list(pool: &SqlitePool, limit: i64) -> Result<Vec<RunRow>, sqlx::Error> {
+pub async fn list(pool: &Pool, limit: i64) -> Result<Vec<RunRow>, sqlx::Error> {
     sqlx::query_as(concat!(
         "SELECT ",
         run_columns!(),
-        " FROM runs ORDER BY created_at_ms DESC, rowid DESC LIMIT ?"
+        " FROM runs ORDER BY created_at_ms DESC, rowid DESC LIMIT $1"
     ))
     .bind(limit)
     .fetch_all(pool)
@@ -68,7 +68,7 @@ pub async fn list(pool: &SqlitePool, limit: i64) -> Result<Vec<RunRow>, sqlx::Er
 /// `active → cancelled`.
 pub async fn mark_cancelled(tx: &mut Tx<'_>, id: &str) -> Result<u64, sqlx::Error> {
     Ok(
-        sqlx::query("UPDATE runs SET state = 'cancelled' WHERE id = ? AND state = 'active'")
+        sqlx::query("UPDATE runs SET state = 'cancelled' WHERE id = $1 AND state = 'active'")
             .bind(id)
             .execute(&mut **tx)
             .await?
@@ -81,6 +81,7 @@ pub async fn mark_cancelled(tx: &mut Tx<'_>, id: &str) -> Result<u64, sqlx::Erro
 pub struct TrialRow {
     pub run_id: String,
     pub name: String,
+    #[sqlx(try_from = "super::IntFlag")]
     pub baseline: bool,
     pub params_json: Option<String>,
     pub gamma: Option<f64>,
@@ -92,11 +93,11 @@ pub struct TrialRow {
 pub async fn insert_trial(tx: &mut Tx<'_>, trial: &TrialRow) -> Result<(), sqlx::Error> {
     sqlx::query(
         "INSERT INTO trials (run_id, name, baseline, params_json, gamma, lambda_cos, variant) \
-         VALUES (?, ?, ?, ?, ?, ?, ?)",
+         VALUES ($1, $2, $3, $4, $5, $6, $7)",
     )
     .bind(&trial.run_id)
     .bind(&trial.name)
-    .bind(trial.baseline)
+    .bind(i64::from(trial.baseline))
     .bind(&trial.params_json)
     .bind(trial.gamma)
     .bind(trial.lambda_cos)
@@ -107,10 +108,10 @@ pub async fn insert_trial(tx: &mut Tx<'_>, trial: &TrialRow) -> Result<(), sqlx:
 }
 
 /// A run's trials, by name.
-pub async fn trials(pool: &SqlitePool, run_id: &str) -> Result<Vec<TrialRow>, sqlx::Error> {
+pub async fn trials(pool: &Pool, run_id: &str) -> Result<Vec<TrialRow>, sqlx::Error> {
     sqlx::query_as(
         "SELECT run_id, name, baseline, params_json, gamma, lambda_cos, variant FROM trials \
-         WHERE run_id = ? ORDER BY name",
+         WHERE run_id = $1 ORDER BY name",
     )
     .bind(run_id)
     .fetch_all(pool)
@@ -119,7 +120,7 @@ pub async fn trials(pool: &SqlitePool, run_id: &str) -> Result<Vec<TrialRow>, sq
 
 /// Records that a run needs a job.
 pub async fn link_job(tx: &mut Tx<'_>, run_id: &str, job_id: &str) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT OR IGNORE INTO run_jobs (run_id, job_id) VALUES (?, ?)")
+    sqlx::query("INSERT INTO run_jobs (run_id, job_id) VALUES ($1, $2) ON CONFLICT DO NOTHING")
         .bind(run_id)
         .bind(job_id)
         .execute(&mut **tx)
@@ -136,7 +137,7 @@ pub async fn link_trial_job(
     job_id: &str,
 ) -> Result<(), sqlx::Error> {
     sqlx::query(
-        "INSERT OR IGNORE INTO trial_jobs (run_id, trial, scene, job_id) VALUES (?, ?, ?, ?)",
+        "INSERT INTO trial_jobs (run_id, trial, scene, job_id) VALUES ($1, $2, $3, $4) ON CONFLICT DO NOTHING",
     )
     .bind(run_id)
     .bind(trial)
@@ -148,10 +149,10 @@ pub async fn link_trial_job(
 }
 
 /// The scenes a run covers.
-pub async fn scenes(pool: &SqlitePool, run_id: &str) -> Result<Vec<String>, sqlx::Error> {
+pub async fn scenes(pool: &Pool, run_id: &str) -> Result<Vec<String>, sqlx::Error> {
     sqlx::query_scalar(
         "SELECT DISTINCT j.scene FROM run_jobs rj JOIN jobs j ON j.id = rj.job_id \
-         WHERE rj.run_id = ? ORDER BY j.scene",
+         WHERE rj.run_id = $1 ORDER BY j.scene",
     )
     .bind(run_id)
     .fetch_all(pool)
@@ -160,7 +161,7 @@ pub async fn scenes(pool: &SqlitePool, run_id: &str) -> Result<Vec<String>, sqlx
 
 /// Number of jobs a run needs.
 pub async fn num_jobs(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Error> {
-    sqlx::query_scalar("SELECT count(*) FROM run_jobs WHERE run_id = ?")
+    sqlx::query_scalar("SELECT count(*) FROM run_jobs WHERE run_id = $1")
         .bind(run_id)
         .fetch_one(&mut **tx)
         .await
@@ -168,7 +169,7 @@ pub async fn num_jobs(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Error>
 
 /// Number of trials of a run.
 pub async fn num_trials(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Error> {
-    sqlx::query_scalar("SELECT count(*) FROM trials WHERE run_id = ?")
+    sqlx::query_scalar("SELECT count(*) FROM trials WHERE run_id = $1")
         .bind(run_id)
         .fetch_one(&mut **tx)
         .await
@@ -176,12 +177,12 @@ pub async fn num_trials(tx: &mut Tx<'_>, run_id: &str) -> Result<i64, sqlx::Erro
 
 /// The evaluate job that scores a trial on a scene.
 pub async fn trial_job(
-    pool: &SqlitePool,
+    pool: &Pool,
     run_id: &str,
     trial: &str,
     scene: &str,
 ) -> Result<Option<String>, sqlx::Error> {
-    sqlx::query_scalar("SELECT job_id FROM trial_jobs WHERE run_id = ? AND trial = ? AND scene = ?")
+    sqlx::query_scalar("SELECT job_id FROM trial_jobs WHERE run_id = $1 AND trial = $2 AND scene = $3")
         .bind(run_id)
         .bind(trial)
         .bind(scene)

@@ -2,12 +2,11 @@
 //! commits in between (SQLite's `SQLITE_BUSY_SNAPSHOT`, which the busy timeout does not wait
 //! out for a deferred transaction).
 
-use super::{begin_write, now_ms, open_temp};
+use super::{begin_write, now_ms};
 use std::time::Duration;
 
-#[tokio::test]
-async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_instead_of_failing() {
-    let (_folder, pool) = open_temp().await;
+crate::db::conformance! {
+async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_instead_of_failing(pool) {
     let mut tx = begin_write(&pool).await.unwrap();
     let before: i64 = sqlx::query_scalar("SELECT count(*) FROM datasets")
         .fetch_one(&mut *tx)
@@ -28,7 +27,7 @@ async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_inst
         })
     };
     tokio::time::sleep(Duration::from_millis(100)).await;
-    sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ('d', ?)")
+    sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ('d', $1)")
         .bind(now_ms())
         .execute(&mut *tx)
         .await
@@ -40,4 +39,5 @@ async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_inst
         .await
         .unwrap();
     assert_eq!(workers, 1);
+}
 }

@@ -1,6 +1,6 @@
 //! Registered workers.
 
-use sqlx::SqlitePool;
+use crate::db::Pool;
 
 /// A worker as stored.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
@@ -14,10 +14,10 @@ pub struct WorkerRow {
 }
 
 /// Inserts a worker.
-pub async fn insert(pool: &SqlitePool, worker: &WorkerRow) -> Result<(), sqlx::Error> {
+pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> {
     sqlx::query(
         "INSERT INTO workers (id, name, threads, stages_json, registered_at_ms, last_seen_at_ms) \
-         VALUES (?, ?, ?, ?, ?, ?)",
+         VALUES ($1, $2, $3, $4, $5, $6)",
     )
     .bind(&worker.id)
     .bind(&worker.name)
@@ -32,11 +32,11 @@ pub async fn insert(pool: &SqlitePool, worker: &WorkerRow) -> Result<(), sqlx::E
 
 /// Marks a worker seen now; returns its stages JSON (`None`: unknown worker).
 pub async fn touch(
-    pool: &SqlitePool,
+    pool: &Pool,
     id: &str,
     now_ms: i64,
 ) -> Result<Option<String>, sqlx::Error> {
-    sqlx::query_scalar("UPDATE workers SET last_seen_at_ms = ? WHERE id = ? RETURNING stages_json")
+    sqlx::query_scalar("UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 RETURNING stages_json")
         .bind(now_ms)
         .bind(id)
         .fetch_optional(pool)
@@ -44,7 +44,7 @@ pub async fn touch(
 }
 
 /// All workers, by registration.
-pub async fn list(pool: &SqlitePool) -> Result<Vec<WorkerRow>, sqlx::Error> {
+pub async fn list(pool: &Pool) -> Result<Vec<WorkerRow>, sqlx::Error> {
     sqlx::query_as(
         "SELECT id, name, threads, stages_json, registered_at_ms, last_seen_at_ms FROM workers \
          ORDER BY registered_at_ms, rowid",
