@@ -129,10 +129,12 @@ pub struct ServeConfig {
     /// Address to listen on (port 0 picks a free one).
     #[arg(long, env = "NRGS_LISTEN", default_value = DEFAULT_LISTEN)]
     pub listen: SocketAddr,
-    /// SQLite database: a path or a `sqlite:` URL.
+    /// The coordinator's database: a SQLite path or `sqlite:` URL (one coordinator), or a
+    /// `postgres://user@host/db` URL (any number of coordinators may share it).
     #[arg(long = "db", env = "NRGS_DB", default_value = DEFAULT_DATABASE)]
     pub database: String,
-    /// Object store URL the workers share (told to workers and shown by the API).
+    /// Object store URL the workers share: told to every worker at registration (a local
+    /// folder as its absolute path) and shown by the API.
     #[arg(long, env = "NRGS_STORE", default_value = DEFAULT_STORE)]
     pub store: String,
     /// Largest request body accepted.

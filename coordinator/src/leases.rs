@@ -3,6 +3,7 @@
 //! and failure under the token, and the reaper that requeues expired leases with a backoff.
 
 use crate::config::Timings;
+use crate::db::Pool;
 use crate::db::{DbError, events, jobs, now_ms, results, workers};
 use nrgs_schemas::JobState;
 use nrgs_schemas::api::{
@@ -10,7 +11,6 @@ use nrgs_schemas::api::{
 };
 use nrgs_schemas::limits::{MAX_MESSAGE_BYTES, clip};
 use rand::RngCore;
-use crate::db::Pool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
@@ -166,11 +166,7 @@ async fn conflict_or_missing(pool: &Pool, job_id: &str) -> DbError {
 
 /// `leased → succeeded`: records the artifact (the cache entry) and the metric rows, and
 /// queues the dependents whose inputs are now all there. One transaction.
-pub async fn complete(
-    pool: &Pool,
-    job_id: &str,
-    completion: &Completion,
-) -> Result<(), DbError> {
+pub async fn complete(pool: &Pool, job_id: &str, completion: &Completion) -> Result<(), DbError> {
     let now = now_ms();
     let mut tx = crate::db::begin_write(pool).await?;
     let Some(row) = jobs::mark_succeeded(

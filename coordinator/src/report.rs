@@ -5,13 +5,13 @@
 //! runtime per stage and scene, and the provenance of every number.
 
 use crate::charts::{BarGroup, bar_chart_svg, heatmap_svg, training_svg};
+use crate::db::Pool;
 use crate::db::{self, DbError};
 use crate::summary::{METRICS, Rank, RunSummary, SceneTable, Setting, trial_label};
 use crate::training::{SettingCurve, TrainingCache, setting_curves};
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::stage::RegularizeParams;
 use nrgs_store::Store;
-use crate::db::Pool;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 

@@ -2,10 +2,10 @@
 //! from its jobs' states) and its job counts per stage. The one place that folds job states
 //! into a run's, so every view agrees.
 
+use crate::db::Pool;
 use crate::db::{self, DbError};
 use nrgs_schemas::api::{JobCounts, RunInfo, StageCounts};
 use nrgs_schemas::{JobState, RunState, Stage};
-use crate::db::Pool;
 
 /// Adds `count` jobs in `state` to the counts.
 pub fn add_count(counts: &mut JobCounts, state: JobState, count: u64) {

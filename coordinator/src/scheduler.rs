@@ -4,6 +4,7 @@
 //! baseline evaluates the lifted features. A job whose key has a committed artifact starts
 //! succeeded.
 
+use crate::db::Pool;
 use crate::db::{self, DbError, Tx, events, now_ms, runs};
 use crate::enqueue::{EnqueueContext, JobNeed, ensure_job};
 use nrgs_schemas::api::{BASELINE_TRIAL, RunCreated, RunRequest, SceneSelection};
@@ -14,7 +15,6 @@ use nrgs_schemas::stage::RegularizeParams;
 use nrgs_schemas::{DatasetName, RunState, SceneName};
 use nrgs_store::Store;
 use sha2::{Digest, Sha256};
-use crate::db::Pool;
 use std::collections::BTreeMap;
 
 /// Why a run was refused.

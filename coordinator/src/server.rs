@@ -48,7 +48,9 @@ pub async fn start(config: &ServeConfig, token: &str) -> anyhow::Result<RunningS
     let pool = db::open(&config.database).await?;
     let listener = tokio::net::TcpListener::bind(config.listen).await?;
     let addr = listener.local_addr()?;
-    let store = nrgs_store::Store::open(&config.store)
+    // Workers are told this URL at registration, so a local folder is given as its absolute path.
+    let store = nrgs_store::Store::shareable_url(&config.store)
+        .and_then(|url| nrgs_store::Store::open(&url))
         .map_err(|error| anyhow::anyhow!("--store {}: {error}", config.store))?;
     let mut state = AppState::new(pool.clone(), config.timings.clone(), token, store);
     state.open_reads = addr.ip().is_loopback();

@@ -42,12 +42,7 @@ pub struct AppState {
 
 impl AppState {
     /// State over a pool with the given timings, token and store; reads need the token too.
-    pub fn new(
-        pool: Pool,
-        timings: Timings,
-        token: &str,
-        store: nrgs_store::Store,
-    ) -> AppState {
+    pub fn new(pool: Pool, timings: Timings, token: &str, store: nrgs_store::Store) -> AppState {
         AppState {
             pool,
             timings,

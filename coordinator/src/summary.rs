@@ -9,12 +9,12 @@
 //! then the mean over seeds, with the sample standard deviation and the count of seeds beside
 //! it ([`Stat`]). `/api/sweeps/{id}/grid` serves exactly these numbers.
 
+use crate::db::Pool;
 use crate::db::{self, DbError};
 use nrgs_schemas::Stage;
 use nrgs_schemas::api::{BestCell, GridCell, ResultRow, RunInfo, RunRequest, SceneStat, SeedStat};
 use nrgs_schemas::evaluation::metric;
 use nrgs_schemas::stage::RegularizeParams;
-use crate::db::Pool;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
@@ -770,11 +770,7 @@ const CACHED_RUNS: usize = 256;
 
 impl SummaryCache {
     /// The summary of a run, from the cache when nothing changed since it was loaded.
-    pub async fn get(
-        &self,
-        pool: &Pool,
-        run_id: &str,
-    ) -> Result<Option<Arc<RunSummary>>, DbError> {
+    pub async fn get(&self, pool: &Pool, run_id: &str) -> Result<Option<Arc<RunSummary>>, DbError> {
         // The stamp is read before loading: a change committed during the load leaves the
         // entry with the older stamp, so the next request loads again.
         let stamp = db::events::change_stamp(pool).await?;

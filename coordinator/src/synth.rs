@@ -11,6 +11,7 @@
 //! synthetic one again with other params (409), so the dependency always exists before any
 //! ingest job of the dataset does.
 
+use crate::db::Pool;
 use crate::db::{self, DbError, Tx, events, now_ms};
 use crate::enqueue::{EnqueueContext, JobNeed, ensure_job_inserted};
 use crate::scheduler::ScheduleError;
@@ -18,7 +19,6 @@ use nrgs_schemas::SceneName;
 use nrgs_schemas::api::{JobSpec, StageParams, SynthDatasetCreated, SynthDatasetRequest};
 use nrgs_schemas::plan;
 use nrgs_schemas::synth::{SynthParams, SynthTarget, scene_name};
-use crate::db::Pool;
 use std::collections::BTreeMap;
 
 /// The synth jobs of a dataset.

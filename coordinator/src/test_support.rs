@@ -3,6 +3,7 @@
 
 use crate::app::app;
 use crate::config::Timings;
+use crate::db::Pool;
 use crate::db::{self, open_temp};
 use crate::scheduler;
 use crate::state::AppState;
@@ -10,7 +11,6 @@ use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use nrgs_schemas::api::{MetricRow, RunRequest};
-use crate::db::Pool;
 use tower::ServiceExt;
 
 /// Registers `dataset` with `scenes`.

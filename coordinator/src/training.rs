@@ -6,13 +6,13 @@
 //! Manifests are immutable once committed, so each job's curves are read from the store once
 //! and kept ([`TrainingCache`]).
 
+use crate::db::Pool;
 use crate::db::{self, DbError};
 use crate::summary::{RunSummary, setting_label};
 use nrgs_schemas::api::{JobSpec, TrainingCurves};
 use nrgs_schemas::{JobState, Stage};
 use nrgs_store::Store;
 use nrgs_store::artifact::read_manifest;
-use crate::db::Pool;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 

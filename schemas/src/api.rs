@@ -411,6 +411,9 @@ pub struct WorkerInfo {
     pub stages: Vec<Stage>,
     pub registered_at_ms: i64,
     pub last_seen_at_ms: i64,
+    /// The object store of the coordinator, which every worker must use: a worker started
+    /// without `--store` takes it from here, one with a different store is refused.
+    pub store: String,
 }
 
 /// `POST /api/leases`: ask for a job, waiting up to `wait_ms` for one (long poll).

@@ -10,10 +10,10 @@ pub mod evaluation;
 pub mod ids;
 pub mod limits;
 pub mod plan;
-pub mod stage;
-pub mod state;
 #[cfg(feature = "sqlx")]
 mod sql_text;
+pub mod stage;
+pub mod state;
 pub mod synth;
 
 pub use artifact::{ArtifactKind, ArtifactLocation, CacheKey, Manifest, cache_key};

@@ -258,6 +258,26 @@ impl Store {
         )
     }
 
+    /// The store URL as another process on this machine or elsewhere can open it: a local
+    /// folder as its absolute, canonical path (created if missing, symlinks resolved), so that
+    /// `./nrgs-data/store` names the same folder whatever the reader's working directory; an
+    /// `s3://` URL without a trailing `/`; anything else as given.
+    pub fn shareable_url(url: &str) -> Result<String, StoreError> {
+        if url.contains("://") && !url.starts_with("file://") {
+            return Ok(url.trim_end_matches('/').to_string());
+        }
+        let path = std::path::PathBuf::from(url.strip_prefix("file://").unwrap_or(url));
+        let invalid = |reason: String| StoreError::InvalidUrl {
+            url: url.to_string(),
+            reason,
+        };
+        std::fs::create_dir_all(&path)
+            .map_err(|error| invalid(format!("cannot create {}: {error}", path.display())))?;
+        let canonical = std::fs::canonicalize(&path)
+            .map_err(|error| invalid(format!("cannot resolve {}: {error}", path.display())))?;
+        Ok(canonical.to_string_lossy().into_owned())
+    }
+
     /// The URL this store was opened from.
     pub fn url(&self) -> &str {
         &self.url

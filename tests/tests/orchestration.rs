@@ -296,6 +296,80 @@ async fn two_workers_on_an_s3_store() -> Result<()> {
     two_workers_run_every_scene(Some(unique)).await
 }
 
+/// Workers get the store from the coordinator: a worker started in another folder without
+/// `--store` runs the whole run on the coordinator's store (it writes no store of its own) and,
+/// with `--exit-when-idle`, exits 0 by itself once the run is done; a worker with another store
+/// is refused at once with both stores named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_without_a_store_uses_the_coordinators_and_exits_when_idle() -> Result<()> {
+    let cluster = Cluster::start(None, &Scenes::Plain(2, SceneSize::SMALL), 0, 3_000).await?;
+    let elsewhere = tempfile::tempdir()?;
+    let log = cluster.dir.path().join("idle.log");
+    let worker = |extra: &[&str]| {
+        let mut command = std::process::Command::new(nrgs_tests::binary("nrgs-worker"));
+        command
+            .current_dir(elsewhere.path())
+            .env_remove("NRGS_STORE")
+            .env("NRGS_TOKEN", nrgs_tests::TEST_TOKEN)
+            .env("RUST_LOG", "info")
+            .args([
+                "--threads",
+                "1",
+                "run",
+                "--coordinator",
+                &cluster.api.base_url,
+            ])
+            .args(["--poll-wait-ms", "300", "--retry-ms", "50"])
+            .args(extra);
+        command
+    };
+    let started = std::time::Instant::now();
+    let mut idle = worker(&["--name", "idle", "--exit-when-idle", "3"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log)?)
+        .spawn()?;
+    let run = cluster.submit_lift_run().await?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(60))
+        .await?;
+    let done = started.elapsed();
+    assert_every_job_ran_once(&cluster, &run.run_id, 2).await?;
+    let status = loop {
+        if let Some(status) = idle.try_wait()? {
+            break status;
+        }
+        anyhow::ensure!(
+            started.elapsed() < done + Duration::from_secs(30),
+            "the idle worker did not exit:\n{}",
+            std::fs::read_to_string(&log)?
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let exited = started.elapsed();
+    eprintln!(
+        "timeline: run done at {:.1} s, idle worker exited at {:.1} s ({status})",
+        done.as_secs_f64(),
+        exited.as_secs_f64()
+    );
+    assert!(status.success(), "{}", std::fs::read_to_string(&log)?);
+    assert!(
+        !elsewhere.path().join("nrgs-data").exists(),
+        "the worker made a store of its own in its working directory"
+    );
+    let other = tempfile::tempdir()?;
+    let other_store = other.path().join("store");
+    let refused =
+        worker(&["--name", "stray", "--store", other_store.to_str().unwrap()]).output()?;
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "a worker with another store ran");
+    let coordinators = Store::shareable_url(&cluster.store_url)?;
+    assert!(
+        stderr.contains(&coordinators) && stderr.contains(other_store.to_str().unwrap()),
+        "the refusal names both stores: {stderr}"
+    );
+    Ok(())
+}
+
 impl Cluster {
     /// Waits for the run's job of `stage` to be leased with some progress reported; returns it
     /// as the REST job list showed it.

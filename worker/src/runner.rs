@@ -20,7 +20,8 @@ use tokio::sync::watch;
 #[derive(Debug, Clone)]
 pub struct RunnerConfig {
     pub coordinator: String,
-    pub store: String,
+    /// The object store; `None` uses the one the coordinator names at registration.
+    pub store: Option<String>,
     pub token: String,
     pub threads: usize,
     pub name: String,
@@ -32,6 +33,9 @@ pub struct RunnerConfig {
     pub completion_retry_ms: u64,
     /// Stop after this many jobs (tests); `None` runs until shutdown.
     pub max_jobs: Option<u64>,
+    /// Exit (successfully) once no job could be leased for this long: a batch job or a Slurm
+    /// array task ends when the work is done.
+    pub exit_when_idle: Option<Duration>,
 }
 
 impl RunnerConfig {
@@ -39,7 +43,7 @@ impl RunnerConfig {
     pub fn new(coordinator: &str, store: &str, token: &str, threads: usize) -> RunnerConfig {
         RunnerConfig {
             coordinator: coordinator.to_string(),
-            store: store.to_string(),
+            store: Some(store.to_string()),
             token: token.to_string(),
             threads,
             name: format!("worker-{}", std::process::id()),
@@ -47,6 +51,7 @@ impl RunnerConfig {
             retry_ms: 500,
             completion_retry_ms: 120_000,
             max_jobs: None,
+            exit_when_idle: None,
         }
     }
 }
@@ -75,7 +80,6 @@ pub async fn run_worker(
     config: RunnerConfig,
     mut shutdown: watch::Receiver<bool>,
 ) -> anyhow::Result<Arc<RunnerStats>> {
-    let store = Store::open(&config.store)?;
     let client = CoordinatorClient::new(&config.coordinator, &config.token)?;
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
@@ -100,15 +104,28 @@ pub async fn run_worker(
             Err(error) => return Err(error.into()),
         }
     };
-    tracing::info!(worker = %worker.id, threads = config.threads, "registered");
+    let store_url = store_to_use(config.store.as_deref(), &worker.store)?;
+    let store = Store::open(&store_url)?;
+    tracing::info!(worker = %worker.id, threads = config.threads, store = %store_url, "registered");
     let stats = Arc::new(RunnerStats::default());
     let mut jobs_done = 0u64;
+    let mut last_work = Instant::now();
     while !*shutdown.borrow() {
         if config.max_jobs.is_some_and(|max| jobs_done >= max) {
             break;
         }
+        if let Some(idle) = config.exit_when_idle
+            && last_work.elapsed() >= idle
+        {
+            tracing::info!(
+                idle_seconds = last_work.elapsed().as_secs_f64(),
+                jobs = jobs_done,
+                "no work to lease for --exit-when-idle; exiting"
+            );
+            break;
+        }
         let lease = tokio::select! {
-            lease = client.lease(&worker.id, config.poll_wait_ms) => lease,
+            lease = client.lease(&worker.id, poll_wait_ms(&config, last_work)) => lease,
             _ = shutdown.changed() => break,
         };
         let lease = match lease {
@@ -126,6 +143,7 @@ pub async fn run_worker(
             }
         };
         let end = run_lease(&config, &client, &store, &pool, lease, shutdown.clone()).await;
+        last_work = Instant::now();
         let counter = match end {
             JobEnd::Completed => &stats.completed,
             JobEnd::Failed => &stats.failed,
@@ -136,6 +154,37 @@ pub async fn run_worker(
     }
     tracing::info!("worker stopped");
     Ok(stats)
+}
+
+/// How long the next lease request waits: the configured long poll, cut to what is left of
+/// `--exit-when-idle` so that an idle worker exits on time.
+fn poll_wait_ms(config: &RunnerConfig, last_work: Instant) -> u64 {
+    match config.exit_when_idle {
+        Some(idle) => {
+            let left = idle.saturating_sub(last_work.elapsed()).as_millis() as u64;
+            config.poll_wait_ms.min(left.max(1))
+        }
+        None => config.poll_wait_ms,
+    }
+}
+
+/// The store a worker uses: its own `--store` when that is the coordinator's (compared as
+/// [`Store::shareable_url`]s), the coordinator's when it has none; a different one is an error
+/// naming both, since its artifacts would be invisible to every other worker.
+pub fn store_to_use(mine: Option<&str>, coordinators: &str) -> anyhow::Result<String> {
+    let Some(mine) = mine else {
+        return Ok(coordinators.to_string());
+    };
+    let ours = Store::shareable_url(mine)?;
+    let theirs = Store::shareable_url(coordinators)?;
+    if ours != theirs {
+        anyhow::bail!(
+            "this worker's --store {mine} ({ours}) is not the coordinator's store {theirs}: \
+             its artifacts would be invisible to the coordinator and the other workers; \
+             start it with --store {theirs}, or without --store to use the coordinator's"
+        );
+    }
+    Ok(theirs)
 }
 
 /// Sleeps `ms`; true when shutdown was asked for meanwhile.

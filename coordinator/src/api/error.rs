@@ -70,6 +70,7 @@ impl From<DbError> for AppError {
             DbError::Conflict(message) => AppError::Conflict(message),
             DbError::NotFound(message) => AppError::NotFound(message),
             DbError::Invalid(message) => AppError::BadRequest(message),
+            DbError::Sqlx(error) => error.into(),
             other => AppError::Internal(other.to_string()),
         }
     }
@@ -77,7 +78,12 @@ impl From<DbError> for AppError {
 
 impl From<sqlx::Error> for AppError {
     fn from(error: sqlx::Error) -> Self {
-        AppError::Internal(error.to_string())
+        if crate::db::is_unavailable(&error) {
+            tracing::warn!(%error, "the database is unavailable");
+            AppError::Unavailable("the coordinator's database is unavailable; retry".into())
+        } else {
+            AppError::Internal(error.to_string())
+        }
     }
 }
 

@@ -9,7 +9,7 @@ use nrgs_schemas::Stage;
 use nrgs_schemas::api::{ErrorBody, RegisterWorker, WorkerInfo};
 use rand::RngCore;
 
-fn worker_info(row: db::workers::WorkerRow) -> Result<WorkerInfo, AppError> {
+fn worker_info(row: db::workers::WorkerRow, store: &str) -> Result<WorkerInfo, AppError> {
     let stages: Vec<Stage> =
         serde_json::from_str(&row.stages_json).map_err(|e| AppError::Internal(e.to_string()))?;
     Ok(WorkerInfo {
@@ -19,10 +19,12 @@ fn worker_info(row: db::workers::WorkerRow) -> Result<WorkerInfo, AppError> {
         stages,
         registered_at_ms: row.registered_at_ms,
         last_seen_at_ms: row.last_seen_at_ms,
+        store: store.to_string(),
     })
 }
 
-/// Registers a worker; the reply's id goes into every lease request.
+/// Registers a worker; the reply's id goes into every lease request, and its store is the one
+/// the worker must use.
 #[utoipa::path(post, path = "/api/workers", request_body = RegisterWorker,
     responses((status = 200, body = WorkerInfo), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody)))]
 pub async fn register(
@@ -52,7 +54,7 @@ pub async fn register(
         last_seen_at_ms: now,
     };
     db::workers::insert(&state.pool, &row).await?;
-    Ok(Json(worker_info(row)?))
+    Ok(Json(worker_info(row, state.store.url())?))
 }
 
 /// All workers.
@@ -61,7 +63,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<WorkerInfo>>
     let rows = db::workers::list(&state.pool).await?;
     Ok(Json(
         rows.into_iter()
-            .map(worker_info)
+            .map(|row| worker_info(row, state.store.url()))
             .collect::<Result<_, _>>()?,
     ))
 }

@@ -5,11 +5,13 @@ use crate::db::Pool;
 
 /// Registers a dataset (again: no change).
 pub async fn insert_dataset(tx: &mut Tx<'_>, name: &str, now_ms: i64) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ($1, $2) ON CONFLICT DO NOTHING")
-        .bind(name)
-        .bind(now_ms)
-        .execute(&mut **tx)
-        .await?;
+    sqlx::query(
+        "INSERT INTO datasets (name, registered_at_ms) VALUES ($1, $2) ON CONFLICT DO NOTHING",
+    )
+    .bind(name)
+    .bind(now_ms)
+    .execute(&mut **tx)
+    .await?;
     Ok(())
 }
 

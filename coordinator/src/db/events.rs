@@ -31,11 +31,7 @@ pub async fn insert(tx: &mut Tx<'_>, event: &NewEvent<'_>, now_ms: i64) -> Resul
 }
 
 /// How many events of a kind a job has (e.g. how many times it was leased).
-pub async fn count_for_job(
-    pool: &Pool,
-    job_id: &str,
-    kind: &str,
-) -> Result<i64, sqlx::Error> {
+pub async fn count_for_job(pool: &Pool, job_id: &str, kind: &str) -> Result<i64, sqlx::Error> {
     sqlx::query_scalar("SELECT count(*) FROM events WHERE job_id = $1 AND kind = $2")
         .bind(job_id)
         .bind(kind)

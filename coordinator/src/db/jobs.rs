@@ -5,8 +5,8 @@
 //! literal in these statements against the enum.
 
 use super::{Backend, Tx};
-use nrgs_schemas::{JobState, Stage};
 use crate::db::Pool;
+use nrgs_schemas::{JobState, Stage};
 
 /// The columns every job query returns (a macro so that queries stay `&'static str`).
 macro_rules! job_columns {
@@ -125,12 +125,14 @@ pub async fn insert_dependency(
     job_id: &str,
     depends_on: &str,
 ) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT INTO job_dependencies (job_id, depends_on) VALUES ($1, $2) \
-         ON CONFLICT DO NOTHING")
-        .bind(job_id)
-        .bind(depends_on)
-        .execute(&mut **tx)
-        .await?;
+    sqlx::query(
+        "INSERT INTO job_dependencies (job_id, depends_on) VALUES ($1, $2) \
+         ON CONFLICT DO NOTHING",
+    )
+    .bind(job_id)
+    .bind(depends_on)
+    .execute(&mut **tx)
+    .await?;
     Ok(())
 }
 
@@ -203,9 +205,15 @@ pub async fn claim(
 macro_rules! backoff_sql {
     ($base:literal, $max:literal) => {
         concat!(
-            "CASE WHEN (", $base, " << CAST(CASE WHEN attempt < 30 THEN attempt ELSE 30 END AS INTEGER)) < ",
-            $max, " THEN (", $base,
-            " << CAST(CASE WHEN attempt < 30 THEN attempt ELSE 30 END AS INTEGER)) ELSE ", $max, " END"
+            "CASE WHEN (",
+            $base,
+            " << CAST(CASE WHEN attempt < 30 THEN attempt ELSE 30 END AS INTEGER)) < ",
+            $max,
+            " THEN (",
+            $base,
+            " << CAST(CASE WHEN attempt < 30 THEN attempt ELSE 30 END AS INTEGER)) ELSE ",
+            $max,
+            " END"
         )
     };
 }
@@ -283,16 +291,14 @@ pub async fn mark_attempt_failed(
     backoff: (i64, i64),
     now_ms: i64,
 ) -> Result<Option<JobState>, sqlx::Error> {
-    sqlx::query_scalar(
-        concat!(
-            "UPDATE jobs SET state = CASE WHEN $4 <> 0 AND attempt + 1 < max_attempts \
+    sqlx::query_scalar(concat!(
+        "UPDATE jobs SET state = CASE WHEN $4 <> 0 AND attempt + 1 < max_attempts \
              THEN 'queued' ELSE 'failed' END, attempt = attempt + 1, error = $3, \
              lease_expires_at_ms = NULL, not_before_ms = $7 + ",
-            backoff_sql!("$5", "$6"),
-            ", updated_at_ms = $7 \
+        backoff_sql!("$5", "$6"),
+        ", updated_at_ms = $7 \
              WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING state"
-        ),
-    )
+    ))
     .bind(id)
     .bind(lease_token)
     .bind(error)
@@ -532,10 +538,7 @@ pub struct StageTimes {
 
 /// Runtimes of a run's jobs that ran (cache hits have no events and are left out), aggregated
 /// in SQL so that a run of 10k jobs returns a few rows.
-pub async fn run_stage_times(
-    pool: &Pool,
-    run_id: &str,
-) -> Result<Vec<StageTimes>, sqlx::Error> {
+pub async fn run_stage_times(pool: &Pool, run_id: &str) -> Result<Vec<StageTimes>, sqlx::Error> {
     sqlx::query_as(
         "SELECT stage, scene, count(*) AS jobs, CAST(sum(done - leased) AS BIGINT) AS total_ms, \
          min(first_leased) AS first_leased_ms, max(done) AS last_succeeded_ms FROM ( \
@@ -575,10 +578,7 @@ pub struct JobPageRow {
 /// Jobs matching a filter, most recently changed first (the jobs page). Only the filters
 /// given become conditions, so SQLite can use `jobs_updated` (no filter), `jobs_scene` or
 /// the run's `run_jobs` rows.
-pub async fn list_page(
-    pool: &Pool,
-    filter: &JobFilter,
-) -> Result<Vec<JobPageRow>, sqlx::Error> {
+pub async fn list_page(pool: &Pool, filter: &JobFilter) -> Result<Vec<JobPageRow>, sqlx::Error> {
     let mut sql = String::from(
         "SELECT id, stage, scene, state, attempt, max_attempts, worker_id, lease_expires_at_ms, \
          progress_done, progress_total, progress_message, error, updated_at_ms, \
@@ -643,10 +643,7 @@ pub struct JobMetricsRow {
 }
 
 /// Every job of a run with its runtime, by stage, scene and id.
-pub async fn run_job_metrics(
-    pool: &Pool,
-    run_id: &str,
-) -> Result<Vec<JobMetricsRow>, sqlx::Error> {
+pub async fn run_job_metrics(pool: &Pool, run_id: &str) -> Result<Vec<JobMetricsRow>, sqlx::Error> {
     // Set-based (no per-job subquery): the trials each job serves, and each job's last lease
     // and success from the event log, each grouped once.
     sqlx::query_as(

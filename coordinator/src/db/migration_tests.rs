@@ -2,8 +2,8 @@
 //! of stages to Rust): a database that holds rows keeps every one of them, its indexes and its
 //! foreign keys.
 
-use super::jobs::JobRow;
 use super::Pool as SqlitePool;
+use super::jobs::JobRow;
 
 /// A pool of one connection on a SQLite file, through the Any driver as the coordinator opens
 /// it, with foreign keys on; one connection, so the PRAGMAs a check reads are the migration's.
@@ -179,7 +179,10 @@ async fn migration_0004_keeps_every_row_and_leaves_the_stages_to_rust() {
     let pool = database_at_0003(folder.path()).await;
     let (jobs_before, others_before) = (jobs(&pool).await, other_tables(&pool).await);
     assert_eq!(jobs_before.len(), 4);
-    sqlx::migrate!("../migrations/sqlite").run(&pool).await.unwrap();
+    sqlx::migrate!("../migrations/sqlite")
+        .run(&pool)
+        .await
+        .unwrap();
     assert_eq!(jobs(&pool).await, jobs_before);
     assert_eq!(other_tables(&pool).await, others_before);
     let indexes: Vec<String> = sqlx::query_scalar(

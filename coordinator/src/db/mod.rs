@@ -83,6 +83,23 @@ pub enum DbError {
     Json(#[from] serde_json::Error),
 }
 
+/// Whether a database error means the database is out of reach for now (a PostgreSQL server
+/// stopped or restarting, the pool unable to connect within its timeout), as opposed to a
+/// failing statement. The API answers these with 503 so that workers retry, and the pool
+/// reconnects by itself when the server is back.
+pub fn is_unavailable(error: &sqlx::Error) -> bool {
+    match error {
+        sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_) => true,
+        sqlx::Error::Tls(_) | sqlx::Error::Protocol(_) => true,
+        sqlx::Error::Database(database) => database.code().is_some_and(|code| {
+            // Class 08: connection exception; 57P01-57P03: admin shutdown, crash shutdown,
+            // cannot connect now (starting up or shutting down).
+            code.starts_with("08") || matches!(code.as_ref(), "57P01" | "57P02" | "57P03")
+        }),
+        _ => false,
+    }
+}
+
 /// The current time in Unix milliseconds.
 pub fn now_ms() -> i64 {
     std::time::SystemTime::now()

@@ -1,8 +1,8 @@
 //! Committed artifacts (the cache) and the metric rows of completed jobs.
 
 use super::Tx;
-use nrgs_schemas::api::MetricRow;
 use crate::db::Pool;
+use nrgs_schemas::api::MetricRow;
 
 /// Records a committed artifact (the cache entry of its key).
 pub async fn insert_artifact(
@@ -56,8 +56,9 @@ pub async fn insert_metrics(
         .await?;
     // 6 parameters a row; SQLite allows 32766 per statement and PostgreSQL 65535.
     for chunk in rows.chunks(5_000) {
-        let mut sql =
-            String::from("INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES ");
+        let mut sql = String::from(
+            "INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES ",
+        );
         for row in 0..chunk.len() {
             let first = row * 6;
             if row > 0 {
@@ -113,10 +114,7 @@ pub struct ResultFilter {
 }
 
 /// The result rows of evaluate jobs, labelled by run and trial.
-pub async fn list(
-    pool: &Pool,
-    filter: &ResultFilter,
-) -> Result<Vec<ResultRecord>, sqlx::Error> {
+pub async fn list(pool: &Pool, filter: &ResultFilter) -> Result<Vec<ResultRecord>, sqlx::Error> {
     sqlx::query_as(
         "SELECT tj.run_id, tj.trial, tj.scene, r.job_id, r.frame, r.query, r.metric, r.value \
          FROM trial_jobs tj JOIN results r ON r.job_id = tj.job_id \
@@ -144,10 +142,7 @@ pub struct SceneFigure {
 }
 
 /// The scene-level figures of a run (served by the partial index `results_scene_level`).
-pub async fn scene_figures(
-    pool: &Pool,
-    run_id: &str,
-) -> Result<Vec<SceneFigure>, sqlx::Error> {
+pub async fn scene_figures(pool: &Pool, run_id: &str) -> Result<Vec<SceneFigure>, sqlx::Error> {
     sqlx::query_as(
         "SELECT tj.trial, tj.scene, r.metric, r.value FROM trial_jobs tj \
          JOIN results r ON r.job_id = tj.job_id \

@@ -1,8 +1,8 @@
 //! Runs, their trials, the jobs they need, and the evaluate job of each (trial, scene).
 
 use super::Tx;
-use nrgs_schemas::RunState;
 use crate::db::Pool;
+use nrgs_schemas::RunState;
 
 /// A run as stored.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
@@ -182,10 +182,12 @@ pub async fn trial_job(
     trial: &str,
     scene: &str,
 ) -> Result<Option<String>, sqlx::Error> {
-    sqlx::query_scalar("SELECT job_id FROM trial_jobs WHERE run_id = $1 AND trial = $2 AND scene = $3")
-        .bind(run_id)
-        .bind(trial)
-        .bind(scene)
-        .fetch_optional(pool)
-        .await
+    sqlx::query_scalar(
+        "SELECT job_id FROM trial_jobs WHERE run_id = $1 AND trial = $2 AND scene = $3",
+    )
+    .bind(run_id)
+    .bind(trial)
+    .bind(scene)
+    .fetch_optional(pool)
+    .await
 }

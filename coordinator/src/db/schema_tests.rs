@@ -51,13 +51,12 @@ async fn sqlite_schema(pool: &Pool) -> (Columns, Indexes) {
     .unwrap();
     let mut columns = Columns::new();
     for table in &tables {
-        let rows: Vec<(String, String, i64, i64)> = sqlx::query_as(
-            "SELECT name, type, \"notnull\", pk FROM pragma_table_info($1)",
-        )
-        .bind(table)
-        .fetch_all(pool)
-        .await
-        .unwrap();
+        let rows: Vec<(String, String, i64, i64)> =
+            sqlx::query_as("SELECT name, type, \"notnull\", pk FROM pragma_table_info($1)")
+                .bind(table)
+                .fetch_all(pool)
+                .await
+                .unwrap();
         for (name, declared, not_null, pk) in rows {
             // SQLite lets a primary key column be NULL unless it says NOT NULL; PostgreSQL's
             // primary keys are NOT NULL always, and so are the coordinator's ids in practice.

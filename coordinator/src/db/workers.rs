@@ -31,16 +31,14 @@ pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> 
 }
 
 /// Marks a worker seen now; returns its stages JSON (`None`: unknown worker).
-pub async fn touch(
-    pool: &Pool,
-    id: &str,
-    now_ms: i64,
-) -> Result<Option<String>, sqlx::Error> {
-    sqlx::query_scalar("UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 RETURNING stages_json")
-        .bind(now_ms)
-        .bind(id)
-        .fetch_optional(pool)
-        .await
+pub async fn touch(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar(
+        "UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 RETURNING stages_json",
+    )
+    .bind(now_ms)
+    .bind(id)
+    .fetch_optional(pool)
+    .await
 }
 
 /// All workers, by registration.

@@ -1,5 +1,6 @@
-//! `nrgs-worker run --coordinator URL --store URL --threads N --token-file F`: the worker
-//! loop against a coordinator, until SIGTERM or Ctrl-C.
+//! `nrgs-worker run --coordinator URL [--store URL] --threads N --token-file F`: the worker
+//! loop against a coordinator, until SIGTERM or Ctrl-C, `--max-jobs` jobs, or
+//! `--exit-when-idle` seconds without work.
 
 use crate::runner::{RunnerConfig, run_worker};
 use anyhow::{Context, Result, bail};
@@ -15,9 +16,10 @@ pub struct RunArgs {
         default_value = "http://127.0.0.1:8080"
     )]
     pub coordinator: String,
-    /// Object store URL shared with the other workers.
-    #[arg(long, env = "NRGS_STORE", default_value = nrgs_store::DEFAULT_STORE_PATH)]
-    pub store: String,
+    /// Object store URL shared with the other workers; without it, the coordinator's store
+    /// (which it names at registration). One that is not the coordinator's is refused.
+    #[arg(long, env = "NRGS_STORE")]
+    pub store: Option<String>,
     /// The bearer token.
     #[arg(long, env = "NRGS_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
@@ -36,6 +38,10 @@ pub struct RunArgs {
     /// Exit after this many jobs.
     #[arg(long)]
     pub max_jobs: Option<u64>,
+    /// Exit with status 0 once nothing could be leased for this many seconds (batch jobs,
+    /// Slurm array tasks).
+    #[arg(long, env = "NRGS_EXIT_WHEN_IDLE", value_name = "SECONDS")]
+    pub exit_when_idle: Option<f64>,
 }
 
 fn token(args: &RunArgs) -> Result<String> {
@@ -53,7 +59,14 @@ fn token(args: &RunArgs) -> Result<String> {
 
 /// Runs the worker loop.
 pub async fn run(args: RunArgs, threads: usize) -> Result<()> {
-    let mut config = RunnerConfig::new(&args.coordinator, &args.store, &token(&args)?, threads);
+    let mut config = RunnerConfig::new(&args.coordinator, "", &token(&args)?, threads);
+    config.store = args.store.clone();
+    if let Some(seconds) = args.exit_when_idle {
+        if !(seconds.is_finite() && seconds >= 0.0) {
+            bail!("--exit-when-idle must be a number of seconds, 0 or more (got {seconds})");
+        }
+        config.exit_when_idle = Some(std::time::Duration::from_secs_f64(seconds));
+    }
     if let Some(name) = &args.name {
         config.name = name.clone();
     }
