@@ -287,10 +287,25 @@ pub async fn release(pool: &Pool, job_id: &str, release: &Release) -> Result<(),
     Ok(())
 }
 
+/// The PostgreSQL advisory lock key of the reaper ("nrgsreap" in ASCII).
+const REAPER_LOCK: i64 = 0x6e72_6773_7265_6170;
+
 /// Requeues (or fails, after `max_attempts`) every expired lease; returns how many.
 pub async fn reap(pool: &Pool, timings: &Timings) -> Result<usize, DbError> {
     let now = now_ms();
     let mut tx = crate::db::begin_write(pool).await?;
+    // Several coordinators on one PostgreSQL database: one reaps at a time, the others skip
+    // the round (a transaction-scoped advisory lock, released at commit). SQLite has one.
+    if crate::db::Backend::of(pool) == crate::db::Backend::Postgres {
+        let locked: bool = sqlx::query_scalar("SELECT pg_try_advisory_xact_lock($1)")
+            .bind(REAPER_LOCK)
+            .fetch_one(&mut *tx)
+            .await?;
+        if !locked {
+            tx.rollback().await?;
+            return Ok(0);
+        }
+    }
     let reaped = jobs::reap_expired(&mut tx, backoff(timings), now).await?;
     for (job_id, state) in &reaped {
         if *state == JobState::Failed {
@@ -317,7 +332,7 @@ pub async fn reap(pool: &Pool, timings: &Timings) -> Result<usize, DbError> {
 pub fn spawn_reaper(
     pool: Pool,
     timings: Timings,
-    notify: Arc<Notify>,
+    wakeups: crate::wakeups::Wakeups,
 ) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let mut ticker =
@@ -328,7 +343,7 @@ pub fn spawn_reaper(
                 Ok(0) => {}
                 Ok(count) => {
                     tracing::info!(count, "requeued expired leases");
-                    notify.notify_waiters();
+                    wakeups.wake();
                 }
                 Err(error) => tracing::warn!(%error, "lease reaper failed"),
             }

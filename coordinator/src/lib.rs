@@ -22,3 +22,4 @@ pub mod synth;
 #[cfg(test)]
 pub(crate) mod test_support;
 pub mod training;
+pub mod wakeups;

@@ -17,6 +17,8 @@ pub struct RunningServer {
     stop: Option<oneshot::Sender<()>>,
     serve: JoinHandle<std::io::Result<()>>,
     reaper: JoinHandle<()>,
+    /// The tasks that carry wake-ups between coordinators (PostgreSQL only).
+    wakeup_tasks: Vec<JoinHandle<()>>,
 }
 
 impl RunningServer {
@@ -31,6 +33,9 @@ impl RunningServer {
             let _ = stop.send(());
         }
         self.reaper.abort();
+        for task in &self.wakeup_tasks {
+            task.abort();
+        }
         (&mut self.serve).await??;
         Ok(())
     }
@@ -55,7 +60,14 @@ pub async fn start(config: &ServeConfig, token: &str) -> anyhow::Result<RunningS
     let mut state = AppState::new(pool.clone(), config.timings.clone(), token, store);
     state.open_reads = addr.ip().is_loopback();
     state.max_body_bytes = config.max_body_bytes;
-    let reaper = leases::spawn_reaper(pool, config.timings.clone(), state.work_available.clone());
+    let mut wakeup_tasks = Vec::new();
+    if db::Backend::of(&pool) == db::Backend::Postgres {
+        let (wakeups, tasks) =
+            crate::wakeups::Wakeups::over_postgres(pool.clone(), &config.database);
+        state.wakeups = wakeups;
+        wakeup_tasks = tasks;
+    }
+    let reaper = leases::spawn_reaper(pool, config.timings.clone(), state.wakeups.clone());
     let (stop, stopped) = oneshot::channel::<()>();
     let router = app(state.clone());
     let serve = tokio::spawn(async move {
@@ -65,13 +77,14 @@ pub async fn start(config: &ServeConfig, token: &str) -> anyhow::Result<RunningS
             })
             .await
     });
-    tracing::info!(%addr, database = %config.database, store = %config.store, "coordinator listening");
+    tracing::info!(%addr, database = %db::redacted(&config.database), store = %state.store.url(), "coordinator listening");
     Ok(RunningServer {
         addr,
         state,
         stop: Some(stop),
         serve,
         reaper,
+        wakeup_tasks,
     })
 }
 

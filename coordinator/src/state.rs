@@ -6,7 +6,6 @@ use crate::config::Timings;
 use crate::db::Pool;
 use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
-use tokio::sync::Notify;
 
 /// Counters shown by `/metrics`.
 #[derive(Debug, Default)]
@@ -31,8 +30,9 @@ pub struct AppState {
     /// accepted only once its manifest is in it, and the dashboard reads pictures from it.
     pub store: nrgs_store::Store,
     pub max_body_bytes: usize,
-    /// Wakes waiting lease requests when work may have become runnable.
-    pub work_available: Arc<Notify>,
+    /// Wakes waiting lease requests when work may have become runnable (over PostgreSQL, in
+    /// every coordinator of the database).
+    pub wakeups: crate::wakeups::Wakeups,
     pub counters: Arc<Counters>,
     /// Run summaries the dashboard reuses while nothing changed.
     pub summaries: Arc<crate::summary::SummaryCache>,
@@ -50,7 +50,7 @@ impl AppState {
             open_reads: false,
             store,
             max_body_bytes: crate::config::DEFAULT_MAX_BODY_BYTES,
-            work_available: Arc::new(Notify::new()),
+            wakeups: crate::wakeups::Wakeups::local(),
             counters: Arc::new(Counters::default()),
             summaries: Arc::default(),
             training: Arc::default(),

@@ -6,6 +6,8 @@
 //! with the results of a fault-free one; a coordinator killed mid-run resumes without running
 //! a finished job again; a sweep gives the same results with two workers as with one;
 //! cancelling a run stops a worker's running lift at its next heartbeat.
+//! Over PostgreSQL (`NRGS_TEST_POSTGRES_URL`), two coordinators share a database and survive
+//! the kill of one.
 
 use anyhow::{Context, Result};
 use nrgs_schemas::api::{JobInfo, ResultRow, RunCreated, RunInfo, WorkerInfo};
@@ -890,3 +892,6 @@ async fn cancelling_a_run_stops_the_running_lift_within_seconds() -> Result<()> 
 
 #[path = "orchestration/storm.rs"]
 mod storm;
+
+#[path = "orchestration/two_coordinators.rs"]
+mod two_coordinators;

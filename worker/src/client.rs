@@ -1,5 +1,9 @@
 //! The worker's REST client of the coordinator: register, lease (long poll), heartbeat,
-//! complete, fail, release. Every call carries the bearer token.
+//! complete, fail, release. Every call carries the bearer token. Several coordinators of one
+//! PostgreSQL database may be given (`http://a:8080,http://b:8080`): calls go to one of them,
+//! and a call that cannot reach it moves the client on to the next (the caller's retry then
+//! goes there). Worker ids, leases and tokens live in the shared database, so any coordinator
+//! answers for them.
 
 use nrgs_schemas::api::{
     Completion, ErrorBody, Failure, Heartbeat, HeartbeatResponse, Lease, LeaseRequest,
@@ -7,6 +11,8 @@ use nrgs_schemas::api::{
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 /// Why a call to the coordinator failed.
@@ -34,25 +40,68 @@ impl ClientError {
     }
 }
 
-/// A client of one coordinator.
+/// A client of one coordinator, or of several that share a database.
 #[derive(Debug, Clone)]
 pub struct CoordinatorClient {
     http: reqwest::Client,
-    base_url: String,
+    base_urls: Arc<Vec<String>>,
+    /// The index of the coordinator calls go to now (shared by the clones: the heartbeat
+    /// task's failover moves the main loop too).
+    current: Arc<AtomicUsize>,
     token: String,
 }
 
 impl CoordinatorClient {
-    /// A client of the coordinator at `base_url` (e.g. `http://127.0.0.1:8080`).
+    /// A client of the coordinator at `base_url` (e.g. `http://127.0.0.1:8080`), or of the
+    /// comma-separated coordinators it lists.
     pub fn new(base_url: &str, token: &str) -> Result<CoordinatorClient, ClientError> {
         let http = reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(5))
             .build()?;
+        let base_urls: Vec<String> = base_url
+            .split(',')
+            .map(|url| url.trim().trim_end_matches('/').to_string())
+            .filter(|url| !url.is_empty())
+            .collect();
+        if base_urls.is_empty() {
+            return Err(ClientError::Refused {
+                status: 0,
+                message: format!("no coordinator URL in {base_url:?}"),
+            });
+        }
         Ok(CoordinatorClient {
             http,
-            base_url: base_url.trim_end_matches('/').to_string(),
+            base_urls: Arc::new(base_urls),
+            current: Arc::new(AtomicUsize::new(0)),
             token: token.to_string(),
         })
+    }
+
+    /// The coordinator calls go to now.
+    pub fn base_url(&self) -> &str {
+        &self.base_urls[self.current.load(Ordering::Relaxed) % self.base_urls.len()]
+    }
+
+    /// After a call to `failed` could not reach it: the next coordinator, unless another
+    /// task moved on already.
+    fn fail_over(&self, failed: usize) {
+        if self.base_urls.len() > 1
+            && self
+                .current
+                .compare_exchange(
+                    failed,
+                    (failed + 1) % self.base_urls.len(),
+                    Ordering::Relaxed,
+                    Ordering::Relaxed,
+                )
+                .is_ok()
+        {
+            tracing::warn!(
+                from = %self.base_urls[failed],
+                to = %self.base_urls[(failed + 1) % self.base_urls.len()],
+                "coordinator unreachable: failing over"
+            );
+        }
     }
 
     async fn post<B: Serialize, T: DeserializeOwned>(
@@ -61,14 +110,26 @@ impl CoordinatorClient {
         body: &B,
         timeout: Duration,
     ) -> Result<Option<T>, ClientError> {
-        let response = self
+        let index = self.current.load(Ordering::Relaxed) % self.base_urls.len();
+        let sent = self
             .http
-            .post(format!("{}{path}", self.base_url))
+            .post(format!("{}{path}", self.base_urls[index]))
             .bearer_auth(&self.token)
             .timeout(timeout)
             .json(body)
             .send()
-            .await?;
+            .await;
+        let response = match sent {
+            Ok(response) => response,
+            Err(error) => {
+                // A refused or broken connection: that coordinator is down (a timeout of a
+                // long poll is not a reason to leave a live one, but is one to try another).
+                if error.is_connect() || error.is_request() || error.is_timeout() {
+                    self.fail_over(index);
+                }
+                return Err(error.into());
+            }
+        };
         let status = response.status();
         if status == reqwest::StatusCode::NO_CONTENT {
             return Ok(None);

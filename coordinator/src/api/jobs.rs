@@ -131,7 +131,7 @@ pub async fn retry(
     )
     .await?;
     tx.commit().await?;
-    state.work_available.notify_waiters();
+    state.wakeups.wake();
     get(State(state), ApiPath(id)).await
 }
 

@@ -31,7 +31,7 @@ pub async fn lease(
     let lease = leases::claim_waiting(
         &state.pool,
         &state.timings,
-        &state.work_available,
+        state.wakeups.notify(),
         &request.worker_id,
         Duration::from_millis(request.wait_ms),
     )
@@ -109,7 +109,7 @@ pub async fn complete(
         .map_err(AppError::from);
     count_conflict(&state, result)?;
     state.counters.completions.fetch_add(1, Ordering::Relaxed);
-    state.work_available.notify_waiters();
+    state.wakeups.wake();
     Ok(axum::http::StatusCode::NO_CONTENT)
 }
 
@@ -126,7 +126,7 @@ pub async fn fail(
         .map_err(AppError::from);
     count_conflict(&state, result)?;
     state.counters.failures.fetch_add(1, Ordering::Relaxed);
-    state.work_available.notify_waiters();
+    state.wakeups.wake();
     Ok(axum::http::StatusCode::NO_CONTENT)
 }
 
@@ -142,6 +142,6 @@ pub async fn release(
         .await
         .map_err(AppError::from);
     count_conflict(&state, result)?;
-    state.work_available.notify_waiters();
+    state.wakeups.wake();
     Ok(axum::http::StatusCode::NO_CONTENT)
 }

@@ -25,7 +25,7 @@ pub async fn create(
         state.timings.max_attempts,
     )
     .await?;
-    state.work_available.notify_waiters();
+    state.wakeups.wake();
     Ok(Json(created))
 }
 
@@ -121,7 +121,7 @@ pub async fn retry_failed(
     }
     tx.commit().await?;
     if !roots.is_empty() {
-        state.work_available.notify_waiters();
+        state.wakeups.wake();
     }
     Ok(Json(RetriedJobs {
         retried: roots,
