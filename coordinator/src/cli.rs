@@ -1,7 +1,7 @@
-//! The `nrgs-coordinator` command line: `serve`, `report` and `completions` run here; every
-//! other command is a client of a running coordinator's REST API (`--coordinator`,
-//! `NRGS_COORDINATOR`), so it works from any host that reaches it. Every listing takes
-//! `--json` for scripts.
+//! The `nrgs-coordinator` command line: `serve`, `report`, `slurm-submit` and `completions`
+//! run here; every other command is a client of a running coordinator's REST API
+//! (`--coordinator`, `NRGS_COORDINATOR`), so it works from any host that reaches it. Every
+//! listing takes `--json` for scripts.
 
 use crate::config::{ServeConfig, TokenArgs};
 use crate::report::ReportArgs;
@@ -29,7 +29,7 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
-    /// Serve the REST API and the dashboard over the SQLite database.
+    /// Serve the REST API and the dashboard over the database (SQLite or PostgreSQL).
     Serve(ServeConfig),
     /// Submit a run or a sweep (from flags or a JSON file).
     Submit(SubmitArgs),
@@ -46,6 +46,8 @@ pub enum Command {
     Results(ResultsCommand),
     /// Write the benchmark report (Markdown + SVG, LaTeX tables) of a run from the database.
     Report(ReportArgs),
+    /// Submit a Slurm job array of workers (deploy/slurm/workers.sbatch, filled), or print it.
+    SlurmSubmit(crate::slurm::SlurmSubmitArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
     Completions {
         /// The shell to complete for.
@@ -839,6 +841,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             let path = crate::report::write(&pool, &args).await?;
             println!("wrote {}", path.display());
         }
+        Command::SlurmSubmit(args) => crate::slurm::submit(&args)?,
         Command::Completions { shell } => {
             clap_complete::generate(
                 shell,

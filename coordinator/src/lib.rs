@@ -16,6 +16,7 @@ pub mod rest;
 pub mod runs;
 pub mod scheduler;
 pub mod server;
+pub mod slurm;
 pub mod state;
 pub mod summary;
 pub mod synth;

@@ -895,3 +895,6 @@ mod storm;
 
 #[path = "orchestration/two_coordinators.rs"]
 mod two_coordinators;
+
+#[path = "orchestration/slurm.rs"]
+mod slurm;

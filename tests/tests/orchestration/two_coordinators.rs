@@ -125,11 +125,12 @@ async fn two_coordinators_on_one_postgres_database_survive_the_kill_of_one() -> 
                 .iter()
                 .filter(|j| j.state == JobState::Succeeded)
                 .count();
-            let mut first = failover.lock().unwrap();
-            if first.is_none() && succeeded > succeeded_at_kill {
-                *first = Some(started.elapsed());
+            if succeeded > succeeded_at_kill {
+                failover
+                    .lock()
+                    .unwrap()
+                    .get_or_insert_with(|| started.elapsed());
             }
-            drop(first);
             let info: RunInfo = api_b.get(&format!("/api/runs/{}", run.run_id)).await?;
             anyhow::ensure!(
                 info.state != RunState::Failed,
