@@ -178,23 +178,9 @@ impl Cluster {
         .await
     }
 
-    /// Every result row of a run, sorted by trial, scene, frame, query and metric, less the
-    /// wall-clock timings (`evaluate_seconds`), which no two runs share.
+    /// Every result row of a run ([`results_from`] its coordinator).
     async fn results(&self, run_id: &str) -> Result<Vec<ResultRow>> {
-        let rows: Vec<ResultRow> = self
-            .api
-            .get(&format!("/api/runs/{run_id}/results?limit=100000"))
-            .await?;
-        let mut rows: Vec<ResultRow> = rows
-            .into_iter()
-            .filter(|row| !row.metric.ends_with("_seconds"))
-            .collect();
-        // In an order of their own, not the coordinator's (which follows the job ids).
-        rows.sort_by(|a, b| {
-            (&a.trial, &a.scene, &a.frame, &a.query, &a.metric)
-                .cmp(&(&b.trial, &b.scene, &b.frame, &b.query, &b.metric))
-        });
-        Ok(rows)
+        results_from(&self.api, run_id).await
     }
 
     async fn run(&self, id: &str) -> Result<RunInfo> {
@@ -236,6 +222,24 @@ impl Cluster {
         }
         out
     }
+}
+
+/// Every result row of a run as one coordinator serves it, sorted by trial, scene, frame,
+/// query and metric, less the wall-clock timings (`*_seconds`), which no two runs share.
+async fn results_from(api: &Api, run_id: &str) -> Result<Vec<ResultRow>> {
+    let rows: Vec<ResultRow> = api
+        .get(&format!("/api/runs/{run_id}/results?limit=100000"))
+        .await?;
+    let mut rows: Vec<ResultRow> = rows
+        .into_iter()
+        .filter(|row| !row.metric.ends_with("_seconds"))
+        .collect();
+    // In an order of their own, not the coordinator's (which follows the job ids).
+    rows.sort_by(|a, b| {
+        (&a.trial, &a.scene, &a.frame, &a.query, &a.metric)
+            .cmp(&(&b.trial, &b.scene, &b.frame, &b.query, &b.metric))
+    });
+    Ok(rows)
 }
 
 /// Every job succeeded exactly once, each lift was leased once.

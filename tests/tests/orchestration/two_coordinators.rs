@@ -161,17 +161,7 @@ async fn two_coordinators_on_one_postgres_database_survive_the_kill_of_one() -> 
             job.id
         );
     }
-    let rows: Vec<ResultRow> = api_b
-        .get(&format!("/api/runs/{}/results?limit=100000", run.run_id))
-        .await?;
-    let mut rows: Vec<ResultRow> = rows
-        .into_iter()
-        .filter(|row| !row.metric.ends_with("_seconds"))
-        .collect();
-    rows.sort_by(|a, b| {
-        (&a.trial, &a.scene, &a.frame, &a.query, &a.metric)
-            .cmp(&(&b.trial, &b.scene, &b.frame, &b.query, &b.metric))
-    });
+    let rows = results_from(&api_b, &run.run_id).await?;
     assert_same_results(&rows, &expected, "two coordinators, one killed");
     Ok(())
 }
