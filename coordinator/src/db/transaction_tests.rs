@@ -1,6 +1,7 @@
-//! Write transactions that read before they write must not fail when another connection
-//! commits in between (SQLite's `SQLITE_BUSY_SNAPSHOT`, which the busy timeout does not wait
-//! out for a deferred transaction).
+//! Opening and transactions: write transactions that read before they write must not fail
+//! when another connection commits in between (SQLite's `SQLITE_BUSY_SNAPSHOT`, which the busy
+//! timeout does not wait out for a deferred transaction); a server that cannot be reached is a
+//! clear error.
 
 use super::{begin_write, now_ms};
 use std::time::Duration;
@@ -40,4 +41,18 @@ async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_inst
         .unwrap();
     assert_eq!(workers, 1);
 }
+}
+
+/// A PostgreSQL server that cannot be reached is an error naming the URL (its password
+/// hidden), not a panic.
+#[tokio::test]
+async fn an_unreachable_postgres_server_is_an_error_naming_its_url() {
+    // Port 1 on loopback: nothing listens there, the connection is refused at once.
+    let url = "postgres://nrgs:secret-password@127.0.0.1:1/nrgs";
+    let error = super::open(url).await.unwrap_err().to_string();
+    assert!(
+        error.contains("cannot open the database postgres://nrgs:***@127.0.0.1:1/nrgs"),
+        "{error}"
+    );
+    assert!(!error.contains("secret-password"), "{error}");
 }
