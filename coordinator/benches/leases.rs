@@ -1,6 +1,8 @@
 //! Benchmark (harness = false): lease → heartbeat → complete cycles per second through REST
 //! with 8 concurrent clients, and the p50/p99 latency of the results endpoints and of the
-//! dashboard's pages with 10k jobs and 100k result rows. `cargo bench -p nrgs-coordinator --bench leases`.
+//! dashboard's pages with 10k jobs and 100k result rows. `cargo bench -p nrgs-coordinator --bench leases`
+//! on SQLite (a temporary file), `… -- --db postgres://user@host:port/db` on PostgreSQL (each
+//! part of the bench creates a fresh database on that server).
 
 use nrgs_coordinator::config::{ServeConfig, Timings};
 use nrgs_coordinator::db;
@@ -11,10 +13,31 @@ use std::time::{Duration, Instant};
 const TOKEN: &str = "bench-token-123";
 const CLIENTS: usize = 8;
 
+/// The PostgreSQL server of `--db`, when given.
+static POSTGRES: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
+
+/// The database of one part of the bench: a SQLite file in `dir`, or a fresh database on the
+/// `--db` PostgreSQL server.
+async fn database(dir: &tempfile::TempDir) -> anyhow::Result<String> {
+    let Some(server) = POSTGRES.get().cloned().flatten() else {
+        return Ok(dir.path().join("bench.db").to_string_lossy().into_owned());
+    };
+    sqlx::any::install_default_drivers();
+    let admin = sqlx::AnyPool::connect(&server).await?;
+    let name = format!("nrgs_bench_{}_{}", std::process::id(), db::now_ms());
+    sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+        .execute(&admin)
+        .await?;
+    admin.close().await;
+    let mut url = url::Url::parse(&server)?;
+    url.set_path(&name);
+    Ok(url.to_string())
+}
+
 async fn server(dir: &tempfile::TempDir) -> anyhow::Result<RunningServer> {
     let config = ServeConfig {
         listen: "127.0.0.1:0".parse()?,
-        database: dir.path().join("bench.db").to_string_lossy().into_owned(),
+        database: database(dir).await?,
         store: "memory://".into(),
         max_body_bytes: 4 << 20,
         timings: Timings {
@@ -262,9 +285,18 @@ async fn results_latency() -> anyhow::Result<()> {
 
 fn main() -> anyhow::Result<()> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let args: Vec<String> = std::env::args().collect();
+    let postgres = args
+        .iter()
+        .position(|arg| arg == "--db")
+        .and_then(|at| args.get(at + 1).cloned());
+    let backend = match &postgres {
+        Some(url) => format!("PostgreSQL at {}", db::redacted(url)),
+        None => "SQLite WAL on a temp file".to_string(),
+    };
+    POSTGRES.set(postgres).expect("set once");
     println!(
-        "machine: {} cores available, tokio multi-thread runtime with {threads} threads, SQLite WAL on a temp file",
-        threads
+        "machine: {threads} cores available, tokio multi-thread runtime with {threads} threads, {backend}"
     );
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(threads)
