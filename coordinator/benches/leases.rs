@@ -22,16 +22,7 @@ async fn database(dir: &tempfile::TempDir) -> anyhow::Result<String> {
     let Some(server) = POSTGRES.get().cloned().flatten() else {
         return Ok(dir.path().join("bench.db").to_string_lossy().into_owned());
     };
-    sqlx::any::install_default_drivers();
-    let admin = sqlx::AnyPool::connect(&server).await?;
-    let name = format!("nrgs_bench_{}_{}", std::process::id(), db::now_ms());
-    sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
-        .execute(&admin)
-        .await?;
-    admin.close().await;
-    let mut url = url::Url::parse(&server)?;
-    url.set_path(&name);
-    Ok(url.to_string())
+    Ok(db::create_database(&server, "nrgs_bench").await?)
 }
 
 async fn server(dir: &tempfile::TempDir) -> anyhow::Result<RunningServer> {

@@ -211,35 +211,48 @@ pub async fn open_temp() -> (tempfile::TempDir, Pool) {
     (folder, pool)
 }
 
+/// Creates an empty database `<prefix>_<pid>_<ms>_<n>` on the PostgreSQL server of `server`
+/// (a URL of any database there) and returns its URL: each test or benchmark part gets its
+/// own, so they run side by side without sharing rows.
+pub async fn create_database(server: &str, prefix: &str) -> Result<String, DbError> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    sqlx::any::install_default_drivers();
+    let name = format!(
+        "{prefix}_{}_{}_{}",
+        std::process::id(),
+        now_ms(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    );
+    let connect = |message: String| DbError::Connect {
+        url: redacted(server),
+        message,
+    };
+    let admin = AnyPoolOptions::new()
+        .max_connections(1)
+        .connect(server)
+        .await
+        .map_err(|error| connect(error.to_string()))?;
+    admin
+        .execute(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+        .await?;
+    admin.close().await;
+    let mut url = url::Url::parse(server).map_err(|error| connect(error.to_string()))?;
+    url.set_path(&name);
+    Ok(url.to_string())
+}
+
 /// A fresh, empty PostgreSQL database on the server of `NRGS_TEST_POSTGRES_URL`, migrated;
 /// `None` when the variable is not set. Each call creates its own database (`nrgs_test_<n>`),
 /// so tests run in parallel without sharing rows; the server is a throwaway one (CI's is
 /// deleted with its folder), so nothing drops them.
 #[cfg(test)]
 pub async fn open_temp_postgres() -> Option<Pool> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static NEXT: AtomicU64 = AtomicU64::new(0);
     let server = std::env::var("NRGS_TEST_POSTGRES_URL").ok()?;
-    sqlx::any::install_default_drivers();
-    let name = format!(
-        "nrgs_test_{}_{}_{}",
-        std::process::id(),
-        now_ms(),
-        NEXT.fetch_add(1, Ordering::Relaxed)
-    );
-    let admin = AnyPoolOptions::new()
-        .max_connections(1)
-        .connect(&server)
+    let url = create_database(&server, "nrgs_test")
         .await
         .unwrap_or_else(|error| panic!("NRGS_TEST_POSTGRES_URL={server}: {error}"));
-    admin
-        .execute(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
-        .await
-        .unwrap();
-    admin.close().await;
-    let mut url = url::Url::parse(&server).unwrap();
-    url.set_path(&name);
-    Some(open(url.as_str()).await.unwrap())
+    Some(open(&url).await.unwrap())
 }
 
 /// Runs a database test once per backend: `sqlite` on a fresh file always, `postgres` on a

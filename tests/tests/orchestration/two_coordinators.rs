@@ -8,28 +8,6 @@
 use super::*;
 use std::time::Instant;
 
-/// A fresh database on the test server; its URL.
-async fn fresh_database(server: &str) -> Result<String> {
-    sqlx::any::install_default_drivers();
-    let admin = sqlx::AnyPool::connect(server)
-        .await
-        .with_context(|| format!("NRGS_TEST_POSTGRES_URL={server}"))?;
-    let name = format!(
-        "nrgs_cluster_{}_{}",
-        std::process::id(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)?
-            .as_millis()
-    );
-    sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
-        .execute(&admin)
-        .await?;
-    admin.close().await;
-    let mut url = url::Url::parse(server)?;
-    url.set_path(&name);
-    Ok(url.to_string())
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_coordinators_on_one_postgres_database_survive_the_kill_of_one() -> Result<()> {
     let Ok(server) = std::env::var("NRGS_TEST_POSTGRES_URL") else {
@@ -45,7 +23,7 @@ async fn two_coordinators_on_one_postgres_database_survive_the_kill_of_one() -> 
     let names = scenes
         .write(&Store::open(&store_url)?, &DatasetName::new(DATASET)?)
         .await?;
-    let database = fresh_database(&server).await?;
+    let database = nrgs_coordinator::db::create_database(&server, "nrgs_cluster").await?;
     let timings = TestTimings::lease(3_000);
     let (mut a, a_url) = start_coordinator(
         std::path::Path::new(&database),
