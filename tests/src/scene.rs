@@ -115,7 +115,7 @@ pub async fn write_scene(
         .collect();
     cameras.push(camera("frame_test".into(), size, 0.005, Split::Test));
     put(
-        "cameras.json".into(),
+        "nrgs_cameras.json".into(),
         write_cameras_json(&CamerasFile {
             cameras: cameras.clone(),
         }),

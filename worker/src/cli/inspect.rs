@@ -131,22 +131,37 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
             "categories": categories,
         }));
     }
-    if raw.get("cameras").is_some() {
-        let cameras = formats::cameras_json::read_cameras_json(bytes, file)?.cameras;
+    use formats::graphdeco_cameras::{CamerasJsonForm, read_graphdeco_cameras};
+    let form = CamerasJsonForm::of(bytes, file).ok();
+    if let Some(form) = form {
+        let cameras = match form {
+            CamerasJsonForm::Nrgs => formats::cameras_json::read_cameras_json(bytes, file)?.cameras,
+            CamerasJsonForm::Graphdeco => {
+                read_graphdeco_cameras(bytes, file, &Default::default())?
+            }
+        };
         let train = cameras
             .iter()
             .filter(|c| c.split == nrgs_schemas::Split::Train)
             .count();
         let sizes: std::collections::BTreeSet<(u32, u32)> =
             cameras.iter().map(|c| (c.width, c.height)).collect();
-        return Ok(json!({
+        let mut value = json!({
             "kind": "cameras",
+            "form": form.describe(),
             "file": file,
             "num_cameras": cameras.len(),
             "num_train": train,
             "num_test": cameras.len() - train,
             "sizes": sizes.into_iter().map(|(w, h)| format!("{w}x{h}")).collect::<Vec<_>>(),
-        }));
+        });
+        if form == CamerasJsonForm::Graphdeco {
+            value["note"] = json!(
+                "graphdeco's file has no splits (ingest takes them from test.txt) and no \
+                 principal point (the image centre is used)"
+            );
+        }
+        return Ok(value);
     }
     if raw.get("schema_version").is_some() && raw.get("location").is_some() {
         let manifest: nrgs_schemas::Manifest = serde_json::from_value(raw)
@@ -176,7 +191,7 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
         }));
     }
     bail!(
-        "{file}: a JSON file this tool does not know; expected LERF-OVS labels (info, objects), cameras.json (cameras) or an artifact manifest"
+        "{file}: a JSON file this tool does not know; expected LERF-OVS labels (info, objects), camera records ({{cameras: […]}}), a graphdeco 3DGS cameras.json ([{{img_name, position, rotation, …}}]) or an artifact manifest"
     )
 }
 

@@ -7,6 +7,7 @@
 
 pub mod cameras_json;
 pub mod colmap;
+pub mod graphdeco_cameras;
 pub mod gsplat_npz;
 pub mod langsplat;
 pub mod lerf_labels;

@@ -114,23 +114,57 @@ pub fn check_test_names(
     )))
 }
 
-/// Reads the scene's cameras: `cameras.json` if present (splits as given), else COLMAP
-/// `sparse/0/{cameras,images}.bin` or `.txt` with the splits of `test.txt`.
+/// The dataset file of our own camera form (docs/protocol.md §2).
+pub const NRGS_CAMERAS_FILE: &str = "nrgs_cameras.json";
+
+/// How far a graphdeco `cameras.json` may be from the COLMAP model beside it (largest
+/// difference over intrinsics and pose) before a warning names the worst camera.
+pub const CAMERA_FORMS_TOLERANCE: f64 = 1e-4;
+
+/// Reads the scene's cameras, first found wins:
+/// 1. `nrgs_cameras.json`, or `cameras.json` in our form: splits as given;
+/// 2. COLMAP `sparse/0/{cameras,images}.bin` (or `.txt`) with the splits of `test.txt`; a
+///    graphdeco `cameras.json` beside it is compared and a warning names the worst camera
+///    when they differ by more than [`CAMERA_FORMS_TOLERANCE`] (COLMAP is the source of truth);
+/// 3. a graphdeco `cameras.json` (a 3DGS output folder's) with the splits of `test.txt`.
+///
+/// A `cameras.json` of neither form is refused, naming both.
 pub async fn load_scene_cameras(
     store: &Store,
     dataset: &DatasetName,
     scene: &SceneName,
     params: &IngestParams,
 ) -> Result<Vec<CameraRecord>, StageError> {
+    use crate::formats::cameras_json::read_cameras_json;
+    use crate::formats::graphdeco_cameras::{
+        CamerasJsonForm, largest_difference, read_graphdeco_cameras,
+    };
     let key = |relative: &str| dataset_file_key(dataset, scene, relative);
-    if let Some(bytes) = get_optional(store, &key("cameras.json")).await? {
-        return Ok(
-            crate::formats::cameras_json::read_cameras_json(&bytes, &key("cameras.json"))?.cameras,
-        );
+    let ours_key = key(NRGS_CAMERAS_FILE);
+    if let Some(bytes) = get_optional(store, &ours_key).await? {
+        if CamerasJsonForm::of(&bytes, &ours_key)? != CamerasJsonForm::Nrgs {
+            return Err(StageError::bad_input(format!(
+                "{ours_key}: holds a graphdeco 3DGS camera list; expected our form \
+                 {{\"cameras\": [...]}} under this name (name a graphdeco file cameras.json)"
+            )));
+        }
+        return Ok(read_cameras_json(&bytes, &ours_key)?.cameras);
+    }
+    let json_key = key("cameras.json");
+    let json = match get_optional(store, &json_key).await? {
+        Some(bytes) => Some((CamerasJsonForm::of(&bytes, &json_key)?, bytes)),
+        None => None,
+    };
+    if let Some((CamerasJsonForm::Nrgs, bytes)) = &json {
+        return Ok(read_cameras_json(bytes, &json_key)?.cameras);
     }
     let test_names = match get_optional(store, &key("test.txt")).await? {
         Some(bytes) => parse_test_list(&String::from_utf8_lossy(&bytes)),
         None => HashSet::new(),
+    };
+    let graphdeco = match &json {
+        Some((_, bytes)) => Some(read_graphdeco_cameras(bytes, &json_key, &test_names)?),
+        None => None,
     };
     for extension in ["bin", "txt"] {
         let cameras_key = key(&format!("sparse/0/cameras.{extension}"));
@@ -156,10 +190,30 @@ pub async fn load_scene_cameras(
         let records =
             colmap::colmap_cameras(&cameras, &images, params.principal_point, &test_names)?;
         check_test_names(&test_names, &records, &key("test.txt"))?;
+        if let Some(graphdeco) = &graphdeco {
+            match largest_difference(&records, graphdeco) {
+                Ok((worst, at)) if worst > CAMERA_FORMS_TOLERANCE => tracing::warn!(
+                    "{json_key} differs from {images_key} by up to {worst:.3e} (camera \
+                     {at:?}); using the COLMAP model"
+                ),
+                Ok(_) => {}
+                Err(missing) => tracing::warn!(
+                    "{json_key} lacks {} of the COLMAP model's images (e.g. {:?}); using the \
+                     COLMAP model",
+                    missing.len(),
+                    missing[0]
+                ),
+            }
+        }
+        return Ok(records);
+    }
+    if let Some(records) = graphdeco {
+        check_test_names(&test_names, &records, &key("test.txt"))?;
         return Ok(records);
     }
     Err(StageError::bad_input(format!(
-        "{}: expected cameras.json or sparse/0/cameras.bin (or .txt) for the scene",
+        "{}: expected {NRGS_CAMERAS_FILE}, sparse/0/cameras.bin (or .txt) or a graphdeco \
+         cameras.json for the scene",
         key("")
     )))
 }

@@ -226,7 +226,7 @@ async fn bad_scenes_fail_with_the_file_named_and_nothing_committed() {
         .unwrap_err()
         .to_string();
     assert!(
-        error.contains("expected cameras.json or sparse/0/cameras.bin"),
+        error.contains("expected nrgs_cameras.json, sparse/0/cameras.bin (or .txt) or a graphdeco"),
         "{error}"
     );
     assert!(
@@ -347,4 +347,107 @@ async fn a_job_whose_files_changed_after_planning_is_refused() {
         .await
         .unwrap();
     assert_eq!(output.manifest.location, replanned.output);
+}
+
+/// A 3DGS output folder's `cameras.json` (graphdeco's form) is read as itself, with the splits
+/// of `test.txt`; our form under its new name `nrgs_cameras.json` wins over it; a file of
+/// neither form, or a graphdeco list under our name, is refused naming the file.
+#[tokio::test]
+async fn graphdeco_cameras_json_is_read_as_itself() {
+    use crate::formats::graphdeco_cameras::write_graphdeco_cameras;
+    let store = Store::open("memory://").unwrap();
+    put(&store, "point_cloud.ply", write_gaussian_ply(&toy_cloud())).await;
+    let cameras = vec![
+        camera("frame_00001", Split::Train, 4.0),
+        camera("frame_00002", Split::Test, 5.0),
+    ];
+    put(&store, "cameras.json", write_graphdeco_cameras(&cameras)).await;
+    put(&store, "test.txt", b"frame_00002.jpg\n".to_vec()).await;
+    let (dataset, scene) = names();
+    let params = IngestParams::default();
+    let read = load_scene_cameras(&store, &dataset, &scene, &params)
+        .await
+        .unwrap();
+    assert_eq!(read, cameras, "splits from test.txt, principal point at the centre");
+
+    // A typo in test.txt is refused as with COLMAP.
+    put(&store, "test.txt", b"frame_00009\n".to_vec()).await;
+    let error = load_scene_cameras(&store, &dataset, &scene, &params)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("test.txt") && error.contains("frame_00009"), "{error}");
+
+    // Our form under its own name is used as given, before the graphdeco file.
+    let mut ours = cameras.clone();
+    ours[0].split = Split::Test;
+    put(
+        &store,
+        "nrgs_cameras.json",
+        write_cameras_json(&CamerasFile {
+            cameras: ours.clone(),
+        }),
+    )
+    .await;
+    let read = load_scene_cameras(&store, &dataset, &scene, &params)
+        .await
+        .unwrap();
+    assert_eq!(read, ours);
+
+    put(&store, "nrgs_cameras.json", write_graphdeco_cameras(&cameras)).await;
+    let error = load_scene_cameras(&store, &dataset, &scene, &params)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("datasets/toy/scene_a/nrgs_cameras.json") && error.contains("graphdeco"),
+        "{error}"
+    );
+    store
+        .delete(&dataset_file_key(&dataset, &scene, "nrgs_cameras.json"))
+        .await
+        .unwrap();
+    put(&store, "cameras.json", br#"{"frames": []}"#.to_vec()).await;
+    let error = load_scene_cameras(&store, &dataset, &scene, &params)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("datasets/toy/scene_a/cameras.json") && error.contains("got neither"),
+        "{error}"
+    );
+}
+
+/// With a COLMAP model and a graphdeco `cameras.json` both present, COLMAP is the source of
+/// truth (a differing cameras.json only warns).
+#[tokio::test]
+async fn colmap_wins_over_a_graphdeco_cameras_json() {
+    use crate::formats::graphdeco_cameras::write_graphdeco_cameras;
+    let store = Store::open("memory://").unwrap();
+    put(&store, "point_cloud.ply", write_gaussian_ply(&toy_cloud())).await;
+    let colmap_camera = ColmapCamera {
+        id: 1,
+        model: CameraModel::Pinhole,
+        width: 64,
+        height: 48,
+        params: vec![60.0, 60.0, 32.0, 24.0],
+    };
+    let image = ColmapImage {
+        id: 1,
+        qvec: [1.0, 0.0, 0.0, 0.0],
+        tvec: [0.0, 0.0, 4.0],
+        camera_id: 1,
+        name: "frame_00001.jpg".into(),
+        points2d: Vec::new(),
+    };
+    put(&store, "sparse/0/cameras.bin", write_cameras_bin(&[colmap_camera])).await;
+    put(&store, "sparse/0/images.bin", write_images_bin(&[image])).await;
+    let mut moved = camera("frame_00001", Split::Train, 4.5);
+    moved.fx = 70.0;
+    put(&store, "cameras.json", write_graphdeco_cameras(&[moved])).await;
+    let (dataset, scene) = names();
+    let read = load_scene_cameras(&store, &dataset, &scene, &IngestParams::default())
+        .await
+        .unwrap();
+    assert_eq!(read, vec![camera("frame_00001", Split::Train, 4.0)]);
 }
