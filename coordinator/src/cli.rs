@@ -150,6 +150,10 @@ pub enum DatasetsCommand {
         /// Its scenes (comma separated).
         #[arg(long, value_delimiter = ',', required = true)]
         scenes: Vec<SceneName>,
+        /// `nrgs` (the paper's: labelled frames held out of the lift) or `langsplat` (every
+        /// image lifted, labelled frames scored); fixed at the first registration.
+        #[arg(long, default_value = "nrgs")]
+        protocol: nrgs_schemas::stage::Protocol,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -652,8 +656,9 @@ async fn datasets(command: &DatasetsCommand) -> Result<()> {
             }
             for d in &datasets {
                 println!(
-                    "{}  {} scenes: {}",
+                    "{}  protocol {}  {} scenes: {}",
                     d.name,
+                    d.protocol,
                     d.scenes.len(),
                     d.scenes.join(", ")
                 );
@@ -663,18 +668,24 @@ async fn datasets(command: &DatasetsCommand) -> Result<()> {
             client,
             name,
             scenes,
+            protocol,
             json,
         } => {
             let info: DatasetInfo = Client::new(client)
                 .post(
                     "/api/datasets",
-                    &serde_json::json!({"name": name, "scenes": scenes}),
+                    &serde_json::json!({"name": name, "scenes": scenes, "protocol": protocol}),
                 )
                 .await?;
             if *json {
                 return print_json(&info);
             }
-            println!("dataset {}: {} scenes", info.name, info.scenes.len());
+            println!(
+                "dataset {} (protocol {}): {} scenes",
+                info.name,
+                info.protocol,
+                info.scenes.len()
+            );
         }
         DatasetsCommand::Synth {
             client,

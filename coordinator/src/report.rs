@@ -276,10 +276,10 @@ impl Report {
     pub fn latex(&self) -> String {
         let s = &self.main;
         let mut out = format!(
-            "% NRGS benchmark tables of run {} (dataset {}), written by nrgs-coordinator report.\n\
+            "% NRGS benchmark tables of run {} (dataset {}, protocol {}), written by nrgs-coordinator report.\n\
              % Needs \\usepackage{{booktabs}}. Cells: mean over seeds, ± the sample std from two\n\
              % seeds on; best \\textbf, second \\underline.\n\n",
-            s.info.id, s.info.dataset
+            s.info.id, s.info.dataset, s.info.protocol
         );
         for (metric, label) in METRICS {
             out.push_str(&latex_table(
@@ -312,8 +312,10 @@ impl Report {
         };
         let _ = writeln!(
             md,
-            "Dataset **{}**, {} scenes, {} trials, run state **{}**, {} jobs ({} succeeded, {} failed); wall time (first lease to last completion) {wall}.\n",
+            "Dataset **{}** (protocol `{}`: {}), {} scenes, {} trials, run state **{}**, {} jobs ({} succeeded, {} failed); wall time (first lease to last completion) {wall}.\n",
             info.dataset,
+            info.protocol,
+            crate::dashboard::protocol_words(info.protocol),
             info.scenes.len(),
             info.trials.len(),
             info.state,

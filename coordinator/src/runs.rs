@@ -58,8 +58,12 @@ pub async fn run_info(pool: &Pool, run: db::runs::RunRow) -> Result<RunInfo, DbE
         .into_iter()
         .map(|t| t.name)
         .collect();
+    let protocol = db::datasets::protocol(pool, &run.dataset)
+        .await?
+        .unwrap_or_default();
     Ok(RunInfo {
         scenes: db::runs::scenes(pool, &run.id).await?,
+        protocol,
         id: run.id,
         dataset: run.dataset,
         state: run_state,

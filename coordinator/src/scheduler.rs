@@ -350,7 +350,18 @@ pub async fn submit(
         return Err(ScheduleError::UnknownDataset(dataset.to_string()));
     }
     let registered = db::datasets::scenes(pool, dataset).await?;
+    let protocol = db::datasets::protocol(pool, dataset)
+        .await?
+        .unwrap_or_default();
+    if !request.evaluate.protocol.is_default() && request.evaluate.protocol != protocol {
+        return Err(ScheduleError::Invalid(format!(
+            "evaluate.protocol {} contradicts dataset {dataset:?}'s protocol {protocol}; leave \
+             it out (the dataset's is used)",
+            request.evaluate.protocol
+        )));
+    }
     let mut plan = normalize(request, &registered)?;
+    plan.request.evaluate.protocol = protocol;
     plan.files = scene_files(pool, store, &request.dataset, &plan.scenes).await?;
     if plan
         .files

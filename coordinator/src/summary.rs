@@ -1210,6 +1210,7 @@ mod tests {
             RunInfo {
                 id: "run-x".into(),
                 dataset: "d".into(),
+                protocol: Default::default(),
                 state: nrgs_schemas::RunState::Succeeded,
                 created_at_ms: 0,
                 scenes: vec!["a".into()],

@@ -97,7 +97,7 @@ pub async fn submit_synth(
             Some(_) => {}
         }
     }
-    db::datasets::insert_dataset(&mut tx, dataset.as_str(), now).await?;
+    db::datasets::insert_dataset(&mut tx, dataset.as_str(), Default::default(), now).await?;
     let scenes: Vec<SceneName> = (0..params.num_scenes).map(scene_name).collect();
     for scene in &scenes {
         db::datasets::insert_scene(&mut tx, dataset.as_str(), scene.as_str()).await?;

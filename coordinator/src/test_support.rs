@@ -16,7 +16,7 @@ use tower::ServiceExt;
 /// Registers `dataset` with `scenes`.
 pub(crate) async fn register(pool: &Pool, dataset: &str, scenes: &[&str]) {
     let mut tx = pool.begin().await.unwrap();
-    db::datasets::insert_dataset(&mut tx, dataset, 0)
+    db::datasets::insert_dataset(&mut tx, dataset, Default::default(), 0)
         .await
         .unwrap();
     for scene in scenes {

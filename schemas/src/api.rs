@@ -3,7 +3,9 @@
 
 use crate::artifact::ArtifactLocation;
 use crate::ids::{DatasetName, SceneName};
-use crate::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams, Stage, Variant};
+use crate::stage::{
+    EvaluateParams, IngestParams, LiftParams, Protocol, RegularizeParams, Stage, Variant,
+};
 use crate::state::{JobState, RunState};
 use crate::synth::{SynthParams, SynthTask};
 use serde::{Deserialize, Serialize};
@@ -20,6 +22,10 @@ pub struct RegisterDataset {
     pub name: DatasetName,
     #[schema(min_items = 1)]
     pub scenes: Vec<SceneName>,
+    /// Which views the lift sees and which are scored (default `nrgs`, the paper's). Fixed at
+    /// the first registration: registering again with another protocol is refused (409).
+    #[serde(default)]
+    pub protocol: Protocol,
 }
 
 /// `POST /api/datasets/synth`: generate a synthetic dataset as coordinator jobs. Registers the
@@ -56,6 +62,7 @@ pub struct SynthDatasetCreated {
 pub struct DatasetInfo {
     pub name: String,
     pub scenes: Vec<String>,
+    pub protocol: Protocol,
 }
 
 /// Which scenes a run covers.
@@ -258,6 +265,9 @@ impl JobCounts {
 pub struct RunInfo {
     pub id: String,
     pub dataset: String,
+    /// The dataset's protocol: which views were lifted and which scored.
+    #[serde(default)]
+    pub protocol: Protocol,
     /// `active`, `succeeded`, `failed` or `cancelled`.
     pub state: RunState,
     pub created_at_ms: i64,

@@ -58,6 +58,9 @@ pub struct SceneEvaluation {
     /// Whether rendered pixels were L2-normalized before the relevancy.
     pub pixel_norm: bool,
     pub include_pruned: bool,
+    /// Which views were scored (the dataset's protocol).
+    #[serde(default)]
+    pub protocol: crate::stage::Protocol,
     pub num_frames: usize,
     /// Test views skipped because they have no label file.
     pub num_unlabelled_test_views: usize,
@@ -145,6 +148,7 @@ mod tests {
 
     fn evaluation() -> SceneEvaluation {
         SceneEvaluation {
+            protocol: Default::default(),
             scene: "scene_000".into(),
             trial: "baseline".into(),
             figures: SceneFigures {

@@ -2,7 +2,7 @@
 //! Any driver (SQLite or PostgreSQL): written as their `as_str`, read back through `FromStr`,
 //! so a stored value the enum does not know fails to decode with the enum's own message.
 
-use crate::stage::Stage;
+use crate::stage::{Protocol, Stage};
 use crate::state::{JobState, RunState};
 use sqlx::any::{Any, AnyTypeInfo, AnyValueRef};
 use sqlx::encode::IsNull;
@@ -42,3 +42,4 @@ macro_rules! text_column {
 text_column!(Stage);
 text_column!(JobState);
 text_column!(RunState);
+text_column!(Protocol);

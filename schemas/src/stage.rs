@@ -608,6 +608,56 @@ pub enum FeatureSource {
     Regularized(String),
 }
 
+/// Which views a dataset's lift sees and which it is evaluated on (docs/protocol.md §6).
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// The paper's: the lift uses the training views only and the labelled frames are held-out
+    /// test views (listed in `test.txt`); a label of a training view is refused.
+    #[default]
+    Nrgs,
+    /// LangSplat's and OccamLGS's scripts': every image is lifted, the labelled frames
+    /// included, and the evaluation scores the labelled frames whatever their split.
+    Langsplat,
+}
+
+impl Protocol {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Nrgs => "nrgs",
+            Self::Langsplat => "langsplat",
+        }
+    }
+
+    /// Whether this is the default (kept out of serialized params, so that the cache keys of
+    /// evaluations made before the field existed stay the same).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+impl fmt::Display for Protocol {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Protocol {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text {
+            "nrgs" => Ok(Self::Nrgs),
+            "langsplat" => Ok(Self::Langsplat),
+            other => Err(format!(
+                "unknown protocol {other:?}; expected \"nrgs\" or \"langsplat\""
+            )),
+        }
+    }
+}
+
 /// Parameters of the evaluate stage (docs/protocol.md §6, LangSplat's constants).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
@@ -627,6 +677,9 @@ pub struct EvaluateParams {
     pub threshold: f32,
     /// Edge of the majority filter.
     pub majority_filter_size: u32,
+    /// Which views are scored: set by the coordinator from the dataset's protocol.
+    #[serde(skip_serializing_if = "Protocol::is_default")]
+    pub protocol: Protocol,
 }
 
 impl Default for EvaluateParams {
@@ -640,6 +693,7 @@ impl Default for EvaluateParams {
             blend: 0.5,
             threshold: 0.4,
             majority_filter_size: 7,
+            protocol: Protocol::Nrgs,
         }
     }
 }

@@ -77,7 +77,7 @@ async fn every_client_command_works_against_a_real_coordinator() -> Result<()> {
     ensure!(added.scenes == ["a", "b"], "{added:?}");
     let listed: Vec<DatasetInfo> = json(&cli(&url, &["datasets", "list", "--json"])?)?;
     ensure!(listed.len() == 2, "{listed:?}");
-    ensure!(cli(&url, &["datasets", "list"])?.contains("plain  2 scenes: a, b"));
+    ensure!(cli(&url, &["datasets", "list"])?.contains("plain  protocol nrgs  2 scenes: a, b"));
 
     // Submit: any axis with --grid, seeds, priority, variants, fixed params with --set.
     let run: RunCreated = json(&cli(
@@ -221,7 +221,10 @@ async fn every_client_command_works_against_a_real_coordinator() -> Result<()> {
             csv.to_str().context("path")?,
         ],
     )?;
-    ensure!(std::fs::read_to_string(&csv)?.starts_with("run_id,dataset,trial,setting,baseline"));
+    ensure!(
+        std::fs::read_to_string(&csv)?
+            .starts_with("run_id,dataset,protocol,trial,setting,baseline")
+    );
     let parquet = dir.path().join("results.parquet");
     cli(
         &url,

@@ -27,9 +27,10 @@ pub async fn synth(
     ))
 }
 
-/// Registers a dataset (idempotent; scenes are added).
+/// Registers a dataset (idempotent; scenes are added; the protocol is fixed at the first).
 #[utoipa::path(post, path = "/api/datasets", request_body = RegisterDataset,
-    responses((status = 200, body = DatasetInfo), (status = 400, body = nrgs_schemas::api::ErrorBody)))]
+    responses((status = 200, body = DatasetInfo), (status = 400, body = nrgs_schemas::api::ErrorBody),
+        (status = 409, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn register(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<RegisterDataset>,
@@ -53,16 +54,30 @@ pub async fn register(
             all.len()
         )));
     }
+    if let Some(registered) = db::datasets::protocol(&state.pool, body.name.as_str()).await?
+        && registered != body.protocol
+    {
+        return Err(AppError::Conflict(format!(
+            "dataset {:?} is registered with protocol {registered}, not {}; a dataset's \
+             protocol is fixed (import it again under another name)",
+            body.name.as_str(),
+            body.protocol
+        )));
+    }
     let mut tx = crate::db::begin_write(&state.pool).await?;
-    db::datasets::insert_dataset(&mut tx, body.name.as_str(), now_ms()).await?;
+    db::datasets::insert_dataset(&mut tx, body.name.as_str(), body.protocol, now_ms()).await?;
     for scene in &body.scenes {
         db::datasets::insert_scene(&mut tx, body.name.as_str(), scene.as_str()).await?;
     }
     tx.commit().await?;
     let scenes = db::datasets::scenes(&state.pool, body.name.as_str()).await?;
+    let protocol = db::datasets::protocol(&state.pool, body.name.as_str())
+        .await?
+        .unwrap_or(body.protocol);
     Ok(Json(DatasetInfo {
         name: body.name.to_string(),
         scenes,
+        protocol,
     }))
 }
 
@@ -72,7 +87,14 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<DatasetInfo>
     let mut out = Vec::new();
     for name in db::datasets::list(&state.pool).await? {
         let scenes = db::datasets::scenes(&state.pool, &name).await?;
-        out.push(DatasetInfo { name, scenes });
+        let protocol = db::datasets::protocol(&state.pool, &name)
+            .await?
+            .unwrap_or_default();
+        out.push(DatasetInfo {
+            name,
+            scenes,
+            protocol,
+        });
     }
     Ok(Json(out))
 }

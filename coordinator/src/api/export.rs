@@ -22,8 +22,8 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 /// The key columns; the parameter columns ([`param_columns`]) and the metric columns follow.
-pub const KEY_COLUMNS: [&str; 8] = [
-    "run_id", "dataset", "trial", "setting", "baseline", "scene", "frame", "query",
+pub const KEY_COLUMNS: [&str; 9] = [
+    "run_id", "dataset", "protocol", "trial", "setting", "baseline", "scene", "frame", "query",
 ];
 
 /// The parameter columns that come first, in this order; the others follow by name.
@@ -224,6 +224,7 @@ pub fn wide_csv(summary: &RunSummary, wide: &WideResults) -> String {
         let fields = [
             csv_field(id),
             csv_field(&summary.info.dataset),
+            summary.info.protocol.to_string(),
             csv_field(trial),
             csv_field(columns.map_or(trial.as_str(), |c| c.setting.as_str())),
             columns.is_some_and(|c| c.baseline).to_string(),
@@ -275,6 +276,7 @@ pub fn wide_batch(summary: &RunSummary, wide: &WideResults) -> Result<RecordBatc
     let mut fields = vec![
         Field::new("run_id", DataType::Utf8, false),
         Field::new("dataset", DataType::Utf8, false),
+        Field::new("protocol", DataType::Utf8, false),
         Field::new("trial", DataType::Utf8, false),
         Field::new("setting", DataType::Utf8, false),
         Field::new("baseline", DataType::Boolean, false),
@@ -288,6 +290,9 @@ pub fn wide_batch(summary: &RunSummary, wide: &WideResults) -> Result<RecordBatc
         )),
         Arc::new(StringArray::from_iter_values(
             rows.iter().map(|_| summary.info.dataset.as_str()),
+        )),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|_| summary.info.protocol.as_str()),
         )),
         Arc::new(StringArray::from_iter_values(
             rows.iter().map(|(k, _)| k.0.as_str()),

@@ -552,3 +552,82 @@ async fn bad_synth_requests_get_400_or_409_and_write_nothing(pool) {
     }
 }
 }
+
+crate::db::conformance! {
+async fn a_datasets_protocol_is_fixed_at_registration_and_reaches_its_evaluations(pool) {
+    let state = state_on(pool);
+    let (status, text) = post(
+        &state,
+        "/api/datasets",
+        r#"{"name": "lerf", "scenes": ["ramen"], "protocol": "langsplat"}"#,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    assert!(text.contains(r#""protocol":"langsplat""#), "{text}");
+    // Again with the same protocol adds scenes; with another it is refused.
+    let (status, _) = post(
+        &state,
+        "/api/datasets",
+        r#"{"name": "lerf", "scenes": ["teatime"], "protocol": "langsplat"}"#,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, text) = post(&state, "/api/datasets", r#"{"name": "lerf", "scenes": ["x"]}"#).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{text}");
+    assert!(text.contains("protocol langsplat, not nrgs"), "{text}");
+    let (status, text) = post(
+        &state,
+        "/api/datasets",
+        r#"{"name": "lerf", "scenes": ["x"], "protocol": "occam"}"#,
+    )
+    .await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{text}");
+    let (_, text) = call(&state, "GET", "/api/datasets", Some(TOKEN), "").await;
+    assert!(
+        text.contains(r#""scenes":["ramen","teatime"],"protocol":"langsplat""#),
+        "{text}"
+    );
+
+    // A run's evaluations carry the dataset's protocol; a contradicting request is refused.
+    let (status, text) = post(
+        &state,
+        "/api/runs",
+        r#"{"dataset": "lerf", "evaluate": {"protocol": "nrgs"}, "grid": {"gamma": [0], "lambda_cos": [1]}}"#,
+    )
+    .await;
+    // nrgs is the default: it cannot be told apart from "not given", so it is accepted.
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let created: nrgs_schemas::api::RunCreated = serde_json::from_str(&text).unwrap();
+    let specs: Vec<String> =
+        sqlx::query_scalar("SELECT spec_json FROM jobs WHERE stage = 'evaluate'")
+            .fetch_all(&state.pool)
+            .await
+            .unwrap();
+    assert_eq!(specs.len(), 4, "2 scenes × (baseline + 1 trial)");
+    assert!(
+        specs.iter().all(|s| s.contains(r#""protocol":"langsplat""#)),
+        "{specs:?}"
+    );
+    let (_, text) = call(&state, "GET", &format!("/api/runs/{}", created.run_id), Some(TOKEN), "").await;
+    assert!(text.contains(r#""protocol":"langsplat""#), "{text}");
+    let (_, csv) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{}/results.csv", created.run_id),
+        Some(TOKEN),
+        "",
+    )
+    .await;
+    assert!(csv.starts_with("run_id,dataset,protocol,trial,"), "{csv}");
+
+    post(&state, "/api/datasets", r#"{"name": "synth", "scenes": ["a"]}"#).await;
+    let (status, text) = post(
+        &state,
+        "/api/runs",
+        r#"{"dataset": "synth", "evaluate": {"protocol": "langsplat"}}"#,
+    )
+    .await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{text}");
+    assert!(text.contains("contradicts dataset") && text.contains("protocol nrgs"), "{text}");
+}
+}

@@ -190,6 +190,18 @@ pub fn progress_bar(label: &str, counts: &JobCounts) -> Markup {
 }
 
 /// A job or run state as a coloured tag.
+/// What a dataset's protocol means, in a few words (run page, report).
+pub fn protocol_words(protocol: nrgs_schemas::stage::Protocol) -> &'static str {
+    match protocol {
+        nrgs_schemas::stage::Protocol::Nrgs => {
+            "labelled frames held out of the lift and scored as test views (the paper's)"
+        }
+        nrgs_schemas::stage::Protocol::Langsplat => {
+            "every image lifted, labelled frames included, as LangSplat's and OccamLGS's scripts do"
+        }
+    }
+}
+
 pub fn state_tag(state: impl std::fmt::Display) -> Markup {
     html! { span class={"state " (state)} { (state) } }
 }

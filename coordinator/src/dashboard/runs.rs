@@ -171,7 +171,9 @@ pub async fn page(
         .unwrap_or(1);
     let body = html! {
         p {
-            "Dataset " b { (info.dataset) } " · " (super::state_tag(info.state))
+            "Dataset " b { (info.dataset) }
+            " · protocol " b title=(super::protocol_words(info.protocol)) { (info.protocol) }
+            " · " (super::state_tag(info.state))
             " · created " (timestamp(info.created_at_ms))
             @if let Some(e) = elapsed { " · elapsed " (duration(e)) }
             @if let Some(e) = eta { " · ETA ≈ " (duration(e)) }

@@ -188,6 +188,7 @@ async fn user_strings_are_escaped_on_every_page() {
         .await
         .unwrap();
     let evaluation = SceneEvaluation {
+        protocol: Default::default(),
         scene: "scene_a".into(),
         trial: "baseline".into(),
         figures: SceneFigures {
@@ -316,7 +317,7 @@ async fn exports_have_one_row_per_trial_scene_frame_and_query() {
         assert!(params.iter().any(|p| p == name), "{name}");
     }
     let header = format!(
-        "run_id,dataset,trial,setting,baseline,scene,frame,query,{},iou,localization_accuracy,miou",
+        "run_id,dataset,protocol,trial,setting,baseline,scene,frame,query,{},iou,localization_accuracy,miou",
         params.join(",")
     );
     assert_eq!(lines.next().unwrap(), header);
@@ -331,7 +332,7 @@ async fn exports_have_one_row_per_trial_scene_frame_and_query() {
     assert_eq!(
         baseline_a,
         format!(
-            "{},synth,baseline,baseline,true,scene_a,,,{},,{},{}",
+            "{},synth,nrgs,baseline,baseline,true,scene_a,,,{},,{},{}",
             f.run_id,
             ",".repeat(params.len() - 1),
             1.0 - v,

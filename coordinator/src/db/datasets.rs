@@ -2,17 +2,33 @@
 
 use super::Tx;
 use crate::db::Pool;
+use nrgs_schemas::stage::Protocol;
 
-/// Registers a dataset (again: no change).
-pub async fn insert_dataset(tx: &mut Tx<'_>, name: &str, now_ms: i64) -> Result<(), sqlx::Error> {
+/// Registers a dataset with its protocol (again: no change; the protocol stays the first).
+pub async fn insert_dataset(
+    tx: &mut Tx<'_>,
+    name: &str,
+    protocol: Protocol,
+    now_ms: i64,
+) -> Result<(), sqlx::Error> {
     sqlx::query(
-        "INSERT INTO datasets (name, registered_at_ms) VALUES ($1, $2) ON CONFLICT DO NOTHING",
+        "INSERT INTO datasets (name, registered_at_ms, protocol) VALUES ($1, $2, $3) \
+         ON CONFLICT DO NOTHING",
     )
     .bind(name)
     .bind(now_ms)
+    .bind(protocol)
     .execute(&mut **tx)
     .await?;
     Ok(())
+}
+
+/// A registered dataset's protocol, `None` for an unknown dataset.
+pub async fn protocol(pool: &Pool, name: &str) -> Result<Option<Protocol>, sqlx::Error> {
+    sqlx::query_scalar("SELECT protocol FROM datasets WHERE name = $1")
+        .bind(name)
+        .fetch_optional(pool)
+        .await
 }
 
 /// Adds a scene to a dataset (again: no change).

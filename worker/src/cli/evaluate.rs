@@ -44,6 +44,10 @@ pub struct EvaluateArgs {
     /// Also render the Gaussians the lift pruned.
     #[arg(long)]
     pub include_pruned: bool,
+    /// Which views are scored: `nrgs` (the paper's: labelled test views only) or `langsplat`
+    /// (every labelled view, lifted or not). The coordinator takes it from the dataset.
+    #[arg(long, default_value = "nrgs")]
+    pub protocol: nrgs_schemas::stage::Protocol,
     /// Print the scene figures and per-query rows as JSON.
     #[arg(long)]
     pub json: bool,
@@ -117,6 +121,7 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
     let params = EvaluateParams {
         pixel_norm: !args.no_pixel_norm,
         include_pruned: args.include_pruned,
+        protocol: args.protocol,
         box_filter_size: args.box_filter_size.unwrap_or(defaults.box_filter_size),
         majority_filter_size: args
             .majority_filter_size
@@ -183,6 +188,7 @@ mod tests {
             majority_filter_size: None,
             no_pixel_norm: false,
             include_pruned: false,
+            protocol: Default::default(),
             json: true,
             dump_relevancy: dump,
         }

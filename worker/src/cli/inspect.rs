@@ -136,9 +136,7 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
     if let Some(form) = form {
         let cameras = match form {
             CamerasJsonForm::Nrgs => formats::cameras_json::read_cameras_json(bytes, file)?.cameras,
-            CamerasJsonForm::Graphdeco => {
-                read_graphdeco_cameras(bytes, file, &Default::default())?
-            }
+            CamerasJsonForm::Graphdeco => read_graphdeco_cameras(bytes, file, &Default::default())?,
         };
         let train = cameras
             .iter()

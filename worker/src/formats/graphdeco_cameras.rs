@@ -297,9 +297,8 @@ mod tests {
     #[test]
     fn writing_and_reading_round_trips_to_1e_12() {
         let cameras = vec![camera("a", 0.3), camera("b", -1.2)];
-        let back =
-            read_graphdeco_cameras(&write_graphdeco_cameras(&cameras), "c", &HashSet::new())
-                .unwrap();
+        let back = read_graphdeco_cameras(&write_graphdeco_cameras(&cameras), "c", &HashSet::new())
+            .unwrap();
         let (worst, _) = largest_difference(&cameras, &back).unwrap();
         assert!(worst < 1e-12, "{worst}");
     }
@@ -351,7 +350,10 @@ mod tests {
             assert!(error.problem.contains("got neither"), "{error}");
         }
         let error = CamerasJsonForm::of(b"[{", "c").unwrap_err();
-        assert!(error.problem.starts_with("invalid json at line 1"), "{error}");
+        assert!(
+            error.problem.starts_with("invalid json at line 1"),
+            "{error}"
+        );
     }
 
     #[test]
@@ -361,7 +363,9 @@ mod tests {
         let bytes = write_graphdeco_cameras(&[camera("a", 0.0), bad]);
         let error = read_graphdeco_cameras(&bytes, "c.json", &HashSet::new()).unwrap_err();
         assert!(
-            error.problem.starts_with("camera id 1 ('b'): expected a finite positive"),
+            error
+                .problem
+                .starts_with("camera id 1 ('b'): expected a finite positive"),
             "{error}"
         );
         let bytes = write_graphdeco_cameras(&[camera("a", 0.0), camera("a", 1.0)]);

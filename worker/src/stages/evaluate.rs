@@ -307,7 +307,8 @@ pub async fn evaluate_scene(
     }
     let subset = select(&gaussians, &keep);
     drop(gaussians);
-    let (frames, num_unlabelled) = load_frames(&ctx.store, dataset, scene, &cameras).await?;
+    let (frames, num_unlabelled) =
+        load_frames(&ctx.store, dataset, scene, &cameras, params.protocol).await?;
     let cameras: Vec<Camera> = frames
         .iter()
         .map(|f| {
@@ -541,6 +542,7 @@ pub async fn evaluate_scene(
         figures: scene_figures(&chosen),
         pixel_norm: params.pixel_norm,
         include_pruned: params.include_pruned,
+        protocol: params.protocol,
         num_frames: frames.len(),
         num_unlabelled_test_views: num_unlabelled,
         num_rescaled_frames: frames.iter().filter(|f| f.rescaled).count(),

@@ -368,7 +368,10 @@ async fn graphdeco_cameras_json_is_read_as_itself() {
     let read = load_scene_cameras(&store, &dataset, &scene, &params)
         .await
         .unwrap();
-    assert_eq!(read, cameras, "splits from test.txt, principal point at the centre");
+    assert_eq!(
+        read, cameras,
+        "splits from test.txt, principal point at the centre"
+    );
 
     // A typo in test.txt is refused as with COLMAP.
     put(&store, "test.txt", b"frame_00009\n".to_vec()).await;
@@ -376,7 +379,10 @@ async fn graphdeco_cameras_json_is_read_as_itself() {
         .await
         .unwrap_err()
         .to_string();
-    assert!(error.contains("test.txt") && error.contains("frame_00009"), "{error}");
+    assert!(
+        error.contains("test.txt") && error.contains("frame_00009"),
+        "{error}"
+    );
 
     // Our form under its own name is used as given, before the graphdeco file.
     let mut ours = cameras.clone();
@@ -394,7 +400,12 @@ async fn graphdeco_cameras_json_is_read_as_itself() {
         .unwrap();
     assert_eq!(read, ours);
 
-    put(&store, "nrgs_cameras.json", write_graphdeco_cameras(&cameras)).await;
+    put(
+        &store,
+        "nrgs_cameras.json",
+        write_graphdeco_cameras(&cameras),
+    )
+    .await;
     let error = load_scene_cameras(&store, &dataset, &scene, &params)
         .await
         .unwrap_err()
@@ -440,7 +451,12 @@ async fn colmap_wins_over_a_graphdeco_cameras_json() {
         name: "frame_00001.jpg".into(),
         points2d: Vec::new(),
     };
-    put(&store, "sparse/0/cameras.bin", write_cameras_bin(&[colmap_camera])).await;
+    put(
+        &store,
+        "sparse/0/cameras.bin",
+        write_cameras_bin(&[colmap_camera]),
+    )
+    .await;
     put(&store, "sparse/0/images.bin", write_images_bin(&[image])).await;
     let mut moved = camera("frame_00001", Split::Train, 4.5);
     moved.fx = 70.0;

@@ -7,7 +7,7 @@ use crate::stages::StageError;
 use crate::stages::lift::level_set;
 use arrow_array::{Array, BooleanArray, UInt32Array};
 use nrgs_schemas::artifact::{ArtifactKind, Manifest, dataset_file_key};
-use nrgs_schemas::stage::CANONICAL_NEGATIVES;
+use nrgs_schemas::stage::{CANONICAL_NEGATIVES, Protocol};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split};
 use nrgs_store::columns::read_fixed_list_f32;
 use nrgs_store::shards::for_each_batch;
@@ -175,6 +175,7 @@ async fn check_every_label_has_a_test_view(
     dataset: &DatasetName,
     scene: &SceneName,
     cameras: &[CameraRecord],
+    protocol: Protocol,
 ) -> Result<(), StageError> {
     let folder = dataset_file_key(dataset, scene, "label");
     let prefix = format!("{folder}/");
@@ -192,10 +193,12 @@ async fn check_every_label_has_a_test_view(
         }
         match cameras.iter().find(|camera| camera.name == stem) {
             Some(camera) if camera.split == Split::Test => {}
+            Some(_) if protocol == Protocol::Langsplat => {}
             Some(_) => {
                 return Err(StageError::bad_input(format!(
                     "{}: labels training view {stem:?}, which the lift saw; expected labels of \
-                     test views only (list {stem:?} in test.txt before ingest)",
+                     test views only under protocol nrgs (list {stem:?} in test.txt before \
+                     ingest, or register the dataset with protocol langsplat)",
                     object.location
                 )));
             }
@@ -221,16 +224,24 @@ pub async fn load_frames(
     dataset: &DatasetName,
     scene: &SceneName,
     cameras: &[CameraRecord],
+    protocol: Protocol,
 ) -> Result<(Vec<Frame>, usize), StageError> {
-    check_every_label_has_a_test_view(store, dataset, scene, cameras).await?;
+    check_every_label_has_a_test_view(store, dataset, scene, cameras, protocol).await?;
     let mut frames = Vec::new();
     let mut unlabelled = 0;
-    for camera in cameras.iter().filter(|c| c.split == Split::Test) {
+    // Under protocol langsplat every view with a label file is scored, lifted or not; a
+    // training view without one is not counted as unlabelled (it was never meant to be scored).
+    for camera in cameras
+        .iter()
+        .filter(|c| c.split == Split::Test || protocol == Protocol::Langsplat)
+    {
         let key = dataset_file_key(dataset, scene, &format!("label/{}.json", camera.name));
         let bytes = match store.get(&key).await {
             Ok(bytes) => bytes,
             Err(StoreError::NotFound { .. }) => {
-                unlabelled += 1;
+                if camera.split == Split::Test {
+                    unlabelled += 1;
+                }
                 continue;
             }
             Err(error) => return Err(error.into()),
@@ -269,12 +280,17 @@ pub async fn load_frames(
         });
     }
     if frames.is_empty() {
-        let problem = if unlabelled == 0 {
+        let problem = if protocol == Protocol::Langsplat {
+            format!(
+                "no view has a label file under {}",
+                dataset_file_key(dataset, scene, "label/")
+            )
+        } else if unlabelled == 0 {
             // A LangSplat-prepared LERF-OVS scene has no test.txt: its labelled frames are
             // training images there, and must be named test views here (docs/protocol.md §4, §6).
             "the scene has no test view; list the labelled frames' image names in test.txt \
-             (or give them \"split\": \"test\" in cameras.json) before ingest, which reads the \
-             splits"
+             (or give them \"split\": \"test\" in nrgs_cameras.json) before ingest, which reads \
+             the splits, or register the dataset with protocol langsplat"
                 .to_string()
         } else {
             format!(

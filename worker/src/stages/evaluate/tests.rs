@@ -10,7 +10,7 @@ use arrow_array::{RecordBatch, UInt8Array, UInt32Array};
 use nrgs_schemas::Split;
 use nrgs_schemas::arrow::regularized_schema;
 use nrgs_schemas::artifact::{ArtifactKind, ArtifactLocation, CacheKey, dataset_file_key};
-use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams};
+use nrgs_schemas::stage::{FeaturePrecision, IngestParams, LiftParams, Protocol};
 use nrgs_store::Store;
 use nrgs_store::columns::feature_array;
 
@@ -336,7 +336,7 @@ async fn a_scene_without_labelled_test_views_says_what_is_missing() {
     let store = Store::open("memory://").unwrap();
     let (dataset, scene) = names();
     let all_train = [record("frame_00001", Split::Train, 0.0)];
-    let error = load_frames(&store, &dataset, &scene, &all_train)
+    let error = load_frames(&store, &dataset, &scene, &all_train, Protocol::Nrgs)
         .await
         .unwrap_err()
         .to_string();
@@ -349,7 +349,7 @@ async fn a_scene_without_labelled_test_views_says_what_is_missing() {
         record("frame_00002", Split::Test, 0.0),
         record("frame_00003", Split::Test, 0.0),
     ];
-    let error = load_frames(&store, &dataset, &scene, &unlabelled)
+    let error = load_frames(&store, &dataset, &scene, &unlabelled, Protocol::Nrgs)
         .await
         .unwrap_err()
         .to_string();
@@ -382,7 +382,7 @@ async fn a_label_without_its_test_view_is_refused_not_dropped() {
         record("frame_00001", Split::Train, 0.0),
         record("frame_00002", Split::Test, 0.0),
     ];
-    let error = load_frames(&store, &dataset, &scene, &cameras)
+    let error = load_frames(&store, &dataset, &scene, &cameras, Protocol::Nrgs)
         .await
         .unwrap_err()
         .to_string();
@@ -395,7 +395,7 @@ async fn a_label_without_its_test_view_is_refused_not_dropped() {
         record("frame_00009", Split::Train, 0.0),
         record("frame_00002", Split::Test, 0.0),
     ];
-    let error = load_frames(&store, &dataset, &scene, &cameras)
+    let error = load_frames(&store, &dataset, &scene, &cameras, Protocol::Nrgs)
         .await
         .unwrap_err()
         .to_string();
@@ -407,8 +407,54 @@ async fn a_label_without_its_test_view_is_refused_not_dropped() {
         record("frame_00009", Split::Test, 0.0),
         record("frame_00002", Split::Test, 0.0),
     ];
-    let (frames, unlabelled) = load_frames(&store, &dataset, &scene, &cameras)
+    let (frames, unlabelled) = load_frames(&store, &dataset, &scene, &cameras, Protocol::Nrgs)
         .await
         .unwrap();
     assert_eq!((frames.len(), unlabelled), (2, 0));
+}
+
+/// Protocol langsplat scores every labelled view, lifted or not (LangSplat's and OccamLGS's
+/// scripts); a label of no view at all is still refused, and so is a scene with no label.
+#[tokio::test]
+async fn protocol_langsplat_scores_labelled_training_views() {
+    let store = Store::open("memory://").unwrap();
+    let (dataset, scene) = names();
+    let label = |name: &str| label_json(name, TEST_SHIFTS[0], &OBJECTS, (WIDTH, HEIGHT));
+    let cameras = [
+        record("frame_00001", Split::Train, 0.0),
+        record("frame_00009", Split::Train, 0.0),
+        record("frame_00002", Split::Test, 0.0),
+    ];
+    let error = load_frames(&store, &dataset, &scene, &cameras, Protocol::Langsplat)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("no view has a label file"), "{error}");
+    for name in ["frame_00009", "frame_00002"] {
+        let key = dataset_file_key(&dataset, &scene, &format!("label/{name}.json"));
+        store.put(&key, Bytes::from(label(name))).await.unwrap();
+    }
+    let (frames, unlabelled) = load_frames(&store, &dataset, &scene, &cameras, Protocol::Langsplat)
+        .await
+        .unwrap();
+    let names: Vec<&str> = frames.iter().map(|f| f.camera.name.as_str()).collect();
+    assert_eq!((names, unlabelled), (vec!["frame_00009", "frame_00002"], 0));
+    let error = load_frames(&store, &dataset, &scene, &cameras, Protocol::Nrgs)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("training view") && error.contains("protocol langsplat"),
+        "{error}"
+    );
+    let key = dataset_file_key(&dataset, &scene, "label/frame_00404.json");
+    store
+        .put(&key, Bytes::from(label("frame_00404")))
+        .await
+        .unwrap();
+    let error = load_frames(&store, &dataset, &scene, &cameras, Protocol::Langsplat)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("no camera of the scene is named"), "{error}");
 }
