@@ -378,6 +378,76 @@ impl Store {
         .await
     }
 
+    /// Streams a local file into the store at `key`: a multipart upload on S3 for a file larger
+    /// than one part (5 MiB parts, a few in flight), so its size is not bounded by memory.
+    /// `progress` is called with the bytes sent so far. Returns the file's size. Not retried
+    /// as a whole: a failed upload is aborted and the error returned (nothing is left at
+    /// `key`); the caller stages under a temporary key and [`Store::rename`]s.
+    pub async fn put_file(
+        &self,
+        key: &str,
+        file: &std::path::Path,
+        mut progress: impl FnMut(u64),
+    ) -> Result<u64, StoreError> {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let path = Self::path(key)?;
+        let io = |error: std::io::Error| StoreError::Corrupt {
+            key: key.to_string(),
+            problem: format!("copying {}: {error}", file.display()),
+        };
+        let mut source = tokio::fs::File::open(file).await.map_err(io)?;
+        let mut writer = object_store::buffered::BufWriter::with_capacity(
+            self.inner.clone(),
+            path,
+            5 * 1024 * 1024,
+        )
+        .with_max_concurrency(4);
+        let mut buffer = vec![0u8; 1 << 20];
+        let mut sent = 0u64;
+        loop {
+            let read = match source.read(&mut buffer).await {
+                Ok(read) => read,
+                Err(error) => {
+                    let _ = writer.abort().await;
+                    return Err(io(error));
+                }
+            };
+            if read == 0 {
+                break;
+            }
+            if let Err(error) = writer.write_all(&buffer[..read]).await {
+                let _ = writer.abort().await;
+                return Err(StoreError::Corrupt {
+                    key: key.to_string(),
+                    problem: format!("uploading {}: {error}", file.display()),
+                });
+            }
+            sent += read as u64;
+            progress(sent);
+        }
+        writer
+            .shutdown()
+            .await
+            .map_err(|error| StoreError::Corrupt {
+                key: key.to_string(),
+                problem: format!("completing the upload of {}: {error}", file.display()),
+            })?;
+        Ok(sent)
+    }
+
+    /// Moves an object to another key, replacing what is there: a rename on a local store, a
+    /// copy and a delete on S3 (retried like [`Store::get`]).
+    pub async fn rename(&self, from: &str, to: &str) -> Result<(), StoreError> {
+        let (source, target) = (Self::path(from)?, Self::path(to)?);
+        retrying(|| async {
+            self.inner
+                .rename(&source, &target)
+                .await
+                .map_err(|e| StoreError::from_backend(from, e))
+        })
+        .await
+    }
+
     /// Deletes one object; absent objects are fine.
     pub async fn delete(&self, key: &str) -> Result<(), StoreError> {
         let path = Self::path(key)?;

@@ -163,6 +163,17 @@ impl CoordinatorClient {
         })
     }
 
+    /// Registers a dataset and its scenes (`POST /api/datasets`).
+    pub async fn register_dataset(
+        &self,
+        body: &nrgs_schemas::api::RegisterDataset,
+    ) -> Result<nrgs_schemas::api::DatasetInfo, ClientError> {
+        Self::required(
+            self.post("/api/datasets", body, Duration::from_secs(30))
+                .await?,
+        )
+    }
+
     /// Registers this worker.
     pub async fn register(&self, body: &RegisterWorker) -> Result<WorkerInfo, ClientError> {
         Self::required(

@@ -7,6 +7,7 @@ pub mod client;
 pub mod eval;
 pub mod formats;
 pub mod gaussians;
+pub mod import;
 pub mod machine;
 pub mod nrgs;
 pub mod runner;

@@ -42,6 +42,9 @@ pub enum Command {
     /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
     #[command(alias = "work")]
     Run(run::RunArgs),
+    /// Import real data into the store (validated first) and register it.
+    #[command(subcommand)]
+    Import(crate::import::ImportCommand),
     /// Run one stage of one scene locally.
     #[command(subcommand)]
     Stage(stage::StageCommand),
