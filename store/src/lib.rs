@@ -132,6 +132,8 @@ fn backend_under<'a>(
 pub struct Store {
     inner: Arc<dyn ObjectStore>,
     url: String,
+    /// The folder of a local store.
+    local_root: Option<std::path::PathBuf>,
 }
 
 impl std::fmt::Debug for Store {
@@ -185,6 +187,7 @@ impl Store {
             url: url.to_string(),
             reason,
         };
+        let mut local_root = None;
         let inner: Arc<dyn ObjectStore> = if url.starts_with("memory://") {
             Arc::new(object_store::memory::InMemory::new())
         } else if url.starts_with("s3://") {
@@ -230,6 +233,7 @@ impl Store {
                 .map_err(|error| invalid(format!("cannot create {}: {error}", path.display())))?;
             let local = object_store::local::LocalFileSystem::new_with_prefix(&path)
                 .map_err(|error| invalid(error.to_string()))?;
+            local_root = Some(path);
             Arc::new(local)
         };
         let inner = match std::env::var(FAULTS_ENV) {
@@ -242,6 +246,7 @@ impl Store {
         Ok(Store {
             inner,
             url: url.to_string(),
+            local_root,
         })
     }
 
@@ -253,6 +258,7 @@ impl Store {
             Store {
                 inner: Arc::new(faulty),
                 url: self.url.clone(),
+                local_root: self.local_root.clone(),
             },
             counts,
         )
@@ -446,6 +452,26 @@ impl Store {
                 .map_err(|e| StoreError::from_backend(from, e))
         })
         .await
+    }
+
+    /// On a local store, removes the empty folders under `prefix` (and `prefix` itself when it
+    /// ends empty), which a local store keeps after its objects are deleted or moved; other
+    /// stores have no folders. Folders that still hold a file stay.
+    pub fn remove_empty_folders(&self, prefix: &str) {
+        fn prune(folder: &std::path::Path) -> bool {
+            let Ok(entries) = std::fs::read_dir(folder) else {
+                return false;
+            };
+            let mut empty = true;
+            for entry in entries.flatten() {
+                let path = entry.path();
+                empty &= path.is_dir() && prune(&path);
+            }
+            empty && std::fs::remove_dir(folder).is_ok()
+        }
+        if let Some(root) = &self.local_root {
+            prune(&root.join(prefix));
+        }
     }
 
     /// Deletes one object; absent objects are fine.

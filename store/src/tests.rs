@@ -127,6 +127,59 @@ async fn objects_round_trip_and_missing_keys_are_named() {
     }
 }
 
+/// A local file larger than one 5 MiB part streams in as a multipart upload, byte for byte,
+/// with progress up to its size; a rename moves it, leaving nothing at the old key; a missing
+/// source file is an error naming it, and nothing appears at the key.
+#[tokio::test]
+async fn files_stream_in_and_objects_move() {
+    let folder = tempfile::tempdir().unwrap();
+    let file = folder.path().join("big.bin");
+    let content: Vec<u8> = (0..12 * 1024 * 1024 + 17)
+        .map(|i: u32| (i % 251) as u8)
+        .collect();
+    std::fs::write(&file, &content).unwrap();
+    for (name, store, _guard) in backends() {
+        let mut last = 0;
+        let sent = store
+            .put_file("staging/x/big.bin", &file, |sent| last = sent)
+            .await
+            .unwrap();
+        assert_eq!(
+            (sent, last),
+            (content.len() as u64, content.len() as u64),
+            "{name}"
+        );
+        store
+            .rename("staging/x/big.bin", "datasets/d/s/big.bin")
+            .await
+            .unwrap();
+        assert_eq!(
+            store.get("datasets/d/s/big.bin").await.unwrap().as_ref(),
+            content.as_slice(),
+            "{name}"
+        );
+        assert!(
+            store.head("staging/x/big.bin").await.unwrap().is_none(),
+            "{name}"
+        );
+        let error = store
+            .put_file(
+                "staging/x/none.bin",
+                &folder.path().join("none.bin"),
+                |_| {},
+            )
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("none.bin"), "{name}: {error}");
+        assert!(
+            store.head("staging/x/none.bin").await.unwrap().is_none(),
+            "{name}"
+        );
+        store.delete_prefix("datasets").await.unwrap();
+    }
+}
+
 #[tokio::test]
 async fn shards_cut_at_fixed_rows_and_read_back_exactly() {
     for (name, store, _guard) in backends() {

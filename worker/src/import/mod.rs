@@ -204,6 +204,8 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
         Ok(bytes) => bytes,
         Err(error) => {
             let _ = store.delete_prefix(&staging).await;
+            store.remove_empty_folders(&staging);
+            store.remove_empty_folders("imports");
             return Err(error.context(format!("copying into {} (nothing kept)", store.url())));
         }
     };
@@ -228,6 +230,8 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
             )
             .await?;
     }
+    store.remove_empty_folders(&staging);
+    store.remove_empty_folders("imports");
     outcome.bytes_copied = bytes;
     if let Some(url) = &args.coordinator {
         let token = args

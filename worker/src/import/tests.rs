@@ -445,7 +445,8 @@ async fn bad_inputs_are_named_and_nothing_is_copied() {
         );
         assert!(
             store.list("datasets").await.unwrap().is_empty()
-                && store.list("imports").await.unwrap().is_empty(),
+                && store.list("imports").await.unwrap().is_empty()
+                && !target.join("imports").exists(),
             "{what}: nothing in the store"
         );
     }
