@@ -43,6 +43,9 @@ fn main() -> Result<()> {
         Command::Calibrate(args) => {
             tokio::runtime::Runtime::new()?.block_on(nrgs_worker::calibrate::run_cli(args))
         }
+        Command::Export(cli::export::ExportCommand::Relevancy(args)) => {
+            tokio::runtime::Runtime::new()?.block_on(cli::export::run(args))
+        }
         Command::Import(command) => {
             tokio::runtime::Runtime::new()?.block_on(nrgs_worker::import::run_cli(command))
         }

@@ -71,7 +71,7 @@ async fn read_features_manifest(store: &nrgs_store::Store, key: &str) -> Result<
 
 /// The regularize params of a trial name; the flags give the fields the name does not carry
 /// and may not repeat the ones it does.
-fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<RegularizeParams> {
+pub(crate) fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<RegularizeParams> {
     if flags.gamma.is_some()
         || flags.lambda_cos.is_some()
         || flags.variant.is_some()

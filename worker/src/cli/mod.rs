@@ -3,6 +3,7 @@
 
 pub mod args;
 pub mod evaluate;
+pub mod export;
 pub mod inspect;
 pub mod progress;
 pub mod render;
@@ -42,6 +43,9 @@ pub enum Command {
     /// Work for a coordinator: lease jobs, run their stages, report back (until SIGTERM).
     #[command(alias = "work")]
     Run(run::RunArgs),
+    /// Export what the features say: a scene's Gaussians coloured by a query's relevancy.
+    #[command(subcommand)]
+    Export(export::ExportCommand),
     /// Import real data into the store (validated first) and register it.
     #[command(subcommand)]
     Import(crate::import::ImportCommand),

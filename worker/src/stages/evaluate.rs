@@ -33,8 +33,8 @@ pub(crate) mod test_support;
 mod tests;
 
 pub use inputs::{
-    ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, query_directions, read_feature_level,
-    read_pruned,
+    ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, load_text_embeddings, query_directions,
+    read_feature_level, read_pruned,
 };
 pub use render::{direction_dots, normalize_rows, render_dots, render_dots_and_norms};
 pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};
