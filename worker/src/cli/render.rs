@@ -23,7 +23,7 @@ pub struct RenderArgs {
     /// Seed for the attributes an npz lacks.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Our cameras.json.
+    /// A camera file: ours (nrgs_cameras.json) or a graphdeco 3DGS output's cameras.json.
     #[arg(long, conflicts_with = "colmap")]
     pub cameras: Option<PathBuf>,
     /// A COLMAP model folder (cameras.bin + images.bin, or .txt), e.g. sparse/0.
@@ -96,11 +96,16 @@ pub fn load_scene(args: &RenderArgs) -> Result<(Gaussians, Vec<CameraRecord>)> {
     };
     let cameras = match (&args.cameras, &args.colmap, npz_cameras) {
         (Some(path), _, _) => {
-            formats::cameras_json::read_cameras_json(
-                &formats::read_file(path)?,
-                &path.display().to_string(),
-            )?
-            .cameras
+            use formats::graphdeco_cameras::{CamerasJsonForm, read_graphdeco_cameras};
+            let (bytes, name) = (formats::read_file(path)?, path.display().to_string());
+            match CamerasJsonForm::of(&bytes, &name)? {
+                CamerasJsonForm::Nrgs => {
+                    formats::cameras_json::read_cameras_json(&bytes, &name)?.cameras
+                }
+                CamerasJsonForm::Graphdeco => {
+                    read_graphdeco_cameras(&bytes, &name, &Default::default())?
+                }
+            }
         }
         (None, Some(dir), _) => read_colmap_folder(dir)?,
         (None, None, Some(cameras)) => cameras,
