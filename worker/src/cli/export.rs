@@ -284,7 +284,7 @@ mod tests {
         assert!((1..=3).contains(&all.level));
         let (low, high) = all.raw_range;
         assert!(0.0 < low && low < high && high < 1.0, "{low} {high}");
-        assert!(all.normalized.iter().any(|&t| t == 0.0) && all.normalized.contains(&1.0));
+        assert!(all.normalized.contains(&0.0) && all.normalized.contains(&1.0));
         let bytes = crate::formats::ply::write_gaussian_ply(&all.cloud);
         let back = crate::formats::ply::read_gaussian_ply(&bytes, "relevancy.ply").unwrap();
         assert_eq!(back.len(), 3000);
@@ -301,7 +301,7 @@ mod tests {
             .unwrap();
         assert_eq!(kept.level, 2);
         assert!(
-            0 < kept.cloud.len() && kept.cloud.len() < 3000,
+            !kept.cloud.is_empty() && kept.cloud.len() < 3000,
             "{}",
             kept.cloud.len()
         );

@@ -378,6 +378,12 @@ pub fn print_table(outcome: &ImportOutcome) {
                 .collect();
             println!("    camera models: {}", models.join(", "));
         }
+        if r.num_image_files > 0 {
+            println!(
+                "    images/: {} sizes read, {} differ from their camera",
+                r.num_image_files, r.num_image_size_mismatches
+            );
+        }
         if r.num_rescaled_labels > 0 {
             println!(
                 "    {} label frames are another size than their image (uniform rescale)",

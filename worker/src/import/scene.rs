@@ -45,6 +45,10 @@ pub struct SceneReport {
     /// `colmap (bin)`, `colmap (txt)` or `graphdeco cameras.json`.
     pub cameras_from: Option<String>,
     pub num_images: usize,
+    /// Images of `DATA/<scene>/images/` whose size was read (the files are not copied), and
+    /// those of another size than their camera.
+    pub num_image_files: usize,
+    pub num_image_size_mismatches: usize,
     /// COLMAP camera models and how many cameras use each.
     pub camera_models: BTreeMap<String, usize>,
     /// The images the lift reads (every image under `langsplat`, the unlabelled ones under `nrgs`).
@@ -182,6 +186,55 @@ fn label_files(folder: &Path) -> Result<Vec<(String, PathBuf)>, String> {
         ));
     }
     Ok(files)
+}
+
+/// Reads the size of each camera's image in `images/` (the header only) and warns, naming
+/// the first, when some differ from their camera's: LangSplat's `_s` maps are made at the
+/// image's size and the lift requires the camera's. An absent folder is only noted.
+fn check_image_sizes(folder: &Path, cameras: &[CameraRecord], report: &mut SceneReport) {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        report.warnings.push(format!(
+            "{}: absent; image sizes not checked against the cameras",
+            display(folder)
+        ));
+        return;
+    };
+    let files: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+    let mut first = None;
+    for camera in cameras {
+        let Some(path) = files
+            .iter()
+            .find(|path| path.file_stem().and_then(|s| s.to_str()) == Some(camera.name.as_str()))
+        else {
+            continue;
+        };
+        let Ok(size) = imagesize::size(path) else {
+            report.warnings.push(format!(
+                "{}: not an image whose size can be read",
+                display(path)
+            ));
+            continue;
+        };
+        report.num_image_files += 1;
+        if (size.width, size.height) != (camera.width as usize, camera.height as usize) {
+            report.num_image_size_mismatches += 1;
+            first.get_or_insert(format!(
+                "{}: {}×{}, but its camera is {}×{}",
+                display(path),
+                size.width,
+                size.height,
+                camera.width,
+                camera.height
+            ));
+        }
+    }
+    if let Some(first) = first {
+        report.warnings.push(format!(
+            "{} of {} images are not their camera's size (e.g. {first}); the features must be \
+             at the camera's size",
+            report.num_image_size_mismatches, report.num_image_files
+        ));
+    }
 }
 
 /// Validates one scene. `queries_known` is the text embeddings' query set when one is known.
@@ -357,6 +410,7 @@ fn validate_into(
         }
     };
     report.num_images = cameras.len();
+    check_image_sizes(&sources.data.join("images"), &cameras, report);
 
     // Labels: each must name an image of the model, at its size or a uniform rescale.
     let mut queries = BTreeSet::new();

@@ -76,6 +76,15 @@ async fn langsplat_tree(store: &Store, root: &Path) {
         write_graphdeco_cameras(&cameras),
     )
     .unwrap();
+    // The images: only their sizes are read.
+    let images = data.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for camera in &cameras {
+        let (w, h) = (camera.width, camera.height);
+        let png =
+            crate::formats::png_mask::write_png_gray8(w, h, &vec![128; (w * h) as usize]).unwrap();
+        std::fs::write(images.join(format!("{}.png", camera.name)), png).unwrap();
+    }
     std::fs::write(
         output.join("cfg_args"),
         "Namespace(eval=False, source_path='data/scene_000')",
@@ -155,6 +164,10 @@ async fn an_imported_tree_evaluates_bit_for_bit_as_the_scene_laid_out_by_hand() 
     assert_eq!(report.num_label_frames, 2);
     assert!(report.masks_per_level.iter().all(|&n| n > 0));
     assert!(report.warnings.is_empty(), "{:?}", report.warnings);
+    assert_eq!(
+        (report.num_image_files, report.num_image_size_mismatches),
+        (10, 0)
+    );
     let store = Store::open(target.to_str().unwrap()).unwrap();
     assert!(
         store.list("imports").await.unwrap().is_empty(),
@@ -454,4 +467,43 @@ async fn bad_inputs_are_named_and_nothing_is_copied() {
     import_langsplat(&args(root, &target, Protocol::Nrgs))
         .await
         .unwrap();
+}
+
+/// An image of another size than its camera is a warning naming it (the lift reads the
+/// features, not the images); an absent images/ folder is noted.
+#[tokio::test]
+async fn image_sizes_are_checked_against_the_cameras() {
+    let (folder, _hand) = fixture().await;
+    let images = folder.path().join("data").join(SCENE).join("images");
+    let first = images.join("frame_00001.png");
+    let png = crate::formats::png_mask::write_png_gray8(48, 36, &[0; 48 * 36]).unwrap();
+    std::fs::write(&first, png).unwrap();
+    let mut dry = args(folder.path(), &folder.path().join("store"), Protocol::Nrgs);
+    dry.dry_run = true;
+    let outcome = import_langsplat(&dry).await.unwrap();
+    let report = &outcome.scenes[0];
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert_eq!(report.num_image_size_mismatches, 1);
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("frame_00001.png: 48×36, but its camera is 96×72")),
+        "{:?}",
+        report.warnings
+    );
+    std::fs::remove_dir_all(&images).unwrap();
+    let outcome = import_langsplat(&dry).await.unwrap();
+    assert!(
+        outcome.scenes[0]
+            .warnings
+            .iter()
+            .any(|w| w.contains("images: absent")),
+        "{:?}",
+        outcome.scenes[0].warnings
+    );
+    assert!(
+        !folder.path().join("store").join("datasets").exists(),
+        "a dry run copies nothing"
+    );
 }
