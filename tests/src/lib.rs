@@ -12,6 +12,25 @@ use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+/// Whether `python3` can import `modules` (e.g. `"pyarrow, numpy"`), for the checks against
+/// an independent implementation. `.ci/run` installs them, so under `CI=true` a missing one
+/// fails the test instead of skipping it; elsewhere the test says it skips.
+pub fn python_has(modules: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .map(|status| status.success())
+        .unwrap_or(false);
+    if !ok {
+        assert!(
+            std::env::var("CI").is_err(),
+            "CI must have python3 with {modules} installed (see .ci/run)"
+        );
+        eprintln!("skipping: python3 with {modules} not found (pip install {modules})");
+    }
+    ok
+}
+
 /// The bearer token the test processes share.
 pub const TEST_TOKEN: &str = "nrgs-integration-token";
 

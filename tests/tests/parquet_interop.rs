@@ -11,25 +11,9 @@ use nrgs_store::shards::ShardSetWriter;
 use std::process::Command;
 use std::sync::Arc;
 
-fn pyarrow_available() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import pyarrow"])
-        .status()
-        .map(|status| status.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var("CI").is_err(),
-            "CI must have pyarrow installed (see .ci/run)"
-        );
-        eprintln!("skipping: python3 with pyarrow not found (pip install pyarrow)");
-    }
-    ok
-}
-
 #[tokio::test]
 async fn pyarrow_reads_lifted_shards_with_f16_features() {
-    if !pyarrow_available() {
+    if !nrgs_tests::python_has("pyarrow") {
         return;
     }
     let folder = tempfile::tempdir().unwrap();

@@ -21,22 +21,6 @@ const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/text_embed
 const DIM: usize = 512;
 const FILE_NAME: &str = "text_embeddings.parquet";
 
-fn python_available() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import pyarrow, numpy"])
-        .status()
-        .map(|status| status.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var("CI").is_err(),
-            "CI must have pyarrow and numpy installed (see .ci/run)"
-        );
-        eprintln!("skipping: python3 with pyarrow and numpy not found (pip install pyarrow numpy)");
-    }
-    ok
-}
-
 fn importable(module: &str) -> bool {
     Command::new("python3")
         .args(["-c", &format!("import {module}")])
@@ -185,7 +169,7 @@ fn check_file(path: &Path, categories: &BTreeSet<String>) -> TextEmbeddings {
 
 #[test]
 fn standin_output_is_read_by_the_worker_and_is_deterministic() {
-    if !python_available() {
+    if !nrgs_tests::python_has("pyarrow, numpy") {
         return;
     }
     let folder = tempfile::tempdir().unwrap();
@@ -230,7 +214,7 @@ fn standin_output_is_read_by_the_worker_and_is_deterministic() {
 
 #[test]
 fn one_scene_folder_of_frames_reads_too() {
-    if !python_available() {
+    if !nrgs_tests::python_has("pyarrow, numpy") {
         return;
     }
     let folder = tempfile::tempdir().unwrap();
@@ -264,7 +248,7 @@ fn sorted_entries(dir: &Path) -> Vec<PathBuf> {
 
 #[test]
 fn real_lerf_ovs_label_files_make_a_file_the_worker_reads() {
-    if !python_available() {
+    if !nrgs_tests::python_has("pyarrow, numpy") {
         return;
     }
     let real = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
@@ -319,7 +303,7 @@ fn real_lerf_ovs_label_files_make_a_file_the_worker_reads() {
 
 #[test]
 fn the_default_encoder_without_open_clip_names_the_requirements() {
-    if !python_available() {
+    if !nrgs_tests::python_has("pyarrow, numpy") {
         return;
     }
     if importable("open_clip") {
@@ -345,7 +329,7 @@ fn the_default_encoder_without_open_clip_names_the_requirements() {
 
 #[test]
 fn a_json_that_is_not_a_label_file_is_refused_by_name() {
-    if !python_available() {
+    if !nrgs_tests::python_has("pyarrow, numpy") {
         return;
     }
     let folder = tempfile::tempdir().unwrap();
@@ -389,7 +373,7 @@ fn a_json_that_is_not_a_label_file_is_refused_by_name() {
 
 #[test]
 fn the_store_form_writes_the_dataset_key_and_leaves_no_temporary_file() {
-    if !python_available() {
+    if !nrgs_tests::python_has("pyarrow, numpy") {
         return;
     }
     let folder = tempfile::tempdir().unwrap();

@@ -71,7 +71,7 @@ async fn read_features_manifest(store: &nrgs_store::Store, key: &str) -> Result<
 
 /// The regularize params of a trial name; the flags give the fields the name does not carry
 /// and may not repeat the ones it does.
-pub(crate) fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<RegularizeParams> {
+fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<RegularizeParams> {
     if flags.gamma.is_some()
         || flags.lambda_cos.is_some()
         || flags.variant.is_some()
@@ -88,20 +88,49 @@ pub(crate) fn trial_params(trial: &str, flags: &RegularizeArgs) -> Result<Regula
         .map_err(|message| anyhow::anyhow!("--features {trial}: {message}, or `lifted`"))
 }
 
+/// The scene's gaussians and lifted artifacts, made first when missing (cache hits otherwise),
+/// for the commands that read a scene's features.
+pub(crate) async fn ingest_and_lift(
+    ctx: &StageContext,
+    scene: &SceneArgs,
+) -> Result<(Manifest, Manifest)> {
+    let label = format!("{}/{}", scene.dataset, scene.scene);
+    let gaussians = ingest::run_ingest(ctx, &scene.dataset, &scene.scene, &IngestParams::default())
+        .await
+        .with_context(|| format!("ingest {label}"))?;
+    let lifted = lift::run_lift(ctx, &gaussians, &LiftParams::default())
+        .await
+        .with_context(|| format!("lift {label}"))?;
+    Ok((gaussians, lifted))
+}
+
+/// A trial's regularized artifact (the name gives its params, the flags the rest), trained
+/// first when missing.
+pub(crate) async fn trial_features(
+    ctx: &StageContext,
+    scene: &SceneArgs,
+    (gaussians, lifted): (&Manifest, &Manifest),
+    trial: &str,
+    flags: &RegularizeArgs,
+) -> Result<Manifest> {
+    let params = trial_params(trial, flags)?;
+    regularize::run_regularize(ctx, gaussians, lifted, &params)
+        .await
+        .with_context(|| {
+            format!(
+                "regularize {}/{} for trial {trial}",
+                scene.dataset, scene.scene
+            )
+        })
+}
+
 /// Runs `stage evaluate`.
 pub async fn run(args: EvaluateArgs) -> Result<()> {
     let scene = &args.scene;
     let store = nrgs_store::Store::open(&scene.store)?;
     let ctx = StageContext::new(store.clone())
         .with_progress(std::sync::Arc::new(crate::cli::progress::Bars::new()).callback());
-    let label = format!("{}/{}", scene.dataset, scene.scene);
-    let gaussians =
-        ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
-            .await
-            .with_context(|| format!("ingest {label}"))?;
-    let lifted = lift::run_lift(&ctx, &gaussians, &LiftParams::default())
-        .await
-        .with_context(|| format!("lift {label}"))?;
+    let (gaussians, lifted) = ingest_and_lift(&ctx, scene).await?;
     let (features, trial) = match (args.features.as_str(), &args.features_manifest) {
         ("lifted", None) => (lifted.clone(), BASELINE_TRIAL.to_string()),
         ("lifted", Some(_)) => bail!("--features lifted takes no --features-manifest"),
@@ -109,13 +138,10 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
             read_features_manifest(&store, key).await?,
             trial.to_string(),
         ),
-        (trial, None) => {
-            let params = trial_params(trial, &args.regularize)?;
-            let manifest = regularize::run_regularize(&ctx, &gaussians, &lifted, &params)
-                .await
-                .with_context(|| format!("regularize {label} for trial {trial}"))?;
-            (manifest, trial.to_string())
-        }
+        (trial, None) => (
+            trial_features(&ctx, scene, (&gaussians, &lifted), trial, &args.regularize).await?,
+            trial.to_string(),
+        ),
     };
     let defaults = EvaluateParams::default();
     let params = EvaluateParams {
@@ -136,7 +162,7 @@ pub async fn run(args: EvaluateArgs) -> Result<()> {
         &ctx, &gaussians, &lifted, &features, &trial, &params, &options,
     )
     .await
-    .with_context(|| format!("evaluate {label}"))?;
+    .with_context(|| format!("evaluate {}/{}", scene.dataset, scene.scene))?;
     let evaluation = scene_evaluation(&manifest)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&evaluation)?);

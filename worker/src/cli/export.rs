@@ -13,14 +13,15 @@
 //! the Gaussians whose normalized r reaches it (the evaluation's mask threshold is 0.4).
 
 use crate::cli::args::{RegularizeArgs, SceneArgs};
+use crate::cli::evaluate::{ingest_and_lift, trial_features};
 use crate::eval::heatmap::turbo;
 use crate::eval::relevancy::{PIXEL_NORM_EPSILON, relevancy};
 use crate::gaussians::GaussianCloud;
 use crate::stages::evaluate::{load_text_embeddings, read_feature_level};
-use crate::stages::{StageContext, ingest, lift, regularize};
+use crate::stages::{StageContext, ingest};
 use anyhow::{Context, Result, bail};
 use nrgs_schemas::Manifest;
-use nrgs_schemas::stage::{EvaluateParams, IngestParams, LiftParams};
+use nrgs_schemas::stage::EvaluateParams;
 use nrgs_store::Store;
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -195,21 +196,18 @@ pub async fn run(args: RelevancyArgs) -> Result<()> {
     let store = Store::open(&scene.store)?;
     let ctx = StageContext::new(store.clone())
         .with_progress(std::sync::Arc::new(crate::cli::progress::Bars::new()).callback());
-    let label = format!("{}/{}", scene.dataset, scene.scene);
-    let gaussians =
-        ingest::run_ingest(&ctx, &scene.dataset, &scene.scene, &IngestParams::default())
-            .await
-            .with_context(|| format!("ingest {label}"))?;
-    let lifted = lift::run_lift(&ctx, &gaussians, &LiftParams::default())
-        .await
-        .with_context(|| format!("lift {label}"))?;
+    let (gaussians, lifted) = ingest_and_lift(&ctx, scene).await?;
     let features = if args.features == "lifted" {
         lifted
     } else {
-        let params = crate::cli::evaluate::trial_params(&args.features, &args.regularize)?;
-        regularize::run_regularize(&ctx, &gaussians, &lifted, &params)
-            .await
-            .with_context(|| format!("regularize {label} for trial {}", args.features))?
+        trial_features(
+            &ctx,
+            scene,
+            (&gaussians, &lifted),
+            &args.features,
+            &args.regularize,
+        )
+        .await?
     };
     let result = relevancy_cloud(
         &store,
@@ -244,6 +242,8 @@ pub async fn run(args: RelevancyArgs) -> Result<()> {
 mod tests {
     use super::*;
     use crate::formats::test_support::python_has;
+    use crate::stages::lift;
+    use nrgs_schemas::stage::{IngestParams, LiftParams};
     use nrgs_schemas::synth::{SynthParams, SynthPreset, scene_name};
     use nrgs_schemas::{DatasetName, SceneName};
 

@@ -303,35 +303,72 @@ mod tests {
         assert!(worst < 1e-12, "{worst}");
     }
 
+    /// The garden cameras of gsplat's test asset written as a COLMAP model (binary, one PINHOLE
+    /// camera per view, the rotation as a quaternion) and as graphdeco's `cameras.json` (centre
+    /// and camera-to-world rotation): both read back to the same matrices to 1e-6.
     #[test]
-    fn the_garden_cameras_in_both_forms_give_the_same_matrices() {
+    fn the_garden_cameras_as_colmap_and_as_graphdeco_give_the_same_matrices() {
+        use crate::formats::colmap::{
+            CameraModel, ColmapCamera, ColmapImage, colmap_cameras, read_cameras_bin,
+            read_images_bin, write_cameras_bin, write_images_bin,
+        };
         let Some(bytes) = data_file("gsplat_test_garden.npz") else {
             return;
         };
-        let (_, mut cameras) =
+        let (_, cameras) =
             crate::formats::gsplat_npz::read_gsplat_npz(&bytes, "gsplat_test_garden.npz", 0)
                 .unwrap();
-        // graphdeco's file has no principal point; compare at the centre, as COLMAP's rule does.
-        for camera in &mut cameras {
-            camera.cx = f64::from(camera.width) / 2.0;
-            camera.cy = f64::from(camera.height) / 2.0;
-        }
-        let ours = crate::formats::cameras_json::read_cameras_json(
-            &crate::formats::cameras_json::write_cameras_json(&nrgs_schemas::CamerasFile {
-                cameras: cameras.clone(),
-            }),
-            "nrgs_cameras.json",
+        let colmap_intrinsics: Vec<ColmapCamera> = cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| ColmapCamera {
+                id: i as u32 + 1,
+                model: CameraModel::Pinhole,
+                width: u64::from(c.width),
+                height: u64::from(c.height),
+                params: vec![c.fx, c.fy, c.cx, c.cy],
+            })
+            .collect();
+        let images: Vec<ColmapImage> = cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let m = &c.world_to_camera;
+                let frame = [0, 1, 2].map(|col| [m[0][col], m[1][col], m[2][col]]);
+                ColmapImage {
+                    id: i as u32 + 1,
+                    qvec: crate::stages::synth::geometry::quaternion(&frame),
+                    tvec: [m[0][3], m[1][3], m[2][3]],
+                    camera_id: i as u32 + 1,
+                    name: format!("{}.JPG", c.name),
+                    points2d: Vec::new(),
+                }
+            })
+            .collect();
+        let from_colmap = colmap_cameras(
+            &read_cameras_bin(&write_cameras_bin(&colmap_intrinsics), "cameras.bin").unwrap(),
+            &read_images_bin(&write_images_bin(&images), "images.bin").unwrap(),
+            nrgs_schemas::stage::PrincipalPoint::ImageCentre,
+            &HashSet::new(),
         )
-        .unwrap()
-        .cameras;
-        let graphdeco_bytes = write_graphdeco_cameras(&cameras);
+        .unwrap();
+        // graphdeco's file is written from the cameras as 3DGS loads them from COLMAP.
+        let graphdeco_bytes = write_graphdeco_cameras(&from_colmap);
         assert_eq!(
             CamerasJsonForm::of(&graphdeco_bytes, "c").unwrap(),
             CamerasJsonForm::Graphdeco
         );
-        let graphdeco =
+        let from_graphdeco =
             read_graphdeco_cameras(&graphdeco_bytes, "cameras.json", &HashSet::new()).unwrap();
-        let (worst, at) = largest_difference(&ours, &graphdeco).unwrap();
+        let (worst, at) = largest_difference(&from_colmap, &from_graphdeco).unwrap();
+        assert!(worst < 1e-6, "largest difference {worst} at {at}");
+        // And both are the npz's own cameras (poses to 1e-6; the principal point at the centre).
+        let mut centred = cameras.clone();
+        for camera in &mut centred {
+            camera.cx = f64::from(camera.width) / 2.0;
+            camera.cy = f64::from(camera.height) / 2.0;
+        }
+        let (worst, at) = largest_difference(&centred, &from_graphdeco).unwrap();
         assert!(worst < 1e-6, "largest difference {worst} at {at}");
     }
 

@@ -248,12 +248,17 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
                 .collect::<Result<_, _>>()?,
             protocol: args.protocol,
         };
-        outcome.registered = Some(
-            client
-                .register_dataset(&body)
-                .await
-                .with_context(|| format!("registering dataset {} with {url}", args.dataset))?,
-        );
+        outcome.registered = Some(client.register_dataset(&body).await.with_context(|| {
+            format!(
+                "registering dataset {} with {url} (the files are imported; register \
+                         them with: nrgs-coordinator datasets add --name {} --scenes {} \
+                         --protocol {})",
+                args.dataset,
+                args.dataset,
+                outcome.imported.join(","),
+                args.protocol
+            )
+        })?);
     }
     Ok(outcome)
 }

@@ -328,13 +328,31 @@ async fn bad_inputs_are_named_and_nothing_is_copied() {
         .unwrap();
 
     type Edit = Box<dyn Fn(bool)>;
-    let restore_f = f_path.clone();
-    let restore_f_bytes = f_bytes.clone();
+    // Writes `bad` over `path` when on, the original bytes back when off.
+    let replaced = |path: &Path, bad: Vec<u8>| -> Edit {
+        let (path, good) = (path.to_path_buf(), std::fs::read(path).unwrap());
+        Box::new(move |on| std::fs::write(&path, if on { &bad } else { &good }).unwrap())
+    };
+    let npy = |shape: &[usize]| {
+        crate::formats::npy::write_npy_f32(shape, &vec![0.0; shape.iter().product()]).unwrap()
+    };
+    let no_opacity = {
+        let header_end = ply_bytes
+            .windows(10)
+            .position(|w| w == b"end_header")
+            .unwrap();
+        let header = String::from_utf8(ply_bytes[..header_end].to_vec())
+            .unwrap()
+            .replace("property float opacity", "property float opacitx");
+        let mut edited = ply_bytes.clone();
+        edited.splice(..header_end, header.into_bytes());
+        edited
+    };
     let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "a missing _f.npy",
             Box::new({
-                let (path, bytes) = (restore_f.clone(), restore_f_bytes.clone());
+                let (path, bytes) = (f_path.clone(), f_bytes.clone());
                 move |on| {
                     if on {
                         std::fs::remove_file(&path).unwrap()
@@ -347,35 +365,12 @@ async fn bad_inputs_are_named_and_nothing_is_copied() {
         ),
         (
             "an _s index past _f",
-            Box::new({
-                let (path, bytes) = (restore_f.clone(), restore_f_bytes.clone());
-                move |on| {
-                    if on {
-                        let one_row =
-                            crate::formats::npy::write_npy_f32(&[1, 512], &[0.0; 512]).unwrap();
-                        std::fs::write(&path, one_row).unwrap()
-                    } else {
-                        std::fs::write(&path, &bytes).unwrap()
-                    }
-                }
-            }),
+            replaced(&f_path, npy(&[1, 512])),
             "_s.npy: level 1 pixel",
         ),
         (
             "a 768-d feature file",
-            Box::new({
-                let (path, bytes) = (restore_f.clone(), restore_f_bytes.clone());
-                move |on| {
-                    if on {
-                        let wide =
-                            crate::formats::npy::write_npy_f32(&[4, 768], &vec![0.0; 4 * 768])
-                                .unwrap();
-                        std::fs::write(&path, wide).unwrap()
-                    } else {
-                        std::fs::write(&path, &bytes).unwrap()
-                    }
-                }
-            }),
+            replaced(&f_path, npy(&[4, 768])),
             "_f.npy: expected feature dim 512, got 768",
         ),
         (
@@ -394,38 +389,12 @@ async fn bad_inputs_are_named_and_nothing_is_copied() {
         ),
         (
             "a PLY with no opacity",
-            Box::new({
-                let (path, bytes) = (ply.clone(), ply_bytes.clone());
-                move |on| {
-                    if on {
-                        let header_end =
-                            bytes.windows(10).position(|w| w == b"end_header").unwrap();
-                        let mut edited = bytes.clone();
-                        let header = String::from_utf8(bytes[..header_end].to_vec())
-                            .unwrap()
-                            .replace("property float opacity", "property float opacitx");
-                        edited.splice(..header_end, header.into_bytes());
-                        std::fs::write(&path, edited).unwrap()
-                    } else {
-                        std::fs::write(&path, &bytes).unwrap()
-                    }
-                }
-            }),
+            replaced(&ply, no_opacity),
             "point_cloud.ply: expected vertex property 'opacity'",
         ),
         (
             "a cameras.json of neither form",
-            Box::new({
-                let path = output.join("cameras.json");
-                let bytes = std::fs::read(&path).unwrap();
-                move |on| {
-                    if on {
-                        std::fs::write(&path, br#"{"frames": []}"#).unwrap()
-                    } else {
-                        std::fs::write(&path, &bytes).unwrap()
-                    }
-                }
-            }),
+            replaced(&output.join("cameras.json"), br#"{"frames": []}"#.to_vec()),
             "cameras.json: expected a camera file of one of two forms",
         ),
         (
