@@ -115,7 +115,7 @@ pub fn check_test_names(
 }
 
 /// The dataset file of our own camera form (docs/protocol.md §2).
-pub const NRGS_CAMERAS_FILE: &str = "nrgs_cameras.json";
+pub const CAMERA_RECORDS_FILE: &str = "nrgs_cameras.json";
 
 /// How far a graphdeco `cameras.json` may be from the COLMAP model beside it (largest
 /// difference over intrinsics and pose) before a warning names the worst camera.
@@ -140,7 +140,7 @@ pub async fn load_scene_cameras(
         CamerasJsonForm, largest_difference, read_graphdeco_cameras,
     };
     let key = |relative: &str| dataset_file_key(dataset, scene, relative);
-    let ours_key = key(NRGS_CAMERAS_FILE);
+    let ours_key = key(CAMERA_RECORDS_FILE);
     if let Some(bytes) = get_optional(store, &ours_key).await? {
         if CamerasJsonForm::of(&bytes, &ours_key)? != CamerasJsonForm::Nrgs {
             return Err(StageError::bad_input(format!(
@@ -212,7 +212,7 @@ pub async fn load_scene_cameras(
         return Ok(records);
     }
     Err(StageError::bad_input(format!(
-        "{}: expected {NRGS_CAMERAS_FILE}, sparse/0/cameras.bin (or .txt) or a graphdeco \
+        "{}: expected {CAMERA_RECORDS_FILE}, sparse/0/cameras.bin (or .txt) or a graphdeco \
          cameras.json for the scene",
         key("")
     )))
