@@ -29,6 +29,18 @@ fn importable(module: &str) -> bool {
         .unwrap_or(false)
 }
 
+/// Runs the script with the stand-in encoder on `labels`, writing `out`.
+fn standin_to(labels: &Path, out: &Path) -> Output {
+    run_script(&[
+        "--labels",
+        path_str(labels),
+        "--encoder",
+        "standin",
+        "--out",
+        path_str(out),
+    ])
+}
+
 /// Runs the script with `args`; the output, stdout and stderr included.
 fn run_script(args: &[&str]) -> Output {
     Command::new("python3")
@@ -178,14 +190,7 @@ fn standin_output_is_read_by_the_worker_and_is_deterministic() {
     let first_path = folder.path().join("first.parquet");
     let second_path = folder.path().join("out/second.parquet");
 
-    let output = run_script(&[
-        "--labels",
-        path_str(&labels),
-        "--encoder",
-        "standin",
-        "--out",
-        path_str(&first_path),
-    ]);
+    let output = standin_to(&labels, &first_path);
     assert_success(&output);
     let stdout = text(&output.stdout);
     let stderr = text(&output.stderr);
@@ -199,14 +204,7 @@ fn standin_output_is_read_by_the_worker_and_is_deterministic() {
     assert!(stderr.contains("NOT CLIP"), "a loud warning: {stderr}");
     let first = check_file(&first_path, &categories);
 
-    let output = run_script(&[
-        "--labels",
-        path_str(&labels),
-        "--encoder",
-        "standin",
-        "--out",
-        path_str(&second_path),
-    ]);
+    let output = standin_to(&labels, &second_path);
     assert_success(&output);
     let second = check_file(&second_path, &categories);
     assert_eq!(first, second, "two runs give the same embeddings");
@@ -221,14 +219,7 @@ fn one_scene_folder_of_frames_reads_too() {
     let labels = folder.path().join("label");
     write_two_scenes(&labels);
     let out = folder.path().join(FILE_NAME);
-    let output = run_script(&[
-        "--labels",
-        path_str(&labels.join("beta")),
-        "--encoder",
-        "standin",
-        "--out",
-        path_str(&out),
-    ]);
+    let output = standin_to(&labels.join("beta"), &out);
     assert_success(&output);
     let categories: BTreeSet<String> = ["spoon", "old camera", "Stainless steel pots"]
         .into_iter()
@@ -284,14 +275,7 @@ fn real_lerf_ovs_label_files_make_a_file_the_worker_reads() {
     }
     assert!(copied > 0, "no label files in {}", real.display());
     let out = folder.path().join(FILE_NAME);
-    let output = run_script(&[
-        "--labels",
-        path_str(&labels),
-        "--encoder",
-        "standin",
-        "--out",
-        path_str(&out),
-    ]);
+    let output = standin_to(&labels, &out);
     assert_success(&output);
     assert!(
         text(&output.stdout).contains(&format!("label files: {copied}")),
@@ -338,14 +322,7 @@ fn a_json_that_is_not_a_label_file_is_refused_by_name() {
     let bad = labels.join("beta/frame_00009.json");
     std::fs::write(&bad, br#"{"foo": 1}"#).unwrap();
     let out = folder.path().join(FILE_NAME);
-    let output = run_script(&[
-        "--labels",
-        path_str(&labels),
-        "--encoder",
-        "standin",
-        "--out",
-        path_str(&out),
-    ]);
+    let output = standin_to(&labels, &out);
     assert!(!output.status.success(), "{}", text(&output.stdout));
     let stderr = text(&output.stderr);
     assert!(stderr.contains(path_str(&bad)), "names the file: {stderr}");
@@ -358,14 +335,7 @@ fn a_json_that_is_not_a_label_file_is_refused_by_name() {
     // A folder without label files is refused too.
     let empty = folder.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let output = run_script(&[
-        "--labels",
-        path_str(&empty),
-        "--encoder",
-        "standin",
-        "--out",
-        path_str(&out),
-    ]);
+    let output = standin_to(&empty, &out);
     assert!(!output.status.success());
     let stderr = text(&output.stderr);
     assert!(stderr.contains("no label files"), "{stderr}");
