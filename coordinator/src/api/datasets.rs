@@ -54,26 +54,26 @@ pub async fn register(
             all.len()
         )));
     }
-    if let Some(registered) = db::datasets::protocol(&state.pool, body.name.as_str()).await?
-        && registered != body.protocol
-    {
+    let mut tx = crate::db::begin_write(&state.pool).await?;
+    db::datasets::insert_dataset(&mut tx, body.name.as_str(), body.protocol, now_ms()).await?;
+    // The first registration's protocol, read in the transaction that may have made it: a
+    // concurrent first registration with another protocol is refused, not answered as ours.
+    let protocol = db::datasets::protocol(&mut *tx, body.name.as_str())
+        .await?
+        .unwrap_or(body.protocol);
+    if protocol != body.protocol {
         return Err(AppError::Conflict(format!(
-            "dataset {:?} is registered with protocol {registered}, not {}; a dataset's \
+            "dataset {:?} is registered with protocol {protocol}, not {}; a dataset's \
              protocol is fixed (import it again under another name)",
             body.name.as_str(),
             body.protocol
         )));
     }
-    let mut tx = crate::db::begin_write(&state.pool).await?;
-    db::datasets::insert_dataset(&mut tx, body.name.as_str(), body.protocol, now_ms()).await?;
     for scene in &body.scenes {
         db::datasets::insert_scene(&mut tx, body.name.as_str(), scene.as_str()).await?;
     }
     tx.commit().await?;
     let scenes = db::datasets::scenes(&state.pool, body.name.as_str()).await?;
-    let protocol = db::datasets::protocol(&state.pool, body.name.as_str())
-        .await?
-        .unwrap_or(body.protocol);
     Ok(Json(DatasetInfo {
         name: body.name.to_string(),
         scenes,

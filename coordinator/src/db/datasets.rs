@@ -23,11 +23,15 @@ pub async fn insert_dataset(
     Ok(())
 }
 
-/// A registered dataset's protocol, `None` for an unknown dataset.
-pub async fn protocol(pool: &Pool, name: &str) -> Result<Option<Protocol>, sqlx::Error> {
+/// A registered dataset's protocol, `None` for an unknown dataset (on the pool or inside a
+/// transaction).
+pub async fn protocol<'e>(
+    executor: impl sqlx::Executor<'e, Database = sqlx::Any>,
+    name: &str,
+) -> Result<Option<Protocol>, sqlx::Error> {
     sqlx::query_scalar("SELECT protocol FROM datasets WHERE name = $1")
         .bind(name)
-        .fetch_optional(pool)
+        .fetch_optional(executor)
         .await
 }
 

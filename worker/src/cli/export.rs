@@ -81,7 +81,7 @@ fn raw_relevancy(
     features: &[f32],
     dim: usize,
     query: &[f32],
-    negatives: &[Vec<f32>],
+    negatives: &[(String, Vec<f32>)],
     temperature: f32,
 ) -> Vec<Option<f32>> {
     features
@@ -92,7 +92,7 @@ fn raw_relevancy(
                 return None;
             }
             let dot = |t: &[f32]| phi.iter().zip(t).map(|(a, b)| a * b).sum::<f32>() / norm;
-            let negative_dots: Vec<f32> = negatives.iter().map(|n| dot(n)).collect();
+            let negative_dots: Vec<f32> = negatives.iter().map(|(_, n)| dot(n)).collect();
             Some(relevancy(dot(query), &negative_dots, temperature))
         })
         .collect()
@@ -121,19 +121,19 @@ pub async fn relevancy_cloud(
         None => vec![1, 2, 3],
     };
     let mut best: Option<(u8, Vec<Option<f32>>, f32)> = None;
+    // Read once, at the first level's feature size (the same at every level).
+    let mut embeddings = None;
     for level in levels {
         let (values, dim) = read_feature_level(store, features, level, n).await?;
-        let embeddings = load_text_embeddings(store, &gaussians.location.dataset, dim).await?;
-        let query_embedding = embeddings
+        let texts = match embeddings.take() {
+            Some(texts) => texts,
+            None => load_text_embeddings(store, &gaussians.location.dataset, dim).await?,
+        };
+        let query_embedding = texts
             .query(query)
-            .map_err(|message| anyhow::anyhow!("--query: {message}"))?
-            .to_vec();
-        let negatives: Vec<Vec<f32>> = embeddings
-            .negatives
-            .iter()
-            .map(|(_, e)| e.clone())
-            .collect();
-        let raw = raw_relevancy(&values, dim, &query_embedding, &negatives, temperature);
+            .map_err(|message| anyhow::anyhow!("--query: {message}"))?;
+        let raw = raw_relevancy(&values, dim, query_embedding, &texts.negatives, temperature);
+        embeddings = Some(texts);
         let top = raw
             .iter()
             .flatten()
@@ -242,10 +242,8 @@ pub async fn run(args: RelevancyArgs) -> Result<()> {
 mod tests {
     use super::*;
     use crate::formats::test_support::python_has;
-    use crate::stages::lift;
-    use nrgs_schemas::stage::{IngestParams, LiftParams};
+    use nrgs_schemas::DatasetName;
     use nrgs_schemas::synth::{SynthParams, SynthPreset, scene_name};
-    use nrgs_schemas::{DatasetName, SceneName};
 
     #[tokio::test]
     async fn a_relevancy_ply_reads_back_with_the_scenes_gaussians() {
@@ -266,14 +264,13 @@ mod tests {
         crate::stages::synth::run_synth(&store, &dataset, &params, |_, _, _| {})
             .await
             .unwrap();
-        let scene: SceneName = scene_name(0);
+        let scene = SceneArgs {
+            store: root.to_str().unwrap().to_string(),
+            dataset: dataset.clone(),
+            scene: scene_name(0),
+        };
         let ctx = StageContext::new(store.clone());
-        let gaussians = ingest::run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
-            .await
-            .unwrap();
-        let lifted = lift::run_lift(&ctx, &gaussians, &LiftParams::default())
-            .await
-            .unwrap();
+        let (gaussians, lifted) = ingest_and_lift(&ctx, &scene).await.unwrap();
         let embeddings = load_text_embeddings(&store, &dataset, 512).await.unwrap();
         let query = embeddings.queries[0].0.clone();
 

@@ -45,22 +45,7 @@ pub struct RenderArgs {
 
 fn read_colmap_folder(dir: &Path) -> Result<Vec<CameraRecord>> {
     use formats::colmap;
-    let file = |name: &str| dir.join(name);
-    let (cameras, images) = if file("cameras.bin").is_file() {
-        let c = file("cameras.bin");
-        let i = file("images.bin");
-        (
-            colmap::read_cameras_bin(&formats::read_file(&c)?, &c.display().to_string())?,
-            colmap::read_images_bin(&formats::read_file(&i)?, &i.display().to_string())?,
-        )
-    } else if file("cameras.txt").is_file() {
-        let c = file("cameras.txt");
-        let i = file("images.txt");
-        (
-            colmap::read_cameras_txt(&formats::read_file(&c)?, &c.display().to_string())?,
-            colmap::read_images_txt(&formats::read_file(&i)?, &i.display().to_string())?,
-        )
-    } else {
+    let Some((cameras, images, _)) = colmap::read_model_folder(dir)? else {
         bail!(
             "{}: expected cameras.bin and images.bin (or .txt) in the folder",
             dir.display()

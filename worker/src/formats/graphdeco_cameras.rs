@@ -240,6 +240,34 @@ pub fn largest_difference(
     Ok(worst)
 }
 
+/// How far a graphdeco `cameras.json` may be from the COLMAP model beside it (largest
+/// difference over intrinsics and pose) before a warning names the worst camera.
+pub const CAMERA_FORMS_TOLERANCE: f64 = 1e-4;
+
+/// The warning to give when a graphdeco `cameras.json` (`graphdeco_file`) disagrees with the
+/// COLMAP model (`colmap_file`) it sits beside, by more than [`CAMERA_FORMS_TOLERANCE`] or by
+/// lacking some of its images; `None` when they agree. COLMAP is the one used.
+pub fn disagreement_with_colmap(
+    colmap: &[CameraRecord],
+    graphdeco: &[CameraRecord],
+    colmap_file: &str,
+    graphdeco_file: &str,
+) -> Option<String> {
+    match largest_difference(colmap, graphdeco) {
+        Ok((worst, at)) if worst > CAMERA_FORMS_TOLERANCE => Some(format!(
+            "{graphdeco_file} differs from {colmap_file} by up to {worst:.3e} (camera {at:?}); \
+             using the COLMAP model"
+        )),
+        Ok(_) => None,
+        Err(missing) => Some(format!(
+            "{graphdeco_file} lacks {} of the COLMAP model's images (e.g. {:?}); using the \
+             COLMAP model",
+            missing.len(),
+            missing[0]
+        )),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

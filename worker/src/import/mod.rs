@@ -94,9 +94,9 @@ pub struct ImportOutcome {
 }
 
 /// The scenes: `--scenes`, or every sub-folder of the label folder.
-fn scene_names(args: &LangsplatArgs) -> Result<Vec<String>> {
+fn scene_names(args: &LangsplatArgs) -> Result<Vec<SceneName>> {
     if let Some(scenes) = &args.scenes {
-        return Ok(scenes.iter().map(|s| s.as_str().to_string()).collect());
+        return Ok(scenes.clone());
     }
     let entries = std::fs::read_dir(&args.labels).with_context(|| {
         format!(
@@ -116,7 +116,12 @@ fn scene_names(args: &LangsplatArgs) -> Result<Vec<String>> {
             args.labels.display()
         );
     }
-    Ok(scenes)
+    scenes
+        .into_iter()
+        .map(|name| {
+            SceneName::new(name.clone()).map_err(|e| anyhow::anyhow!("scene {name:?}: {e}"))
+        })
+        .collect()
 }
 
 /// The queries of a text-embeddings file.
@@ -133,9 +138,6 @@ fn known_queries(bytes: bytes::Bytes, file: &str) -> Result<HashSet<String>> {
 pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
     let store = Store::open(&args.store)?;
     let names = scene_names(args)?;
-    for name in &names {
-        SceneName::new(name.clone()).map_err(|e| anyhow::anyhow!("scene {name:?}: {e}"))?;
-    }
     let queries = match &args.text_embeddings {
         Some(path) => {
             let bytes = crate::formats::read_file(path)?;
@@ -151,10 +153,10 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
         .iter()
         .map(|scene| {
             let sources = SceneSources {
-                scene: scene.clone(),
-                data: args.data.join(scene),
-                output: args.outputs.join(scene),
-                labels: args.labels.join(scene),
+                scene: scene.to_string(),
+                data: args.data.join(scene.as_str()),
+                output: args.outputs.join(scene.as_str()),
+                labels: args.labels.join(scene.as_str()),
             };
             validate_scene(&sources, args.iteration, args.protocol, queries.as_ref())
         })
@@ -168,10 +170,11 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
         registered: None,
         text_embeddings_checked: queries.is_some(),
     };
-    let good: Vec<&SceneReport> = outcome
-        .scenes
+    // The scenes without a problem, with their names.
+    let good: Vec<(&SceneName, &SceneReport)> = names
         .iter()
-        .filter(|r| r.problems.is_empty())
+        .zip(&outcome.scenes)
+        .filter(|(_, r)| r.problems.is_empty())
         .collect();
     let bad = outcome.scenes.len() - good.len();
     if args.dry_run {
@@ -187,9 +190,8 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
             problems(&outcome.scenes)
         );
     }
-    for report in &good {
-        let scene = SceneName::new(report.scene.clone())?;
-        let folder = dataset_file_key(&args.dataset, &scene, "");
+    for (scene, _) in &good {
+        let folder = dataset_file_key(&args.dataset, scene, "");
         if !store.list(folder.trim_end_matches('/')).await?.is_empty() {
             bail!(
                 "{folder}: the store already has this scene; import under another --dataset \
@@ -204,24 +206,22 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
         Ok(bytes) => bytes,
         Err(error) => {
             let _ = store.delete_prefix(&staging).await;
-            store.remove_empty_folders(&staging);
             store.remove_empty_folders("imports");
             return Err(error.context(format!("copying into {} (nothing kept)", store.url())));
         }
     };
     // Commit: every file is staged; move them into place.
-    for report in &good {
-        let scene = SceneName::new(report.scene.clone())?;
+    for (scene, report) in &good {
         for relative in staged_names(report) {
             store
                 .rename(
-                    &format!("{staging}/{}/{relative}", report.scene),
-                    &dataset_file_key(&args.dataset, &scene, &relative),
+                    &format!("{staging}/{scene}/{relative}"),
+                    &dataset_file_key(&args.dataset, scene, &relative),
                 )
                 .await?;
         }
-        outcome.imported.push(report.scene.clone());
     }
+    outcome.imported = good.iter().map(|(scene, _)| scene.to_string()).collect();
     if args.text_embeddings.is_some() {
         store
             .rename(
@@ -230,7 +230,6 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
             )
             .await?;
     }
-    store.remove_empty_folders(&staging);
     store.remove_empty_folders("imports");
     outcome.bytes_copied = bytes;
     if let Some(url) = &args.coordinator {
@@ -241,11 +240,7 @@ pub async fn import_langsplat(args: &LangsplatArgs) -> Result<ImportOutcome> {
         let client = crate::client::CoordinatorClient::new(url, &token)?;
         let body = RegisterDataset {
             name: args.dataset.clone(),
-            scenes: outcome
-                .imported
-                .iter()
-                .map(|s| SceneName::new(s.clone()))
-                .collect::<Result<_, _>>()?,
+            scenes: good.iter().map(|(scene, _)| (*scene).clone()).collect(),
             protocol: args.protocol,
         };
         outcome.registered = Some(client.register_dataset(&body).await.with_context(|| {
@@ -283,20 +278,17 @@ fn staged_names(report: &SceneReport) -> Vec<String> {
 async fn copy_staged(
     store: &Store,
     staging: &str,
-    scenes: &[&SceneReport],
+    scenes: &[(&SceneName, &SceneReport)],
     text_embeddings: Option<&Path>,
 ) -> Result<u64> {
     let mut files: Vec<(PathBuf, String)> = Vec::new();
-    for report in scenes {
+    for (scene, report) in scenes {
         for (source, relative) in &report.files {
-            files.push((
-                source.clone(),
-                format!("{staging}/{}/{relative}", report.scene),
-            ));
+            files.push((source.clone(), format!("{staging}/{scene}/{relative}")));
         }
         store
             .put(
-                &format!("{staging}/{}/test.txt", report.scene),
+                &format!("{staging}/{scene}/test.txt"),
                 bytes::Bytes::from(report.test_txt.clone()),
             )
             .await?;

@@ -3,13 +3,13 @@
 
 use crate::formats::colmap::{self, CameraModel};
 use crate::formats::graphdeco_cameras::{
-    CamerasJsonForm, largest_difference, read_graphdeco_cameras,
+    CamerasJsonForm, disagreement_with_colmap, read_graphdeco_cameras,
 };
 use crate::formats::langsplat::{feature_file_names, read_language_features};
 use crate::formats::lerf_labels::read_lerf_labels;
 use crate::formats::{FormatError, read_file};
 use crate::stages::evaluate::camera_for_label;
-use crate::stages::ingest::{CAMERA_FORMS_TOLERANCE, check_finite};
+use crate::stages::ingest::check_finite;
 use nrgs_schemas::stage::{IngestParams, Protocol};
 use nrgs_schemas::{CameraRecord, Split};
 use rayon::prelude::*;
@@ -110,52 +110,6 @@ fn cfg_value<'a>(text: &'a str, key: &str) -> Option<&'a str> {
     let rest = &text[start..];
     let end = rest.find([',', ')']).unwrap_or(rest.len());
     Some(rest[..end].trim().trim_matches('\''))
-}
-
-/// The COLMAP model of `DATA/<scene>/sparse/0`, `.bin` first: the files and their readings.
-type Colmap = (
-    colmap::ColmapCameras,
-    colmap::ColmapImages,
-    [PathBuf; 2],
-    &'static str,
-);
-
-fn read_colmap(data: &Path) -> Result<Option<Colmap>, FormatError> {
-    let sparse = data.join("sparse/0");
-    for extension in ["bin", "txt"] {
-        let cameras_path = sparse.join(format!("cameras.{extension}"));
-        let images_path = sparse.join(format!("images.{extension}"));
-        if !cameras_path.is_file() {
-            continue;
-        }
-        if !images_path.is_file() {
-            return Err(FormatError::new(
-                display(&images_path),
-                format!("missing; {} needs it", display(&cameras_path)),
-            ));
-        }
-        let (cameras_file, images_file) = (display(&cameras_path), display(&images_path));
-        let cameras_bytes = read_file(&cameras_path)?;
-        let images_bytes = read_file(&images_path)?;
-        let (cameras, images) = if extension == "bin" {
-            (
-                colmap::read_cameras_bin(&cameras_bytes, &cameras_file)?,
-                colmap::read_images_bin(&images_bytes, &images_file)?,
-            )
-        } else {
-            (
-                colmap::read_cameras_txt(&cameras_bytes, &cameras_file)?,
-                colmap::read_images_txt(&images_bytes, &images_file)?,
-            )
-        };
-        let source = if extension == "bin" {
-            "colmap (bin)"
-        } else {
-            "colmap (txt)"
-        };
-        return Ok(Some((cameras, images, [cameras_path, images_path], source)));
-    }
-    Ok(None)
 }
 
 /// A label file's frame: its stem (file name without `.json`).
@@ -316,10 +270,11 @@ fn validate_into(
 
     // The cameras: COLMAP first, a graphdeco cameras.json compared with it or used alone.
     let principal_point = IngestParams::default().principal_point;
-    let colmap_model = read_colmap(&sources.data).map_err(|e| e.to_string())?;
+    let sparse = sources.data.join("sparse/0");
+    let colmap_model = colmap::read_model_folder(&sparse).map_err(|e| e.to_string())?;
     let graphdeco_path = sources.output.join("cameras.json");
+    let name = display(&graphdeco_path);
     let graphdeco = if graphdeco_path.is_file() {
-        let name = display(&graphdeco_path);
         let bytes = read_file(&graphdeco_path).map_err(|e| e.to_string())?;
         match CamerasJsonForm::of(&bytes, &name).map_err(|e| e.to_string())? {
             CamerasJsonForm::Graphdeco => Some(
@@ -336,7 +291,7 @@ fn validate_into(
         None
     };
     let cameras: Vec<CameraRecord> = match (&colmap_model, graphdeco) {
-        (Some((cameras, images, paths, source)), graphdeco) => {
+        (Some((cameras, images, format)), graphdeco) => {
             for camera in &cameras.cameras {
                 *report
                     .camera_models
@@ -360,37 +315,18 @@ fn validate_into(
             }
             let records = colmap::colmap_cameras(cameras, images, principal_point, &test_names)
                 .map_err(|e| e.to_string())?;
-            if let Some(graphdeco) = graphdeco {
-                match largest_difference(&records, &graphdeco) {
-                    Ok((worst, at)) if worst > CAMERA_FORMS_TOLERANCE => {
-                        report.warnings.push(format!(
-                            "{}: differs from the COLMAP model by up to {worst:.3e} (camera \
-                             {at:?}); the COLMAP model is used",
-                            display(&graphdeco_path)
-                        ))
-                    }
-                    Ok(_) => {}
-                    Err(missing) => report.warnings.push(format!(
-                        "{}: lacks {} of the COLMAP model's images (e.g. {:?}); the COLMAP model \
-                         is used",
-                        display(&graphdeco_path),
-                        missing.len(),
-                        missing[0]
-                    )),
-                }
+            if let Some(warning) = graphdeco.and_then(|graphdeco| {
+                disagreement_with_colmap(&records, &graphdeco, &images.file, &name)
+            }) {
+                report.warnings.push(warning);
             }
-            report.cameras_from = Some(source.to_string());
-            let extension = if *source == "colmap (bin)" {
-                "bin"
-            } else {
-                "txt"
-            };
-            report
-                .files
-                .push((paths[0].clone(), format!("sparse/0/cameras.{extension}")));
-            report
-                .files
-                .push((paths[1].clone(), format!("sparse/0/images.{extension}")));
+            report.cameras_from = Some(format!("colmap ({})", format.extension()));
+            for file in ["cameras", "images"] {
+                let name = format!("{file}.{}", format.extension());
+                report
+                    .files
+                    .push((sparse.join(&name), format!("sparse/0/{name}")));
+            }
             records
         }
         (None, Some(graphdeco)) => {
@@ -402,10 +338,9 @@ fn validate_into(
         }
         (None, None) => {
             return Err(format!(
-                "{}: no COLMAP model (sparse/0/cameras.bin or .txt) and no {}; expected one \
-                 of them",
+                "{}: no COLMAP model (sparse/0/cameras.bin or .txt) and no {name}; expected \
+                 one of them",
                 display(&sources.data),
-                display(&graphdeco_path)
             ));
         }
     };

@@ -97,6 +97,23 @@ async fn langsplat_tree(store: &Store, root: &Path) {
     std::fs::write(root.join("text_embeddings.parquet"), texts).unwrap();
 }
 
+/// The names in `folder` that end with `suffix`, without it, sorted.
+fn stems(folder: &Path, suffix: &str) -> Vec<String> {
+    let mut stems: Vec<String> = std::fs::read_dir(folder)
+        .unwrap()
+        .flatten()
+        .filter_map(|e| {
+            e.file_name()
+                .into_string()
+                .ok()?
+                .strip_suffix(suffix)
+                .map(String::from)
+        })
+        .collect();
+    stems.sort();
+    stems
+}
+
 fn args(root: &Path, store: &Path, protocol: Protocol) -> LangsplatArgs {
     LangsplatArgs {
         data: root.join("data"),
@@ -229,31 +246,8 @@ async fn protocol_langsplat_lifts_the_labelled_frames_and_nrgs_never_reads_them(
         "{error}"
     );
     // Give the labelled frames features (a training view's, same size) and import again.
-    let labels: Vec<String> = std::fs::read_dir(folder.path().join("label").join(SCENE))
-        .unwrap()
-        .flatten()
-        .filter_map(|e| {
-            e.file_name()
-                .into_string()
-                .ok()?
-                .strip_suffix(".json")
-                .map(String::from)
-        })
-        .collect();
-    let donor: Vec<PathBuf> = std::fs::read_dir(&features)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .collect();
-    let donor_stem = donor[0]
-        .file_name()
-        .unwrap()
-        .to_str()
-        .unwrap()
-        .rsplit_once('_')
-        .unwrap()
-        .0
-        .to_string();
+    let labels = stems(&folder.path().join("label").join(SCENE), ".json");
+    let donor_stem = stems(&features, "_f.npy").remove(0);
     for stem in &labels {
         for suffix in ["f", "s"] {
             std::fs::copy(
@@ -301,21 +295,7 @@ async fn bad_inputs_are_named_and_nothing_is_copied() {
     let data = root.join("data").join(SCENE);
     let output = root.join("output").join(SCENE);
     let features = data.join("language_features");
-    let first_train = {
-        let mut stems: Vec<String> = std::fs::read_dir(&features)
-            .unwrap()
-            .flatten()
-            .filter_map(|e| {
-                e.file_name()
-                    .into_string()
-                    .ok()?
-                    .strip_suffix("_f.npy")
-                    .map(String::from)
-            })
-            .collect();
-        stems.sort();
-        stems.remove(0)
-    };
+    let first_train = stems(&features, "_f.npy").remove(0);
     let f_path = features.join(format!("{first_train}_f.npy"));
     let f_bytes = std::fs::read(&f_path).unwrap();
     let ply = output.join("point_cloud/iteration_30000/point_cloud.ply");

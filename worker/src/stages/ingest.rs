@@ -117,15 +117,13 @@ pub fn check_test_names(
 /// The dataset file of our own camera form (docs/protocol.md §2).
 pub const CAMERA_RECORDS_FILE: &str = "nrgs_cameras.json";
 
-/// How far a graphdeco `cameras.json` may be from the COLMAP model beside it (largest
-/// difference over intrinsics and pose) before a warning names the worst camera.
-pub const CAMERA_FORMS_TOLERANCE: f64 = 1e-4;
-
 /// Reads the scene's cameras, first found wins:
 /// 1. `nrgs_cameras.json`, or `cameras.json` in our form: splits as given;
 /// 2. COLMAP `sparse/0/{cameras,images}.bin` (or `.txt`) with the splits of `test.txt`; a
 ///    graphdeco `cameras.json` beside it is compared and a warning names the worst camera
-///    when they differ by more than [`CAMERA_FORMS_TOLERANCE`] (COLMAP is the source of truth);
+///    when they differ by more than
+///    [`CAMERA_FORMS_TOLERANCE`](crate::formats::graphdeco_cameras::CAMERA_FORMS_TOLERANCE)
+///    (COLMAP is the source of truth);
 /// 3. a graphdeco `cameras.json` (a 3DGS output folder's) with the splits of `test.txt`.
 ///
 /// A `cameras.json` of neither form is refused, naming both.
@@ -137,7 +135,7 @@ pub async fn load_scene_cameras(
 ) -> Result<Vec<CameraRecord>, StageError> {
     use crate::formats::cameras_json::read_cameras_json;
     use crate::formats::graphdeco_cameras::{
-        CamerasJsonForm, largest_difference, read_graphdeco_cameras,
+        CamerasJsonForm, disagreement_with_colmap, read_graphdeco_cameras,
     };
     let key = |relative: &str| dataset_file_key(dataset, scene, relative);
     let ours_key = key(CAMERA_RECORDS_FILE);
@@ -166,44 +164,28 @@ pub async fn load_scene_cameras(
         Some((_, bytes)) => Some(read_graphdeco_cameras(bytes, &json_key, &test_names)?),
         None => None,
     };
-    for extension in ["bin", "txt"] {
-        let cameras_key = key(&format!("sparse/0/cameras.{extension}"));
-        let images_key = key(&format!("sparse/0/images.{extension}"));
+    use crate::formats::colmap;
+    for format in colmap::ModelFormat::ALL {
+        let cameras_key = key(&format!("sparse/0/cameras.{}", format.extension()));
+        let images_key = key(&format!("sparse/0/images.{}", format.extension()));
         let Some(cameras_bytes) = get_optional(store, &cameras_key).await? else {
             continue;
         };
         let images_bytes = get_optional(store, &images_key).await?.ok_or_else(|| {
             StageError::bad_input(format!("{images_key}: missing; {cameras_key} needs it"))
         })?;
-        use crate::formats::colmap;
-        let (cameras, images) = if extension == "bin" {
-            (
-                colmap::read_cameras_bin(&cameras_bytes, &cameras_key)?,
-                colmap::read_images_bin(&images_bytes, &images_key)?,
-            )
-        } else {
-            (
-                colmap::read_cameras_txt(&cameras_bytes, &cameras_key)?,
-                colmap::read_images_txt(&images_bytes, &images_key)?,
-            )
-        };
+        let (cameras, images) = colmap::read_model(
+            format,
+            (&cameras_bytes, &cameras_key),
+            (&images_bytes, &images_key),
+        )?;
         let records =
             colmap::colmap_cameras(&cameras, &images, params.principal_point, &test_names)?;
         check_test_names(&test_names, &records, &key("test.txt"))?;
-        if let Some(graphdeco) = &graphdeco {
-            match largest_difference(&records, graphdeco) {
-                Ok((worst, at)) if worst > CAMERA_FORMS_TOLERANCE => tracing::warn!(
-                    "{json_key} differs from {images_key} by up to {worst:.3e} (camera \
-                     {at:?}); using the COLMAP model"
-                ),
-                Ok(_) => {}
-                Err(missing) => tracing::warn!(
-                    "{json_key} lacks {} of the COLMAP model's images (e.g. {:?}); using the \
-                     COLMAP model",
-                    missing.len(),
-                    missing[0]
-                ),
-            }
+        if let Some(warning) = graphdeco.as_ref().and_then(|graphdeco| {
+            disagreement_with_colmap(&records, graphdeco, &images_key, &json_key)
+        }) {
+            tracing::warn!("{warning}");
         }
         return Ok(records);
     }

@@ -269,6 +269,74 @@ pub fn read_images_bin(bytes: &[u8], file: &str) -> Result<ColmapImages, FormatE
     })
 }
 
+/// The two file formats of a COLMAP model (`cameras`/`images` `.bin` or `.txt`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelFormat {
+    Binary,
+    Text,
+}
+
+impl ModelFormat {
+    /// In the order readers look for them: binary first.
+    pub const ALL: [ModelFormat; 2] = [ModelFormat::Binary, ModelFormat::Text];
+
+    /// The files' extension, `bin` or `txt`.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Self::Binary => "bin",
+            Self::Text => "txt",
+        }
+    }
+}
+
+/// Reads a model's `cameras` and `images` files in `format`.
+pub fn read_model(
+    format: ModelFormat,
+    (cameras, cameras_file): (&[u8], &str),
+    (images, images_file): (&[u8], &str),
+) -> Result<(ColmapCameras, ColmapImages), FormatError> {
+    Ok(match format {
+        ModelFormat::Binary => (
+            read_cameras_bin(cameras, cameras_file)?,
+            read_images_bin(images, images_file)?,
+        ),
+        ModelFormat::Text => (
+            read_cameras_txt(cameras, cameras_file)?,
+            read_images_txt(images, images_file)?,
+        ),
+    })
+}
+
+/// Reads the model in a local folder (`sparse/0`): `cameras.bin` + `images.bin`, else the
+/// `.txt` pair. `None` when the folder has neither cameras file; a cameras file without its
+/// images file is an error naming both.
+pub fn read_model_folder(
+    dir: &std::path::Path,
+) -> Result<Option<(ColmapCameras, ColmapImages, ModelFormat)>, FormatError> {
+    for format in ModelFormat::ALL {
+        let cameras = dir.join(format!("cameras.{}", format.extension()));
+        if !cameras.is_file() {
+            continue;
+        }
+        let images = dir.join(format!("images.{}", format.extension()));
+        let (cameras_file, images_file) =
+            (cameras.display().to_string(), images.display().to_string());
+        if !images.is_file() {
+            return Err(FormatError::new(
+                images_file,
+                format!("missing; {cameras_file} needs it"),
+            ));
+        }
+        let (cameras, images) = read_model(
+            format,
+            (&super::read_file(&cameras)?, &cameras_file),
+            (&super::read_file(&images)?, &images_file),
+        )?;
+        return Ok(Some((cameras, images, format)));
+    }
+    Ok(None)
+}
+
 /// Writes `cameras.bin`.
 pub fn write_cameras_bin(cameras: &[ColmapCamera]) -> Vec<u8> {
     let mut out = (cameras.len() as u64).to_le_bytes().to_vec();
