@@ -1,14 +1,16 @@
-//! Regularize benchmark: MLP training samples per second at batch 8192 with 1 and 2 threads,
-//! and the fraction of candle's own matmul throughput for the same shapes that training
-//! reaches. Where PyTorch is installed, `benches/regularize_torch.py` runs the same MLP and
-//! batch on the CPU and the ratio is printed; otherwise that column is skipped.
+//! Regularize benchmark: MLP training samples per second at batch 8192 and at the default
+//! batch, with 1 and 2 threads, through candle's autograd (the reference, "before") and the
+//! fused step (the default, "after") in the same run, and the fraction of candle's own matmul
+//! throughput for the same shapes that each reaches. Where PyTorch imports (`python3` on the
+//! PATH), `benches/regularize_torch.py` runs the same MLP, loss, optimizer and batch on the
+//! CPU and the ratios are printed; otherwise that column is skipped.
 //! Run with `cargo bench -p nrgs-worker --bench regularize`.
 
 use candle_core::{Device, Tensor};
 use half::f16;
 use nrgs_schemas::stage::RegularizeParams;
 use nrgs_worker::nrgs::encoding::Encoding;
-use nrgs_worker::nrgs::train::{TrainConfig, TrainingSet, train_model};
+use nrgs_worker::nrgs::train::{Engine, TrainConfig, TrainingSet, train_model_with};
 use rand::{Rng, SeedableRng};
 use std::time::Instant;
 
@@ -90,13 +92,20 @@ fn main() {
     layers.push((width, DIM));
     // Matmul FLOPs per sample: forward 2·Σ in·out; backward twice that.
     let train_flops: usize = layers.iter().map(|(i, o)| 6 * i * o).sum();
-    for batch in [8192usize, params.batch_size as usize] {
+    let batches = [8192usize, params.batch_size as usize];
+    let torch: Vec<Option<[f64; 2]>> = batches
+        .iter()
+        .map(|&batch| pytorch_rates(input, width, blocks, batch))
+        .collect();
+    // (batch, threads, autograd, fused) samples per second.
+    let mut rows = Vec::new();
+    for &batch in &batches {
         for threads in [1usize, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            pool.install(|| {
+            let rates = pool.install(|| {
                 let config = TrainConfig {
                     hidden_width: width,
                     num_blocks: blocks,
@@ -107,53 +116,107 @@ fn main() {
                     lambda_cos: 1.0,
                     seed: 0,
                 };
-                // Warm-up (allocations, gemm's thread pool), then one timed epoch.
-                let warm: Vec<(u32, u8)> = samples[..batch].to_vec();
-                train_model(&set, &warm, &config, |_| Ok::<(), candle_core::Error>(())).unwrap();
-                let started = Instant::now();
-                let (_, log) =
-                    train_model(&set, &samples, &config, |_| Ok::<(), candle_core::Error>(()))
-                        .unwrap();
-                let seconds = started.elapsed().as_secs_f64();
-                let samples_per_second = samples.len() as f64 / seconds;
-                let step_seconds = batch as f64 / samples_per_second;
-                let matmul_seconds = matmul_step_seconds(batch, &layers);
-                println!(
-                    "batch {batch}, threads {threads}: {samples_per_second:.0} samples/s ({:.1} steps/s, loss {:.4}), \
-                     matmul-equivalent {:.1} GFLOP/s; the same step's matmuls alone in candle: {:.1} ms of the step's {:.1} ms \
-                     ({:.1} GFLOP/s); training reaches {:.2} of candle's matmul throughput",
-                    1.0 / step_seconds,
-                    log[0].loss,
-                    samples_per_second * train_flops as f64 / 1e9,
-                    matmul_seconds * 1e3,
-                    step_seconds * 1e3,
-                    (batch * train_flops) as f64 / matmul_seconds / 1e9,
-                    matmul_seconds / step_seconds
-                );
+                [Engine::Autograd, Engine::Fused].map(|engine| {
+                    // Warm-up (allocations, gemm's thread pool), then one timed epoch.
+                    let warm: Vec<(u32, u8)> = samples[..batch].to_vec();
+                    train_model_with(engine, &set, &warm, &config, |_| {
+                        Ok::<(), candle_core::Error>(())
+                    })
+                    .unwrap();
+                    let started = Instant::now();
+                    let (_, log) = train_model_with(engine, &set, &samples, &config, |_| {
+                        Ok::<(), candle_core::Error>(())
+                    })
+                    .unwrap();
+                    let seconds = started.elapsed().as_secs_f64();
+                    let samples_per_second = samples.len() as f64 / seconds;
+                    let step_seconds = batch as f64 / samples_per_second;
+                    let matmul_seconds = matmul_step_seconds(batch, &layers);
+                    println!(
+                        "{engine:?}, batch {batch}, threads {threads}: {samples_per_second:.0} samples/s ({:.1} steps/s, loss {:.4}), \
+                         matmul-equivalent {:.1} GFLOP/s; the same step's matmuls alone in candle: {:.1} ms of the step's {:.1} ms \
+                         ({:.1} GFLOP/s); training reaches {:.2} of candle's matmul throughput",
+                        1.0 / step_seconds,
+                        log[0].loss,
+                        samples_per_second * train_flops as f64 / 1e9,
+                        matmul_seconds * 1e3,
+                        step_seconds * 1e3,
+                        (batch * train_flops) as f64 / matmul_seconds / 1e9,
+                        matmul_seconds / step_seconds
+                    );
+                    samples_per_second
+                })
             });
+            rows.push((batch, threads, rates[0], rates[1]));
         }
     }
+    println!();
+    println!(
+        "| batch | threads | autograd (before) | fused (after) | after ÷ before | PyTorch | fused ÷ PyTorch (goal ≥ 1.0) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (index, &(batch, threads, autograd, fused)) in rows.iter().enumerate() {
+        let torch_rate = torch[index / 2].map(|rates| rates[threads - 1]);
+        println!(
+            "| {batch} | {threads} | {autograd:.0} | {fused:.0} | {:.2} | {} | {} |",
+            fused / autograd,
+            torch_rate.map_or("skipped".to_string(), |r| format!("{r:.0}")),
+            torch_rate.map_or("-".to_string(), |r| format!("{:.2}", fused / r)),
+        );
+    }
+    for pair in rows.chunks(2) {
+        println!(
+            "batch {}: fused 2 threads ÷ 1 thread = {:.2} (goal ≥ 1.7); autograd {:.2}",
+            pair[0].0,
+            pair[1].3 / pair[0].3,
+            pair[1].2 / pair[0].2
+        );
+    }
+}
+
+/// PyTorch's samples per second with 1 and 2 threads for the same MLP at `batch`, from
+/// `benches/regularize_torch.py` (`python3` on the PATH); `None`, saying why, when torch does
+/// not import.
+fn pytorch_rates(input: usize, width: usize, blocks: usize, batch: usize) -> Option<[f64; 2]> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/regularize_torch.py");
-    match std::process::Command::new("python3")
+    let output = std::process::Command::new("python3")
         .args([
             script,
             &input.to_string(),
             &width.to_string(),
             &blocks.to_string(),
-            "8192",
+            &batch.to_string(),
         ])
-        .output()
-    {
-        Ok(output) if output.status.success() => {
-            print!("{}", String::from_utf8_lossy(&output.stdout))
+        .output();
+    let output = match output {
+        Ok(output) if output.status.success() => output,
+        Ok(output) => {
+            println!(
+                "pytorch column skipped: {}",
+                String::from_utf8_lossy(&output.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
+            return None;
         }
-        Ok(output) => println!(
-            "pytorch column skipped: {}",
-            String::from_utf8_lossy(&output.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
-        ),
-        Err(error) => println!("pytorch column skipped: {error}"),
-    }
+        Err(error) => {
+            println!("pytorch column skipped: {error}");
+            return None;
+        }
+    };
+    let text = String::from_utf8_lossy(&output.stdout).to_string();
+    print!("batch {batch}: {text}");
+    // Lines "pytorch VERSION threads N: RATE samples/s".
+    let rate = |threads: usize| -> Option<f64> {
+        text.lines()
+            .find(|line| line.contains(&format!("threads {threads}:")))?
+            .split(':')
+            .nth(1)?
+            .split_whitespace()
+            .next()?
+            .parse()
+            .ok()
+    };
+    Some([rate(1)?, rate(2)?])
 }

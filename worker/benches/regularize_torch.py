@@ -47,7 +47,7 @@ def step():
 for threads in (1, 2):
     torch.set_num_threads(threads)
     step()
-    steps = 6
+    steps = max(6, 32768 // batch)
     started = time.perf_counter()
     for _ in range(steps):
         step()

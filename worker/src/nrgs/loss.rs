@@ -91,6 +91,47 @@ fn cosine(sums: &[f32; 4]) -> (f32, f32) {
     (sums[2] / norms, norms)
 }
 
+/// ℓ of one row: ‖f̂ − f‖² + λ_cos (1 − cos(f̂, f)) (see [`SampleTerms`]).
+pub(crate) fn sample_term(predicted: &[f32], target: &[f32], lambda_cos: f32) -> f32 {
+    let sums = row_sums(predicted, target);
+    if lambda_cos == 0.0 {
+        sums[3]
+    } else {
+        sums[3] + lambda_cos * (1.0 - cosine(&sums).0)
+    }
+}
+
+/// `upstream` · ∂ℓ/∂f̂ of one row into `out` (see [`SampleTerms`]).
+pub(crate) fn sample_term_gradient(
+    predicted: &[f32],
+    target: &[f32],
+    upstream: f32,
+    lambda_cos: f32,
+    out: &mut [f32],
+) {
+    let g = upstream;
+    if lambda_cos == 0.0 {
+        for ((o, &a), &b) in out.iter_mut().zip(predicted).zip(target) {
+            *o = g * 2.0 * (a - b);
+        }
+        return;
+    }
+    let sums = row_sums(predicted, target);
+    let (cos, norms) = cosine(&sums);
+    let clamped = norms <= COSINE_EPSILON as f32;
+    // ∂cos/∂f̂ = t_coef · f − p_coef · f̂.
+    let t_coef = 1.0 / norms;
+    let p_coef = if clamped || sums[0] == 0.0 {
+        0.0
+    } else {
+        cos / sums[0]
+    };
+    for ((o, &a), &b) in out.iter_mut().zip(predicted).zip(target) {
+        let dcos = t_coef * b - p_coef * a;
+        *o = g * (2.0 * (a - b) - lambda_cos * dcos);
+    }
+}
+
 /// The values of a contiguous f32 tensor.
 fn contiguous<'a>(
     storage: &'a candle_core::CpuStorage,
@@ -142,14 +183,7 @@ impl candle_core::CustomOp2 for SampleTerms {
         let terms: Vec<f32> = predicted
             .par_chunks(dim.max(1))
             .zip(target.par_chunks(dim.max(1)))
-            .map(|(p, t)| {
-                let sums = row_sums(p, t);
-                if lambda == 0.0 {
-                    sums[3]
-                } else {
-                    sums[3] + lambda * (1.0 - cosine(&sums).0)
-                }
-            })
+            .map(|(p, t)| sample_term(p, t, lambda))
             .collect();
         debug_assert_eq!(terms.len(), rows);
         Ok((candle_core::CpuStorage::F32(terms), rows.into()))
@@ -198,28 +232,7 @@ impl candle_core::CustomOp3 for SampleTermsGradient {
             .zip(predicted.par_chunks(dim.max(1)))
             .zip(target.par_chunks(dim.max(1)))
             .zip(upstream.par_iter())
-            .for_each(|(((out, p), t), &g)| {
-                if lambda == 0.0 {
-                    for ((o, &a), &b) in out.iter_mut().zip(p).zip(t) {
-                        *o = g * 2.0 * (a - b);
-                    }
-                    return;
-                }
-                let sums = row_sums(p, t);
-                let (cos, norms) = cosine(&sums);
-                let clamped = norms <= COSINE_EPSILON as f32;
-                // ∂cos/∂f̂ = t_coef · f − p_coef · f̂.
-                let t_coef = 1.0 / norms;
-                let p_coef = if clamped || sums[0] == 0.0 {
-                    0.0
-                } else {
-                    cos / sums[0]
-                };
-                for ((o, &a), &b) in out.iter_mut().zip(p).zip(t) {
-                    let dcos = t_coef * b - p_coef * a;
-                    *o = g * (2.0 * (a - b) - lambda * dcos);
-                }
-            });
+            .for_each(|(((out, p), t), &g)| sample_term_gradient(p, t, g, lambda, out));
         Ok((candle_core::CpuStorage::F32(grad), (rows, dim).into()))
     }
 }

@@ -93,6 +93,18 @@ impl ResidualMlp {
         vars
     }
 
+    /// Each layer's (weight, bias) in the order the input flows through them: the input layer,
+    /// each block's two layers, the output layer.
+    pub(crate) fn layer_vars(&self) -> Vec<(&Var, &Var)> {
+        let mut layers = vec![(&self.input.weight, &self.input.bias)];
+        for (a, b) in &self.blocks {
+            layers.push((&a.weight, &a.bias));
+            layers.push((&b.weight, &b.bias));
+        }
+        layers.push((&self.output.weight, &self.output.bias));
+        layers
+    }
+
     /// The variables by name (`input.weight`, `block0.a.bias`, …), for safetensors.
     pub fn named_tensors(&self, prefix: &str) -> BTreeMap<String, Tensor> {
         let mut named = BTreeMap::new();

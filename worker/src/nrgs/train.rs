@@ -4,6 +4,7 @@
 //! weights (candle's CPU matmul is deterministic for a fixed thread count).
 
 use super::encoding::Encoding;
+use super::fused::FusedTrainer;
 use super::loss::weighted_loss;
 use super::model::ResidualMlp;
 use candle_core::{Device, Tensor};
@@ -61,7 +62,10 @@ pub struct EpochLog {
 pub type Sample = (u32, u8);
 
 impl TrainingSet {
-    fn batch(&self, samples: &[Sample]) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
+    pub(crate) fn batch(
+        &self,
+        samples: &[Sample],
+    ) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
         let device = Device::Cpu;
         let mut inputs = Vec::with_capacity(samples.len() * self.encoding.input_dim());
         let mut targets = Vec::with_capacity(samples.len() * self.dim);
@@ -119,9 +123,35 @@ impl EpochOrders {
     }
 }
 
-/// Trains one MLP on `samples`. `after_epoch` is called with each epoch's log; an error from
-/// it (cancellation) stops training.
+/// How a training step is computed. Both give the same model up to the summation order of
+/// the products (see the tests of [`super::fused`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Engine {
+    /// The hand-written forward and backward pass and AdamW of [`super::fused`]: the default,
+    /// and independent of the thread count.
+    Fused,
+    /// candle's autograd and candle-nn's AdamW: the reference the fused path is tested
+    /// against, bitwise deterministic for a fixed thread count.
+    Autograd,
+}
+
+/// Trains one MLP on `samples` with the fused engine. `after_epoch` is called with each
+/// epoch's log; an error from it (cancellation) stops training.
 pub fn train_model<E>(
+    set: &TrainingSet,
+    samples: &[Sample],
+    config: &TrainConfig,
+    after_epoch: impl FnMut(&EpochLog) -> Result<(), E>,
+) -> Result<(ResidualMlp, Vec<EpochLog>), E>
+where
+    E: From<candle_core::Error>,
+{
+    train_model_with(Engine::Fused, set, samples, config, after_epoch)
+}
+
+/// [`train_model`] with the engine chosen.
+pub fn train_model_with<E>(
+    engine: Engine,
     set: &TrainingSet,
     samples: &[Sample],
     config: &TrainConfig,
@@ -137,14 +167,21 @@ where
         set.dim,
         config.seed,
     )?;
-    let mut optimizer = AdamW::new(
-        model.vars(),
-        ParamsAdamW {
-            lr: config.learning_rate,
-            weight_decay: config.weight_decay,
-            ..Default::default()
-        },
-    )?;
+    let mut step_engine = match engine {
+        Engine::Fused => StepEngine::Fused(FusedTrainer::new(
+            &model,
+            config.lambda_cos,
+            config.weight_decay,
+        )?),
+        Engine::Autograd => StepEngine::Autograd(AdamW::new(
+            model.vars(),
+            ParamsAdamW {
+                lr: config.learning_rate,
+                weight_decay: config.weight_decay,
+                ..Default::default()
+            },
+        )?),
+    };
     let batch_size = config.batch_size.max(1);
     let steps_per_epoch = samples.len().div_ceil(batch_size);
     let total_steps = (steps_per_epoch * config.epochs).max(1);
@@ -156,11 +193,17 @@ where
         let order = orders.next_epoch();
         let mut loss_sum = 0f64;
         for chunk in order.chunks(batch_size) {
-            optimizer.set_learning_rate(config.learning_rate * decay(step, total_steps));
-            let (x, y, p) = set.batch(chunk)?;
-            let loss = weighted_loss(&model.forward(&x)?, &y, &p, config.lambda_cos)?;
-            optimizer.backward_step(&loss)?;
-            loss_sum += f64::from(loss.to_scalar::<f32>()?);
+            let learning_rate = config.learning_rate * decay(step, total_steps);
+            loss_sum += match &mut step_engine {
+                StepEngine::Fused(trainer) => trainer.step(set, chunk, learning_rate),
+                StepEngine::Autograd(optimizer) => {
+                    optimizer.set_learning_rate(learning_rate);
+                    let (x, y, p) = set.batch(chunk)?;
+                    let loss = weighted_loss(&model.forward(&x)?, &y, &p, config.lambda_cos)?;
+                    optimizer.backward_step(&loss)?;
+                    f64::from(loss.to_scalar::<f32>()?)
+                }
+            };
             step += 1;
         }
         let seconds = started.elapsed().as_secs_f64();
@@ -173,7 +216,16 @@ where
         after_epoch(&entry)?;
         log.push(entry);
     }
+    if let StepEngine::Fused(trainer) = &step_engine {
+        trainer.store_into(&model)?;
+    }
     Ok((model, log))
+}
+
+/// The state of an [`Engine`] across steps.
+enum StepEngine {
+    Fused(FusedTrainer),
+    Autograd(AdamW),
 }
 
 /// f̂ of Gaussians `range` at `level`, `range.len()` × dim values.
