@@ -16,6 +16,8 @@ use std::time::Instant;
 
 const DIM: usize = 512;
 const NUM_GAUSSIANS: usize = 4 * 8192;
+/// Timed epochs per engine, batch and thread count; the median is reported.
+const EPOCHS: usize = 3;
 
 fn training_set(encoding: Encoding) -> TrainingSet {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
@@ -80,7 +82,7 @@ fn main() {
     };
     let input = encoding.input_dim();
     println!(
-        "regularize benchmark: {} | MLP {input} -> {width} x (1 + 2x{blocks} residual) -> {DIM}, {NUM_GAUSSIANS} Gaussians x 3 levels per epoch",
+        "regularize benchmark: {} | MLP {input} -> {width} x (1 + 2x{blocks} residual) -> {DIM}, {NUM_GAUSSIANS} Gaussians x 3 levels per epoch, median of {EPOCHS} epochs",
         nrgs_worker::machine::describe()
     );
     let set = training_set(encoding);
@@ -109,7 +111,7 @@ fn main() {
                 let config = TrainConfig {
                     hidden_width: width,
                     num_blocks: blocks,
-                    epochs: 1,
+                    epochs: EPOCHS,
                     batch_size: batch,
                     learning_rate: 1e-3,
                     weight_decay: 0.0,
@@ -123,13 +125,14 @@ fn main() {
                         Ok::<(), candle_core::Error>(())
                     })
                     .unwrap();
-                    let started = Instant::now();
                     let (_, log) = train_model_with(engine, &set, &samples, &config, |_| {
                         Ok::<(), candle_core::Error>(())
                     })
                     .unwrap();
-                    let seconds = started.elapsed().as_secs_f64();
-                    let samples_per_second = samples.len() as f64 / seconds;
+                    // The median epoch: this machine's neighbours come and go.
+                    let mut rates: Vec<f64> = log.iter().map(|e| e.samples_per_second).collect();
+                    rates.sort_by(f64::total_cmp);
+                    let samples_per_second = rates[rates.len() / 2];
                     let step_seconds = batch as f64 / samples_per_second;
                     let matmul_seconds = matmul_step_seconds(batch, &layers);
                     println!(

@@ -48,8 +48,11 @@ for threads in (1, 2):
     torch.set_num_threads(threads)
     step()
     steps = max(6, 32768 // batch)
-    started = time.perf_counter()
-    for _ in range(steps):
-        step()
-    rate = steps * batch / (time.perf_counter() - started)
+    rates = []
+    for _ in range(3):  # the median of three timings: this machine's neighbours come and go
+        started = time.perf_counter()
+        for _ in range(steps):
+            step()
+        rates.append(steps * batch / (time.perf_counter() - started))
+    rate = sorted(rates)[1]
     print(f"pytorch {torch.__version__} threads {threads}: {rate:.0f} samples/s")
