@@ -39,9 +39,11 @@ pub async fn claim(
     worker_id: &str,
 ) -> Result<Option<Lease>, DbError> {
     let now = now_ms();
-    let stages_json = workers::touch(pool, worker_id, now)
-        .await?
-        .ok_or_else(|| DbError::NotFound(format!("worker {worker_id:?} is not registered")))?;
+    let stages_json = workers::touch(pool, worker_id, now).await?.ok_or_else(|| {
+        DbError::NotFound(format!(
+            "worker {worker_id:?} is not registered (unknown, or it deregistered)"
+        ))
+    })?;
     let token = new_lease_token();
     let mut tx = crate::db::begin_write(pool).await?;
     let Some(row) = jobs::claim(

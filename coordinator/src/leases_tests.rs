@@ -19,6 +19,7 @@ async fn worker(pool: &Pool, name: &str) -> String {
             stages_json: r#"["ingest","lift","regularize","evaluate"]"#.into(),
             registered_at_ms: 0,
             last_seen_at_ms: 0,
+            left_at_ms: None,
         },
     )
     .await

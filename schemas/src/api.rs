@@ -421,6 +421,10 @@ pub struct WorkerInfo {
     pub stages: Vec<Stage>,
     pub registered_at_ms: i64,
     pub last_seen_at_ms: i64,
+    /// When the worker deregistered (`DELETE /api/workers/{id}`, sent as it exits); null while
+    /// it is registered. A worker that has left is given no more leases.
+    #[serde(default)]
+    pub left_at_ms: Option<i64>,
     /// The object store of the coordinator, which every worker must use: a worker started
     /// without `--store` takes it from here, one with a different store is refused.
     pub store: String,

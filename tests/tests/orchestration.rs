@@ -358,6 +358,17 @@ async fn a_worker_without_a_store_uses_the_coordinators_and_exits_when_idle() ->
         exited.as_secs_f64()
     );
     assert!(status.success(), "{}", std::fs::read_to_string(&log)?);
+    // It deregistered as it exited: listed with the time it left.
+    let workers: Vec<WorkerInfo> = cluster.api.get("/api/workers").await?;
+    let listed = workers
+        .iter()
+        .find(|w| w.name == "idle")
+        .expect("the idle worker is listed");
+    assert!(
+        listed.left_at_ms.is_some(),
+        "the idle worker did not deregister: {listed:?}\n{}",
+        std::fs::read_to_string(&log)?
+    );
     assert!(
         !elsewhere.path().join("nrgs-data").exists(),
         "the worker made a store of its own in its working directory"

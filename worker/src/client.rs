@@ -110,15 +110,27 @@ impl CoordinatorClient {
         body: &B,
         timeout: Duration,
     ) -> Result<Option<T>, ClientError> {
+        self.call(reqwest::Method::POST, path, Some(body), timeout)
+            .await
+    }
+
+    async fn call<B: Serialize, T: DeserializeOwned>(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<&B>,
+        timeout: Duration,
+    ) -> Result<Option<T>, ClientError> {
         let index = self.current.load(Ordering::Relaxed) % self.base_urls.len();
-        let sent = self
+        let mut request = self
             .http
-            .post(format!("{}{path}", self.base_urls[index]))
+            .request(method, format!("{}{path}", self.base_urls[index]))
             .bearer_auth(&self.token)
-            .timeout(timeout)
-            .json(body)
-            .send()
-            .await;
+            .timeout(timeout);
+        if let Some(body) = body {
+            request = request.json(body);
+        }
+        let sent = request.send().await;
         let response = match sent {
             Ok(response) => response,
             Err(error) => {
@@ -179,6 +191,20 @@ impl CoordinatorClient {
         Self::required(
             self.post("/api/workers", body, Duration::from_secs(10))
                 .await?,
+        )
+    }
+
+    /// Deregisters this worker as it exits (`DELETE /api/workers/{id}`): it is given no more
+    /// leases and is listed with the time it left.
+    pub async fn deregister(&self, worker_id: &str) -> Result<WorkerInfo, ClientError> {
+        Self::required(
+            self.call::<(), _>(
+                reqwest::Method::DELETE,
+                &format!("/api/workers/{worker_id}"),
+                None,
+                Duration::from_secs(5),
+            )
+            .await?,
         )
     }
 

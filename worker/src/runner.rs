@@ -152,6 +152,12 @@ pub async fn run_worker(
         counter.fetch_add(1, Ordering::Relaxed);
         jobs_done += 1;
     }
+    // Leaving is a courtesy to the coordinator's lists: a worker that cannot reach it still
+    // exits cleanly, and a lease it held expires.
+    match client.deregister(&worker.id).await {
+        Ok(_) => tracing::info!(worker = %worker.id, "deregistered"),
+        Err(error) => tracing::warn!(%error, worker = %worker.id, "deregistering"),
+    }
     tracing::info!("worker stopped");
     Ok(stats)
 }

@@ -19,10 +19,14 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
             "nrgs_jobs{{stage=\"{stage}\",state=\"{job_state}\"}} {count}"
         );
     }
-    let workers = db::workers::list(&state.pool).await?.len();
+    let workers = db::workers::list(&state.pool)
+        .await?
+        .iter()
+        .filter(|w| w.left_at_ms.is_none())
+        .count();
     let _ = writeln!(
         out,
-        "# HELP nrgs_workers Registered workers.\n# TYPE nrgs_workers gauge\nnrgs_workers {workers}"
+        "# HELP nrgs_workers Registered workers (those that deregistered not counted).\n# TYPE nrgs_workers gauge\nnrgs_workers {workers}"
     );
     let counters = &state.counters;
     for (name, help, value) in [

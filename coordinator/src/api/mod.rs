@@ -143,6 +143,7 @@ pub fn routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(jobs::retry))
         .routes(routes!(jobs::training))
         .routes(routes!(workers::register, workers::list))
+        .routes(routes!(workers::deregister))
         .routes(routes!(leases::lease))
         .routes(routes!(leases::heartbeat))
         .routes(routes!(leases::complete))

@@ -631,3 +631,49 @@ async fn a_datasets_protocol_is_fixed_at_registration_and_reaches_its_evaluation
     assert!(text.contains("contradicts dataset") && text.contains("protocol nrgs"), "{text}");
 }
 }
+
+crate::db::conformance! {
+async fn a_worker_that_deregisters_is_listed_as_left_and_leases_nothing(pool) {
+    let state = state_on(pool);
+    let (status, text) = post(
+        &state,
+        "/api/workers",
+        r#"{"name": "w1", "threads": 1, "stages": ["lift"]}"#,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let worker: nrgs_schemas::api::WorkerInfo = serde_json::from_str(&text).unwrap();
+    assert_eq!(worker.left_at_ms, None);
+    let uri = format!("/api/workers/{}", worker.id);
+    // Without the token: refused, and nothing changes.
+    let (status, _) = call(&state, "DELETE", &uri, None, "").await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    let (status, text) = call(&state, "DELETE", &uri, Some(TOKEN), "").await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let left: nrgs_schemas::api::WorkerInfo = serde_json::from_str(&text).unwrap();
+    let first = left.left_at_ms.expect("the time it left");
+    assert!(first >= worker.registered_at_ms);
+    // Leaving again keeps the first time.
+    tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    let (status, text) = call(&state, "DELETE", &uri, Some(TOKEN), "").await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let again: nrgs_schemas::api::WorkerInfo = serde_json::from_str(&text).unwrap();
+    assert_eq!(again.left_at_ms, Some(first));
+    // It is listed with the time, and leases nothing more.
+    let (_, text) = call(&state, "GET", "/api/workers", Some(TOKEN), "").await;
+    let listed: Vec<nrgs_schemas::api::WorkerInfo> = serde_json::from_str(&text).unwrap();
+    assert_eq!(listed.len(), 1);
+    assert_eq!(listed[0].left_at_ms, Some(first));
+    let body = format!(r#"{{"worker_id": "{}", "wait_ms": 0}}"#, worker.id);
+    let (status, text) = post(&state, "/api/leases", &body).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{text}");
+    assert!(text.contains("not registered"), "{text}");
+    // An unknown worker: 404 naming it.
+    let (status, text) = call(&state, "DELETE", "/api/workers/worker-nope", Some(TOKEN), "").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    assert!(text.contains("worker-nope"), "{text}");
+    // The metric counts registered workers only.
+    let (_, text) = call(&state, "GET", "/metrics", Some(TOKEN), "").await;
+    assert!(text.contains("\nnrgs_workers 0\n"), "{text}");
+}
+}

@@ -1,5 +1,6 @@
-//! `/api/workers`: register, list.
+//! `/api/workers`: register, list, deregister.
 
+use super::ApiPath;
 use super::{ApiJson, AppError};
 use crate::db::{self, now_ms};
 use crate::state::AppState;
@@ -19,6 +20,7 @@ fn worker_info(row: db::workers::WorkerRow, store: &str) -> Result<WorkerInfo, A
         stages,
         registered_at_ms: row.registered_at_ms,
         last_seen_at_ms: row.last_seen_at_ms,
+        left_at_ms: row.left_at_ms,
         store: store.to_string(),
     })
 }
@@ -52,6 +54,7 @@ pub async fn register(
             .map_err(|e| AppError::Internal(e.to_string()))?,
         registered_at_ms: now,
         last_seen_at_ms: now,
+        left_at_ms: None,
     };
     db::workers::insert(&state.pool, &row).await?;
     Ok(Json(worker_info(row, state.store.url())?))
@@ -66,4 +69,19 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<WorkerInfo>>
             .map(|row| worker_info(row, state.store.url()))
             .collect::<Result<_, _>>()?,
     ))
+}
+
+/// Deregisters a worker (it sends this as it exits): it is listed with the time it left and
+/// given no more leases. Leases it still holds are not taken back here; they expire. Leaving
+/// twice keeps the first time.
+#[utoipa::path(delete, path = "/api/workers/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = WorkerInfo), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn deregister(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Json<WorkerInfo>, AppError> {
+    let row = db::workers::leave(&state.pool, &id, now_ms())
+        .await?
+        .ok_or_else(|| AppError::NotFound(format!("worker {id:?} is not registered")))?;
+    Ok(Json(worker_info(row, state.store.url())?))
 }

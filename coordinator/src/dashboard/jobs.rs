@@ -98,7 +98,8 @@ pub async fn jobs(State(state): State<AppState>, Query(query): Query<JobsQuery>)
     ))
 }
 
-/// `GET /workers`: registered workers, when they were last seen and what they run now.
+/// `GET /workers`: registered workers, when they were last seen (and left) and what they run
+/// now.
 pub async fn workers(State(state): State<AppState>) -> PageResult {
     let workers = db::workers::list(&state.pool).await?;
     let running = db::jobs::list_page(
@@ -123,7 +124,8 @@ pub async fn workers(State(state): State<AppState>) -> PageResult {
                         td { (w.threads) }
                         td class="text" { (w.stages_json) }
                         td { (timestamp(w.registered_at_ms)) }
-                        td { (duration(now - w.last_seen_at_ms)) " ago" }
+                        td { (duration(now - w.last_seen_at_ms)) " ago"
+                            @if let Some(left) = w.left_at_ms { br; span class="muted" { "left " (duration(now - left)) " ago" } } }
                         td class="text" {
                             @for job in running.iter().filter(|r| r.worker_id.as_deref() == Some(w.id.as_str())) {
                                 a href={"/jobs?state=leased&scene=" (job.scene)} { (job.id) }

@@ -159,6 +159,7 @@ async fn user_strings_are_escaped_on_every_page() {
             stages_json: "[]".into(),
             registered_at_ms: 0,
             last_seen_at_ms: 0,
+            left_at_ms: None,
         },
     )
     .await
@@ -270,6 +271,41 @@ async fn user_strings_are_escaped_on_every_page() {
     }
     let (status, _, _) = get(&f.state, "/jobs/nope/files/relevancy/a.png").await;
     assert_eq!(status, StatusCode::NOT_FOUND);
+}
+
+#[tokio::test]
+async fn the_workers_page_says_which_workers_left() {
+    let f = fixture().await;
+    let now = crate::db::now_ms();
+    for (id, leaves) in [("w-stays", false), ("w-left", true)] {
+        db::workers::insert(
+            &f.state.pool,
+            &db::workers::WorkerRow {
+                id: id.into(),
+                name: id.into(),
+                threads: 1,
+                stages_json: "[]".into(),
+                registered_at_ms: now - 120_000,
+                last_seen_at_ms: now - 100_000,
+                left_at_ms: None,
+            },
+        )
+        .await
+        .unwrap();
+        if leaves {
+            db::workers::leave(&f.state.pool, id, now - 90_000)
+                .await
+                .unwrap()
+                .unwrap();
+        }
+    }
+    let html = page(&f.state, "/workers").await;
+    assert_eq!(html.matches("left ").count(), 1, "{html}");
+    let row = &html[html.find("data-worker=\"w-left\"").unwrap()..];
+    assert!(
+        row[..row.find("</tr>").unwrap()].contains("left 1m"),
+        "{html}"
+    );
 }
 
 #[tokio::test]

@@ -11,6 +11,8 @@ pub struct WorkerRow {
     pub stages_json: String,
     pub registered_at_ms: i64,
     pub last_seen_at_ms: i64,
+    /// When it deregistered; `None` while registered.
+    pub left_at_ms: Option<i64>,
 }
 
 /// Inserts a worker.
@@ -30,10 +32,25 @@ pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> 
     Ok(())
 }
 
-/// Marks a worker seen now; returns its stages JSON (`None`: unknown worker).
+/// Marks a registered worker seen now; returns its stages JSON (`None`: unknown, or it has
+/// deregistered).
 pub async fn touch(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
     sqlx::query_scalar(
-        "UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 RETURNING stages_json",
+        "UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 AND left_at_ms IS NULL \
+         RETURNING stages_json",
+    )
+    .bind(now_ms)
+    .bind(id)
+    .fetch_optional(pool)
+    .await
+}
+
+/// Marks a worker as gone (the first time only: leaving again keeps the first time); returns
+/// the row, or `None` for an unknown worker.
+pub async fn leave(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<WorkerRow>, sqlx::Error> {
+    sqlx::query_as(
+        "UPDATE workers SET left_at_ms = COALESCE(left_at_ms, $1) WHERE id = $2 \
+         RETURNING id, name, threads, stages_json, registered_at_ms, last_seen_at_ms, left_at_ms",
     )
     .bind(now_ms)
     .bind(id)
@@ -44,8 +61,8 @@ pub async fn touch(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<String>,
 /// All workers, by registration.
 pub async fn list(pool: &Pool) -> Result<Vec<WorkerRow>, sqlx::Error> {
     sqlx::query_as(
-        "SELECT id, name, threads, stages_json, registered_at_ms, last_seen_at_ms FROM workers \
-         ORDER BY registered_at_ms, rowid",
+        "SELECT id, name, threads, stages_json, registered_at_ms, last_seen_at_ms, left_at_ms \
+         FROM workers ORDER BY registered_at_ms, rowid",
     )
     .fetch_all(pool)
     .await
