@@ -174,6 +174,27 @@ fn column_sums(values: &[f32], out: &mut [f32]) {
     }
 }
 
+/// `layer`'s weight gradient upstreamᵀ · inputs and bias gradient (the column sums of
+/// `upstream`) over a chunk's rows into the flat gradient `grad`.
+fn layer_gradient(
+    layout: &Layout,
+    grad: &mut [f32],
+    layer: usize,
+    upstream: &[f32],
+    inputs: &[f32],
+) {
+    let (input_dim, outputs) = layout.layers[layer];
+    let rows = upstream.len() / outputs.max(1);
+    let (weight, bias) = layout.weight_and_bias_mut(grad, layer);
+    matmul(
+        weight,
+        View::transposed(upstream, rows, outputs),
+        View::rows(&inputs[..rows * input_dim], rows, input_dim),
+        false,
+    );
+    column_sums(upstream, bias);
+}
+
 /// The layer sizes (inputs, outputs) in the order the input flows through them, and where
 /// each layer's weight (outputs × inputs, row-major) and bias start in the flat parameters.
 #[derive(Debug, Clone)]
@@ -377,16 +398,7 @@ impl Workspace {
         let dim = layout.layers[last].1;
         let n = rows * width;
         let grad_output = &self.grad_output[..rows * dim];
-        {
-            let (weight, bias) = layout.weight_and_bias_mut(grad, last);
-            matmul(
-                weight,
-                View::transposed(grad_output, rows, dim),
-                View::rows(&self.act[last - 1][..n], rows, width),
-                false,
-            );
-            column_sums(grad_output, bias);
-        }
+        layer_gradient(layout, grad, last, grad_output, &self.act[last - 1][..n]);
         matmul(
             &mut self.grad_hidden,
             View::rows(grad_output, rows, dim),
@@ -400,16 +412,7 @@ impl Workspace {
             // Through the residual ReLU: the same gradient reaches the skip and the block.
             relu_mask(&mut self.grad_hidden[..n], &self.pre[b][..n]);
             let through = &self.grad_hidden[..n];
-            {
-                let (weight, bias) = layout.weight_and_bias_mut(grad, b);
-                matmul(
-                    weight,
-                    View::transposed(through, rows, width),
-                    View::rows(inner, rows, width),
-                    false,
-                );
-                column_sums(through, bias);
-            }
+            layer_gradient(layout, grad, b, through, inner);
             matmul(
                 &mut self.grad_inner,
                 View::rows(through, rows, width),
@@ -418,16 +421,7 @@ impl Workspace {
             );
             relu_mask(&mut self.grad_inner[..n], &self.pre[a][..n]);
             let inner_grad = &self.grad_inner[..n];
-            {
-                let (weight, bias) = layout.weight_and_bias_mut(grad, a);
-                matmul(
-                    weight,
-                    View::transposed(inner_grad, rows, width),
-                    View::rows(skip, rows, width),
-                    false,
-                );
-                column_sums(inner_grad, bias);
-            }
+            layer_gradient(layout, grad, a, inner_grad, skip);
             // The skip's gradient plus the block's: grad_hidden += grad_inner · W_a.
             matmul(
                 &mut self.grad_hidden,
@@ -437,14 +431,13 @@ impl Workspace {
             );
         }
         relu_mask(&mut self.grad_hidden[..n], &self.pre[0][..n]);
-        let (weight, bias) = layout.weight_and_bias_mut(grad, 0);
-        matmul(
-            weight,
-            View::transposed(&self.grad_hidden[..n], rows, width),
-            View::rows(&self.inputs[..rows * input], rows, input),
-            false,
+        layer_gradient(
+            layout,
+            grad,
+            0,
+            &self.grad_hidden[..n],
+            &self.inputs[..rows * input],
         );
-        column_sums(&self.grad_hidden[..n], bias);
     }
 }
 
