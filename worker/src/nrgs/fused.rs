@@ -8,7 +8,7 @@
 //! step); see `cargo bench -p nrgs-worker --bench regularize`. Candle stays the model (its
 //! variables hold the weights before and after training, and write the safetensors file), and
 //! candle's autograd stays the reference this path is tested against (`tests` below, and
-//! [`super::train::train_model_autograd`]).
+//! [`super::train::Engine::Autograd`]).
 //!
 //! **Chunks.** A batch is cut into chunks of [`CHUNK_ROWS`] rows. Each chunk's forward and
 //! backward pass runs on one thread with single-threaded products, and the chunks' gradients

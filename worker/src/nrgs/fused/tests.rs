@@ -134,6 +134,18 @@ fn the_gradient_equals_autograd_on_random_batches() {
     assert_same_gradient(&model, &set, &picked, "300 rows picked");
 }
 
+/// Other depths than the default: no residual block (input layer straight to the output),
+/// one, and three.
+#[test]
+fn the_gradient_equals_autograd_at_other_depths() {
+    let set = training_set(300, 7);
+    let samples = all_samples(300);
+    for blocks in [0, 1, 3] {
+        let model = ResidualMlp::new(encoding().input_dim(), WIDTH, blocks, DIM, 13).unwrap();
+        assert_same_gradient(&model, &set, &samples[..700], &format!("{blocks} blocks"));
+    }
+}
+
 /// The edge rows of the loss: with the output layer zeroed, f̂ = its bias on every row. Bias 0
 /// gives f̂ = 0 (the clamped cosine); a bias equal to the targets gives f̂ = f (zero error,
 /// cos = 1).
