@@ -406,6 +406,8 @@ pub struct JobSpec {
 pub struct RegisterWorker {
     #[schema(min_length = 1, max_length = 200)]
     pub name: String,
+    /// Compute threads it runs stages with (a 32-bit unsigned count).
+    #[schema(maximum = 4_294_967_295_u64)]
     pub threads: u32,
     /// The stages this worker can run; it is only given jobs of these.
     #[schema(min_items = 1)]
