@@ -118,9 +118,11 @@ fn main() {
                     lambda_cos: 1.0,
                     seed: 0,
                 };
+                // The same shapes' matmuls alone, once for both engines.
+                let matmul_seconds = matmul_step_seconds(batch, &layers);
+                let warm: Vec<(u32, u8)> = samples[..batch].to_vec();
                 [Engine::Autograd, Engine::Fused].map(|engine| {
-                    // Warm-up (allocations, gemm's thread pool), then one timed epoch.
-                    let warm: Vec<(u32, u8)> = samples[..batch].to_vec();
+                    // Warm-up (allocations, gemm's thread pool), then the timed epochs.
                     train_model_with(engine, &set, &warm, &config, |_| {
                         Ok::<(), candle_core::Error>(())
                     })
@@ -134,7 +136,6 @@ fn main() {
                     rates.sort_by(f64::total_cmp);
                     let samples_per_second = rates[rates.len() / 2];
                     let step_seconds = batch as f64 / samples_per_second;
-                    let matmul_seconds = matmul_step_seconds(batch, &layers);
                     println!(
                         "{engine:?}, batch {batch}, threads {threads}: {samples_per_second:.0} samples/s ({:.1} steps/s, loss {:.4}), \
                          matmul-equivalent {:.1} GFLOP/s; the same step's matmuls alone in candle: {:.1} ms of the step's {:.1} ms \

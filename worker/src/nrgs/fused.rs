@@ -494,7 +494,7 @@ pub struct FusedTrainer {
     chunks: Vec<ChunkResult>,
     /// Workspaces not in use (at most one per thread that ran a chunk).
     workspaces: std::sync::Mutex<Vec<Workspace>>,
-    /// The summed gradient of the last step (kept for the tests).
+    /// The summed gradient of the current step, which AdamW then applies.
     grad: Vec<f32>,
     steps: usize,
     lambda_cos: f32,
