@@ -1,9 +1,10 @@
 //! Building and reading the Arrow columns of the shards: fixed-size lists of f32 or f16.
 
-use arrow_array::types::{Float16Type, Float32Type};
+use arrow_array::types::Float32Type;
 use arrow_array::{Array, FixedSizeListArray, Float16Array, Float32Array, PrimitiveArray};
 use arrow_schema::{DataType, Field};
 use half::f16;
+use half::slice::HalfFloatSliceExt;
 use nrgs_schemas::stage::FeaturePrecision;
 use std::sync::Arc;
 
@@ -33,8 +34,10 @@ pub fn feature_array(
                 "values are whole rows of {dim}"
             );
             let field = Arc::new(Field::new("item", DataType::Float16, false));
-            let items: PrimitiveArray<Float16Type> =
-                values.iter().map(|&v| Some(f16::from_f32(v))).collect();
+            // One slice conversion (F16C instructions where the CPU has them), no null mask.
+            let mut halves = vec![f16::ZERO; values.len()];
+            halves.convert_from_f32_slice(values);
+            let items = Float16Array::from(halves);
             FixedSizeListArray::new(field, dim as i32, Arc::new(items), None)
         }
     }
@@ -74,10 +77,9 @@ pub fn read_fixed_list_f32(
     {
         Ok(items.values()[offset..offset + needed].to_vec())
     } else if let Some(items) = values.as_any().downcast_ref::<Float16Array>() {
-        Ok(items.values()[offset..offset + needed]
-            .iter()
-            .map(|v| v.to_f32())
-            .collect())
+        let mut out = vec![0.0f32; needed];
+        items.values()[offset..offset + needed].convert_to_f32_slice(&mut out);
+        Ok(out)
     } else {
         Err(format!(
             "expected float16 or float32 list items, got {}",
@@ -106,6 +108,41 @@ mod tests {
                     .unwrap_err()
                     .contains("expected lists of 5")
             );
+        }
+    }
+
+    #[test]
+    fn the_slice_conversion_rounds_each_value_as_f16_from_f32_does() {
+        // Ties, the subnormal range, overflow to infinity, signed zeros, and 4,000 spread values
+        // (the slice path may use F16C instructions; the scalar path is the reference).
+        let mut values = vec![
+            0.0,
+            -0.0,
+            1.0 + 1.0 / 2048.0, // exactly between two f16 values: rounds to even
+            1.0 + 3.0 / 2048.0,
+            5.96e-8,
+            3.0e-8,
+            -6.1e-5,
+            65504.0,
+            65520.0, // rounds up to infinity
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ];
+        values.extend((0..4000).map(|i| ((i as f32) * 0.7311).sin() * 10f32.powi(i % 9 - 6)));
+        values.truncate(values.len() / 3 * 3);
+        let array = feature_array(&values, 3, FeaturePrecision::F16);
+        let items = array
+            .values()
+            .as_any()
+            .downcast_ref::<Float16Array>()
+            .unwrap();
+        assert_eq!(items.null_count(), 0);
+        for (got, &v) in items.values().iter().zip(&values) {
+            assert_eq!(got.to_bits(), f16::from_f32(v).to_bits(), "{v}");
+        }
+        let back = read_fixed_list_f32(&array, Some(3)).unwrap();
+        for (back, got) in back.iter().zip(items.values()) {
+            assert_eq!(back.to_bits(), got.to_f32().to_bits());
         }
     }
 

@@ -8,7 +8,7 @@
 
 use super::{Store, StoreError};
 use arrow_array::RecordBatch;
-use arrow_schema::{Schema, SchemaRef};
+use arrow_schema::{DataType, Schema, SchemaRef};
 use bytes::Bytes;
 use futures::future::BoxFuture;
 use nrgs_schemas::artifact::ShardEntry;
@@ -16,8 +16,9 @@ use object_store::buffered::BufWriter;
 use object_store::path::Path;
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
 use parquet::arrow::async_writer::{AsyncArrowWriter, AsyncFileWriter};
-use parquet::basic::{Compression, ZstdLevel};
+use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
 use sha2::{Digest, Sha256};
 use tokio::io::AsyncWriteExt;
 
@@ -30,17 +31,64 @@ pub const ROW_GROUP_ROWS: usize = 32_768;
 /// Rows per decoded batch when reading.
 pub const READ_BATCH_ROWS: usize = 8_192;
 
-/// Parquet settings of every shard: zstd level 3, no dictionary (features do not repeat),
-/// column-chunk statistics only.
+/// Rows per `write` call into the Parquet encoder. The Arrow writer turns each call's values
+/// into one temporary buffer per leaf (for f16 one `Bytes` handle per value); slices this size
+/// keep those buffers in the cache instead of allocating fresh pages for every 8k-row batch.
+pub const ENCODE_SLICE_ROWS: usize = 256;
+
+/// The zstd level of every shard and export. Level 1 against 3 on f16 features with
+/// byte-stream split (`cargo bench --bench shards`, 300k rows): 1.3–1.5× the write speed,
+/// 0.411 against 0.397 of raw f32.
+pub const ZSTD_LEVEL: i32 = 1;
+
+/// Parquet settings of every shard: zstd at [`ZSTD_LEVEL`], no dictionary (features do not
+/// repeat), column-chunk statistics only.
 pub fn writer_properties() -> WriterProperties {
+    base_properties().build()
+}
+
+fn base_properties() -> parquet::file::properties::WriterPropertiesBuilder {
     WriterProperties::builder()
         .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(3).expect("zstd level 3 is valid"),
+            ZstdLevel::try_new(ZSTD_LEVEL).expect("a valid zstd level"),
         ))
         .set_dictionary_enabled(false)
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
-        .build()
+}
+
+/// [`writer_properties`] for a shard set of this schema, plus, for every list-of-floats column
+/// (the 512-d features, positions, scales), `BYTE_STREAM_SPLIT` encoding and no statistics.
+///
+/// Byte-stream split stores the first bytes of all values, then the second bytes, and so on:
+/// the sign/exponent bytes of unit-norm features are nearly constant and compress well apart
+/// from the noisy low mantissa bytes (f16 features at zstd 3: 0.452 → 0.397 of raw f32; f32
+/// features 0.925 → 0.807). Min/max statistics of feature components serve no reader and cost
+/// a comparison per value. Readers need `BYTE_STREAM_SPLIT` for `FIXED_LEN_BYTE_ARRAY`
+/// (Float16): Parquet format 2.11, pyarrow ≥ 17, arrow-rs ≥ 53.
+pub fn shard_writer_properties(schema: &Schema) -> WriterProperties {
+    let mut builder = base_properties();
+    for field in schema.fields() {
+        let item = match field.data_type() {
+            DataType::FixedSizeList(item, _) | DataType::List(item) => item,
+            _ => continue,
+        };
+        if !matches!(
+            item.data_type(),
+            DataType::Float16 | DataType::Float32 | DataType::Float64
+        ) {
+            continue;
+        }
+        let path = ColumnPath::new(vec![
+            field.name().clone(),
+            "list".to_string(),
+            item.name().clone(),
+        ]);
+        builder = builder
+            .set_column_encoding(path.clone(), Encoding::BYTE_STREAM_SPLIT)
+            .set_column_statistics_enabled(path, EnabledStatistics::None);
+    }
+    builder.build()
 }
 
 /// Uploads bytes through a buffered multipart writer while hashing them.
@@ -138,14 +186,18 @@ impl ShardSetWriter {
             };
             let room = (self.rows_per_shard - open.num_rows) as usize;
             let take = room.min(batch.num_rows() - offset);
-            let part = batch.slice(offset, take);
-            open.writer
-                .write(&part)
-                .await
-                .map_err(|source| StoreError::Parquet {
-                    key: open.key.clone(),
-                    source,
-                })?;
+            let mut done = 0;
+            while done < take {
+                let rows = ENCODE_SLICE_ROWS.min(take - done);
+                open.writer
+                    .write(&batch.slice(offset + done, rows))
+                    .await
+                    .map_err(|source| StoreError::Parquet {
+                        key: open.key.clone(),
+                        source,
+                    })?;
+                done += rows;
+            }
             open.num_rows += take as u64;
             self.next_row += take as u64;
             offset += take;
@@ -172,12 +224,15 @@ impl ShardSetWriter {
             hasher: Sha256::new(),
             size_bytes: 0,
         };
-        let writer =
-            AsyncArrowWriter::try_new(sink, self.schema.clone(), Some(writer_properties()))
-                .map_err(|source| StoreError::Parquet {
-                    key: key.clone(),
-                    source,
-                })?;
+        let writer = AsyncArrowWriter::try_new(
+            sink,
+            self.schema.clone(),
+            Some(shard_writer_properties(&self.schema)),
+        )
+        .map_err(|source| StoreError::Parquet {
+            key: key.clone(),
+            source,
+        })?;
         Ok(OpenShard {
             writer,
             key,

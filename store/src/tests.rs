@@ -219,6 +219,72 @@ async fn shards_cut_at_fixed_rows_and_read_back_exactly() {
     }
 }
 
+#[tokio::test]
+async fn float_lists_are_byte_stream_split_without_statistics_and_large_batches_are_sliced() {
+    use parquet::basic::Encoding;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let store = Store::open("memory://").unwrap();
+    for precision in [FeaturePrecision::F32, FeaturePrecision::F16] {
+        // One batch of 3 encoder slices and a bit, into one shard.
+        let rows = 3 * super::shards::ENCODE_SLICE_ROWS as u32 + 7;
+        let prefix = format!("split/{precision:?}");
+        let mut writer = super::shards::ShardSetWriter::new(
+            &store,
+            &prefix,
+            "level_1",
+            schema(8, precision),
+            10_000,
+        );
+        writer.write(&batch(0..rows, 8, precision)).await.unwrap();
+        let entries = writer.finish().await.unwrap();
+        assert_eq!(entries.len(), 1);
+        let mut ids = Vec::new();
+        let mut features = Vec::new();
+        for_each_batch(&store, &entries, None, |_, batch| {
+            let column = batch
+                .column(0)
+                .as_any()
+                .downcast_ref::<UInt32Array>()
+                .unwrap();
+            ids.extend(column.values().iter().copied());
+            features.extend(read_fixed_list_f32(batch.column(1), Some(8)).unwrap());
+            Ok(())
+        })
+        .await
+        .unwrap();
+        assert_eq!(ids, (0..rows).collect::<Vec<u32>>(), "{precision:?}");
+        let expected: Vec<f32> = (0..rows)
+            .flat_map(|id| (0..8).map(move |d| id as f32 + d as f32 / 8.0))
+            .map(|v| match precision {
+                FeaturePrecision::F32 => v,
+                FeaturePrecision::F16 => half::f16::from_f32(v).to_f32(),
+            })
+            .collect();
+        assert_eq!(features, expected, "{precision:?}");
+
+        let bytes = store.get(&entries[0].key).await.unwrap();
+        let reader = SerializedFileReader::new(bytes).unwrap();
+        let group = reader.metadata().row_group(0);
+        let id = group.column(0);
+        let feature = group.column(1);
+        assert_eq!(feature.column_path().string(), "feature.list.item");
+        assert!(
+            feature
+                .encodings()
+                .any(|e| e == Encoding::BYTE_STREAM_SPLIT),
+            "{precision:?}: {:?}",
+            feature.encodings().collect::<Vec<_>>()
+        );
+        assert!(feature.statistics().is_none(), "{precision:?}");
+        assert!(!id.encodings().any(|e| e == Encoding::BYTE_STREAM_SPLIT));
+        let id_stats = id.statistics().expect("ids keep their statistics");
+        assert_eq!(
+            id_stats.max_bytes_opt(),
+            Some(&(rows - 1).to_le_bytes()[..])
+        );
+    }
+}
+
 struct ShardSetWriterFixture(super::shards::ShardSetWriter);
 
 impl ShardSetWriterFixture {

@@ -20,14 +20,17 @@ use crate::splat::{Camera, project, rasterize};
 use accumulate::{LiftAccumulator, LiftResult, NUM_LEVELS};
 use arrow_array::{ArrayRef, BooleanArray, Float32Array, RecordBatch, UInt8Array, UInt32Array};
 use bytes::Bytes;
+use futures::StreamExt;
 use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::lifted_schema;
+use nrgs_schemas::artifact::ShardEntry;
 use nrgs_schemas::artifact::{ArtifactLocation, Manifest, dataset_file_key};
 use nrgs_schemas::stage::{LEVELS, LiftParams};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split, Stage};
 use nrgs_store::Store;
 use nrgs_store::artifact::{ArtifactWriter, CommitDetails};
 use nrgs_store::columns::feature_array;
+use nrgs_store::shards::ShardSetWriter;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -197,11 +200,11 @@ async fn produce_lift(
     }
     let contributions = accumulator.num_contributions();
     let accumulator_bytes = accumulator.memory_bytes();
-    let result = accumulator.finish();
+    let result = Arc::new(accumulator.finish());
     ctx.check_cancelled()?;
 
     let mut writer = ArtifactWriter::begin(&ctx.store, location);
-    let written = write_levels(&mut writer, &result, params, gaussians.len()).await;
+    let written = write_levels(&mut writer, result.clone(), params, gaussians.len()).await;
     if let Err(error) = written {
         let _ = writer.abort().await;
         return Err(error);
@@ -229,28 +232,78 @@ async fn produce_lift(
     Ok(outcome.manifest().clone())
 }
 
+/// Writes the three levels' shard sets, each on its own task: one Parquet file's encoding and
+/// zstd run on one thread, so levels in parallel use the cores the rasterizer used (at most the
+/// stage's rayon thread count at a time). Every level's bytes are those of a sequential write;
+/// the manifest lists the sets in level order. On an error the other levels still finish (or
+/// fail) before it is returned, so that nothing writes into the attempt after its abort.
 async fn write_levels(
     writer: &mut ArtifactWriter,
-    result: &LiftResult,
+    result: Arc<LiftResult>,
     params: &LiftParams,
     num_gaussians: usize,
 ) -> Result<(), StageError> {
     let schema = Arc::new(lifted_schema(params.feature_dim, params.precision));
-    let dim = params.feature_dim as usize;
-    for (level_index, level) in LEVELS.iter().copied().enumerate().take(NUM_LEVELS) {
-        let mut shards = writer.shard_set(
-            &level_set(level),
-            schema.clone(),
-            u64::from(params.rows_per_shard),
-        );
-        for start in (0..num_gaussians).step_by(WRITE_BATCH_ROWS) {
-            let end = (start + WRITE_BATCH_ROWS).min(num_gaussians);
-            let rows = result.finalize(level_index, start..end);
+    let parallel = rayon::current_num_threads().clamp(1, NUM_LEVELS);
+    let tasks: Vec<_> = LEVELS
+        .iter()
+        .copied()
+        .enumerate()
+        .take(NUM_LEVELS)
+        .map(|(level_index, level)| {
+            let shards = writer.shard_set(
+                &level_set(level),
+                schema.clone(),
+                u64::from(params.rows_per_shard),
+            );
+            let job = LevelWrite {
+                result: result.clone(),
+                schema: schema.clone(),
+                dim: params.feature_dim as usize,
+                precision: params.precision,
+                level_index,
+                level,
+                num_gaussians,
+            };
+            async move {
+                tokio::spawn(job.run(shards)).await.map_err(|e| {
+                    StageError::internal(format!("the level {level} write task failed: {e}"))
+                })?
+            }
+        })
+        .collect();
+    let written: Vec<Result<Vec<ShardEntry>, StageError>> = futures::stream::iter(tasks)
+        .buffered(parallel)
+        .collect()
+        .await;
+    for entries in written {
+        writer.add_shards(entries?);
+    }
+    Ok(())
+}
+
+/// One level's shard set, finalized and written [`WRITE_BATCH_ROWS`] Gaussians at a time.
+struct LevelWrite {
+    result: Arc<LiftResult>,
+    schema: Arc<arrow_schema::Schema>,
+    dim: usize,
+    precision: nrgs_schemas::stage::FeaturePrecision,
+    level_index: usize,
+    level: u8,
+    num_gaussians: usize,
+}
+
+impl LevelWrite {
+    async fn run(self, mut shards: ShardSetWriter) -> Result<Vec<ShardEntry>, StageError> {
+        let result = &self.result;
+        for start in (0..self.num_gaussians).step_by(WRITE_BATCH_ROWS) {
+            let end = (start + WRITE_BATCH_ROWS).min(self.num_gaussians);
+            let rows = result.finalize(self.level_index, start..end);
             let count = end - start;
             let columns: Vec<ArrayRef> = vec![
                 Arc::new(UInt32Array::from_iter_values(start as u32..end as u32)),
-                Arc::new(UInt8Array::from(vec![level; count])),
-                Arc::new(feature_array(&rows.features, dim, params.precision)),
+                Arc::new(UInt8Array::from(vec![self.level; count])),
+                Arc::new(feature_array(&rows.features, self.dim, self.precision)),
                 Arc::new(Float32Array::from(rows.variance_norms)),
                 Arc::new(Float32Array::from(rows.weight_sums)),
                 Arc::new(UInt32Array::from(rows.num_views)),
@@ -260,13 +313,12 @@ async fn write_levels(
                         .collect::<Vec<bool>>(),
                 )),
             ];
-            let batch = RecordBatch::try_new(schema.clone(), columns)
+            let batch = RecordBatch::try_new(self.schema.clone(), columns)
                 .expect("columns match the lifted schema");
             shards.write(&batch).await?;
         }
-        writer.add_shards(shards.finish().await?);
+        Ok(shards.finish().await?)
     }
-    Ok(())
 }
 
 /// One level of a lifted artifact, read back whole (regularize and evaluate read it).
