@@ -47,23 +47,35 @@ pub fn box_filter(image: &[f32], width: usize, height: usize, size: usize) -> Ve
                 }
             }
         });
-    // Horizontal pass with the reflected column indices precomputed.
+    // Horizontal pass with the reflected column indices precomputed. Each pixel's window sum
+    // runs k = 0..size from −0.0, as `Iterator::sum` over the window does, but for a whole row
+    // at once (the additions vectorize across pixels; each pixel's sequence is unchanged).
     let scale = 1.0 / (size * size) as f64;
     let mut out = vec![0.0f32; width * height];
     out.par_chunks_mut(width)
         .zip(vertical.par_chunks(width))
-        .for_each(|(out, row)| {
-            let mut padded = Vec::with_capacity(width + size);
-            padded.extend((-anchor..width as i64 + size as i64 - 1 - anchor).map(|j| {
-                // position j in the padded line is image column j (reflected)
-                row[reflect_101(j, width)]
-            }));
-            // out[j] = Σ_{k < size} padded[j + k]: column j − anchor + k.
-            for (j, o) in out.iter_mut().enumerate() {
-                let sum: f64 = padded[j..j + size].iter().sum();
-                *o = (sum * scale) as f32;
-            }
-        });
+        .for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(padded, sums): &mut (Vec<f64>, Vec<f64>), (out, row)| {
+                padded.clear();
+                // position j in the padded line is image column j − anchor (reflected)
+                padded.extend(
+                    (-anchor..width as i64 + size as i64 - 1 - anchor)
+                        .map(|j| row[reflect_101(j, width)]),
+                );
+                sums.clear();
+                sums.resize(width, -0.0);
+                // sums[j] = Σ_{k < size} padded[j + k]: columns j − anchor + k.
+                for k in 0..size {
+                    for (sum, &v) in sums.iter_mut().zip(&padded[k..k + width]) {
+                        *sum += v;
+                    }
+                }
+                for (o, &sum) in out.iter_mut().zip(sums.iter()) {
+                    *o = (sum * scale) as f32;
+                }
+            },
+        );
     out
 }
 
@@ -150,6 +162,52 @@ mod tests {
         assert!((out[11] - 8.5).abs() < 1e-6);
         // At (0, 0): rows −1 0 → 1 0, columns −1 0 → 1 0: (5 + 4 + 1 + 0) / 4.
         assert!((out[0] - 2.5).abs() < 1e-6);
+    }
+
+    /// The definition, one window at a time: the reference for the row-at-once sums.
+    fn box_filter_direct(image: &[f32], width: usize, height: usize, size: usize) -> Vec<f32> {
+        let anchor = (size / 2) as i64;
+        let mut vertical = vec![0.0f64; width * height];
+        for i in 0..height {
+            for di in 0..size as i64 {
+                let source = reflect_101(i as i64 + di - anchor, height);
+                for j in 0..width {
+                    vertical[i * width + j] += f64::from(image[source * width + j]);
+                }
+            }
+        }
+        let scale = 1.0 / (size * size) as f64;
+        let mut out = vec![0.0f32; width * height];
+        for i in 0..height {
+            for j in 0..width {
+                let sum: f64 = (0..size as i64)
+                    .map(|k| vertical[i * width + reflect_101(j as i64 + k - anchor, width)])
+                    .sum();
+                out[i * width + j] = (sum * scale) as f32;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn box_filter_equals_the_window_by_window_sums_bit_for_bit() {
+        // Values spread over many binades (f64 sums of them round), a block of −0.0, windows
+        // wider than the image, odd and even sizes.
+        let (width, height) = (47, 23);
+        let mut image: Vec<f32> = (0..width * height)
+            .map(|k| ((k as f32 * 0.618).sin() * 10f32.powi((k % 11) as i32 - 6)).abs())
+            .collect();
+        for row in 0..5 {
+            for col in 0..40 {
+                image[row * width + col] = -0.0;
+            }
+        }
+        for size in [1, 2, 3, 7, 30, 60] {
+            let got = box_filter(&image, width, height, size);
+            let want = box_filter_direct(&image, width, height, size);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "size {size}");
+        }
     }
 
     #[test]
