@@ -7,41 +7,16 @@
 //! Run with `cargo bench -p nrgs-worker --bench regularize`.
 
 use candle_core::{Device, Tensor};
-use half::f16;
 use nrgs_schemas::stage::RegularizeParams;
+use nrgs_worker::bench::mlp::{pytorch_rates, training_set};
 use nrgs_worker::nrgs::encoding::Encoding;
-use nrgs_worker::nrgs::train::{Engine, TrainConfig, TrainingSet, train_model_with};
-use rand::{Rng, SeedableRng};
+use nrgs_worker::nrgs::train::{Engine, TrainConfig, train_model_with};
 use std::time::Instant;
 
-const DIM: usize = 512;
+use nrgs_worker::bench::mlp::DIM;
 const NUM_GAUSSIANS: usize = 4 * 8192;
 /// Timed epochs per engine, batch and thread count; the median is reported.
 const EPOCHS: usize = 3;
-
-fn training_set(encoding: Encoding) -> TrainingSet {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let encoded: Vec<f32> = (0..NUM_GAUSSIANS * encoding.base_dim())
-        .map(|_| rng.random::<f32>() * 2.0 - 1.0)
-        .collect();
-    let target = |rng: &mut rand_chacha::ChaCha8Rng| -> Vec<f16> {
-        (0..NUM_GAUSSIANS * DIM)
-            .map(|_| f16::from_f32(rng.random::<f32>() * 0.1 - 0.05))
-            .collect()
-    };
-    TrainingSet {
-        encoding,
-        encoded,
-        num_gaussians: NUM_GAUSSIANS,
-        dim: DIM,
-        targets: [target(&mut rng), target(&mut rng), target(&mut rng)],
-        weights: [
-            vec![0.7; NUM_GAUSSIANS],
-            vec![0.8; NUM_GAUSSIANS],
-            vec![0.9; NUM_GAUSSIANS],
-        ],
-    }
-}
 
 /// Seconds of the matmuls alone of one training step through candle: per layer (in → out)
 /// the forward x·Wᵀ, the input gradient dY·W and the weight gradient dYᵀ·x, same shapes as
@@ -85,7 +60,7 @@ fn main() {
         "regularize benchmark: {} | MLP {input} -> {width} x (1 + 2x{blocks} residual) -> {DIM}, {NUM_GAUSSIANS} Gaussians x 3 levels per epoch, median of {EPOCHS} epochs",
         nrgs_worker::machine::describe()
     );
-    let set = training_set(encoding);
+    let set = training_set(encoding, NUM_GAUSSIANS);
     let samples: Vec<(u32, u8)> = (0..NUM_GAUSSIANS as u32)
         .flat_map(|g| [(g, 1u8), (g, 2), (g, 3)])
         .collect();
@@ -176,51 +151,4 @@ fn main() {
             pair[1].2 / pair[0].2
         );
     }
-}
-
-/// PyTorch's samples per second with 1 and 2 threads for the same MLP at `batch`, from
-/// `benches/regularize_torch.py` (`python3` on the PATH); `None`, saying why, when torch does
-/// not import.
-fn pytorch_rates(input: usize, width: usize, blocks: usize, batch: usize) -> Option<[f64; 2]> {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/regularize_torch.py");
-    let output = std::process::Command::new("python3")
-        .args([
-            script,
-            &input.to_string(),
-            &width.to_string(),
-            &blocks.to_string(),
-            &batch.to_string(),
-        ])
-        .output();
-    let output = match output {
-        Ok(output) if output.status.success() => output,
-        Ok(output) => {
-            println!(
-                "pytorch column skipped: {}",
-                String::from_utf8_lossy(&output.stderr)
-                    .lines()
-                    .last()
-                    .unwrap_or("")
-            );
-            return None;
-        }
-        Err(error) => {
-            println!("pytorch column skipped: {error}");
-            return None;
-        }
-    };
-    let text = String::from_utf8_lossy(&output.stdout).to_string();
-    print!("batch {batch}: {text}");
-    // Lines "pytorch VERSION threads N: RATE samples/s".
-    let rate = |threads: usize| -> Option<f64> {
-        text.lines()
-            .find(|line| line.contains(&format!("threads {threads}:")))?
-            .split(':')
-            .nth(1)?
-            .split_whitespace()
-            .next()?
-            .parse()
-            .ok()
-    };
-    Some([rate(1)?, rate(2)?])
 }

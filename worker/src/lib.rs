@@ -1,6 +1,7 @@
 //! The NRGS worker: object-store shards, readers of the real input formats, the CPU Gaussian
 //! rasterizer, and the ingest, lift, regularize and evaluate stages.
 
+pub mod bench;
 pub mod calibrate;
 pub mod cli;
 pub mod client;

@@ -49,6 +49,7 @@ fn main() -> Result<()> {
         Command::Import(command) => {
             tokio::runtime::Runtime::new()?.block_on(nrgs_worker::import::run_cli(command))
         }
+        Command::Bench(args) => nrgs_worker::bench::run(&args),
         Command::Run(_) => unreachable!("handled above"),
     }
 }

@@ -52,4 +52,7 @@ pub enum Command {
     /// Run one stage of one scene locally.
     #[command(subcommand)]
     Stage(stage::StageCommand),
+    /// Measure the speed goals (shard writes, the garden render, MLP training against
+    /// PyTorch, a LERF-size lift and chain) and print each beside its goal.
+    Bench(crate::bench::BenchArgs),
 }

@@ -1,0 +1,155 @@
+//! `nrgs-worker bench`: the figures of the speed goals (docs/benchmarks.md), each measured in
+//! this process and printed beside its goal, with the machine and the thread counts.
+//!
+//! `--full` runs the sizes the goals name (a LERF-size scene with 150 training views, the
+//! default regularize schedule; about 20 minutes on 2 cores); the default short mode runs
+//! smaller sizes of the same code (a few minutes) and says which. The `cargo bench` targets
+//! print more detail for one figure each; the coordinator's REST figure is
+//! `cargo bench -p nrgs-coordinator --bench leases`.
+
+pub mod chain;
+pub mod lift;
+pub mod mlp;
+pub mod render;
+pub mod shards;
+
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Arguments of `nrgs-worker bench`.
+#[derive(Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// The sizes of the goals table instead of the short ones.
+    #[arg(long)]
+    pub full: bool,
+    /// Only these sections (comma-separated): shards, render, mlp, lift, chain.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
+    /// gsplat's `assets/test_garden.npz` for the render figure (default:
+    /// `../shared/data/gsplat_test_garden.npz` when it exists; skipped otherwise).
+    #[arg(long, env = "NRGS_GARDEN_NPZ")]
+    pub garden: Option<PathBuf>,
+}
+
+/// Short or full sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Short,
+    Full,
+}
+
+/// One row of the goals table.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    pub what: String,
+    pub measured: String,
+    pub goal: String,
+    /// `Some(true)` when the goal holds, `None` when there is nothing to compare (short mode's
+    /// smaller sizes, a skipped column).
+    pub met: Option<bool>,
+}
+
+impl Figure {
+    pub fn new(
+        what: impl Into<String>,
+        measured: impl Into<String>,
+        goal: impl Into<String>,
+        met: Option<bool>,
+    ) -> Self {
+        Figure {
+            what: what.into(),
+            measured: measured.into(),
+            goal: goal.into(),
+            met,
+        }
+    }
+}
+
+/// A rayon pool of `threads` threads for one measurement.
+pub fn pool(threads: usize) -> Result<rayon::ThreadPool> {
+    Ok(rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?)
+}
+
+/// The median of some seconds (the machine's neighbours come and go).
+pub fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+/// The `bench` command.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    let mode = if args.full { Mode::Full } else { Mode::Short };
+    let wanted = |name: &str| args.only.is_empty() || args.only.iter().any(|o| o == name);
+    for name in &args.only {
+        if !["shards", "render", "mlp", "lift", "chain"].contains(&name.as_str()) {
+            anyhow::bail!(
+                "unknown bench section {name:?}: expected shards, render, mlp, lift or chain"
+            );
+        }
+    }
+    println!(
+        "nrgs-worker bench ({} mode): {}",
+        if args.full { "full" } else { "short" },
+        crate::machine::describe()
+    );
+    let runtime = tokio::runtime::Runtime::new()?;
+    let mut figures = Vec::new();
+    if wanted("shards") {
+        figures.extend(runtime.block_on(shards::run(mode))?);
+    }
+    if wanted("render") {
+        figures.extend(render::run(args.garden.clone())?);
+    }
+    if wanted("mlp") {
+        figures.extend(mlp::run(mode)?);
+    }
+    if wanted("lift") {
+        figures.extend(lift::run(&runtime, mode)?);
+    }
+    if wanted("chain") {
+        figures.extend(chain::run(&runtime, mode)?);
+    }
+    println!();
+    println!("| what | measured | goal | met |");
+    println!("|---|---|---|---|");
+    for figure in &figures {
+        let met = match figure.met {
+            Some(true) => "yes",
+            Some(false) => "no",
+            None => "-",
+        };
+        println!(
+            "| {} | {} | {} | {met} |",
+            figure.what, figure.measured, figure.goal
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unknown_section_is_refused_before_anything_runs() {
+        let args = BenchArgs {
+            full: false,
+            only: vec!["lift".into(), "rest".into()],
+            garden: None,
+        };
+        let error = run(&args).unwrap_err().to_string();
+        assert!(
+            error.contains("\"rest\"") && error.contains("shards, render, mlp, lift or chain"),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn the_median_is_the_middle_value() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![5.0]), 5.0);
+    }
+}

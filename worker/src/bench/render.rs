@@ -1,0 +1,86 @@
+//! The garden render: view 0 of gsplat's `test_garden.npz` (the real Mip-NeRF-360 garden points
+//! and cameras, 648×420; attributes the npz lacks drawn as `nrgs-worker render --npz` draws
+//! them), projected and composited with 3 colour channels, file writes excluded.
+
+use super::{Figure, median, pool};
+use crate::formats::gsplat_npz::read_gsplat_npz;
+use crate::splat::{Camera, render};
+use anyhow::{Context, Result};
+use nrgs_schemas::stage::RasterParams;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Timed renders per thread count (after one warm-up).
+const REPEATS: usize = 9;
+
+fn garden_path(given: Option<PathBuf>) -> Option<PathBuf> {
+    given.or_else(|| {
+        let default = PathBuf::from("../shared/data/gsplat_test_garden.npz");
+        default.exists().then_some(default)
+    })
+}
+
+pub fn run(garden: Option<PathBuf>) -> Result<Vec<Figure>> {
+    let Some(path) = garden_path(garden) else {
+        println!(
+            "render: skipped: no garden scene (give --garden PATH to gsplat's assets/test_garden.npz)"
+        );
+        return Ok(vec![Figure::new(
+            "garden view 0 render, 2 threads",
+            "skipped (no test_garden.npz)",
+            "≤ 40 ms per view",
+            None,
+        )]);
+    };
+    let bytes = std::fs::read(&path).with_context(|| format!("read {}", path.display()))?;
+    let (gaussians, cameras) = read_gsplat_npz(&bytes, &path.display().to_string(), 0)?;
+    let record = cameras.first().context("the npz holds no camera")?;
+    let camera = Camera::from_record(record)?;
+    let params = RasterParams::default();
+    let mut milliseconds = [0.0f64; 2];
+    for threads in [1usize, 2] {
+        let times = pool(threads)?.install(|| -> Result<Vec<f64>> {
+            let mut times = Vec::new();
+            for repeat in 0..=REPEATS {
+                let started = Instant::now();
+                let output = render(
+                    &gaussians,
+                    &camera,
+                    &params,
+                    Some((gaussians.rgb.as_flattened(), 3)),
+                    &[0.0; 3],
+                    false,
+                )?;
+                std::hint::black_box(&output);
+                if repeat > 0 {
+                    times.push(started.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            Ok(times)
+        })?;
+        milliseconds[threads - 1] = median(times);
+    }
+    println!(
+        "render: garden view 0 ({} Gaussians, {}x{}): {:.1} ms on 1 thread, {:.1} ms on 2 (median of {REPEATS})",
+        gaussians.len(),
+        camera.width(),
+        camera.height(),
+        milliseconds[0],
+        milliseconds[1]
+    );
+    let scaling = milliseconds[0] / milliseconds[1];
+    Ok(vec![
+        Figure::new(
+            "garden view 0 render, 2 threads",
+            format!("{:.1} ms", milliseconds[1]),
+            "≤ 40 ms per view",
+            Some(milliseconds[1] <= 40.0),
+        ),
+        Figure::new(
+            "garden render, 2 threads ÷ 1 thread",
+            format!("{scaling:.2}×"),
+            "≥ 1.8×",
+            Some(scaling >= 1.8),
+        ),
+    ])
+}
