@@ -180,6 +180,32 @@ async fn files_stream_in_and_objects_move() {
     }
 }
 
+/// The ids and 8-d features of a shard set, read through [`for_each_batch`] (checking the
+/// schema of `precision` when given).
+async fn read_back(
+    store: &Store,
+    entries: &[nrgs_schemas::artifact::ShardEntry],
+    precision: Option<FeaturePrecision>,
+) -> (Vec<u32>, Vec<f32>) {
+    let expected_schema = precision.map(|p| schema(8, p));
+    let mut ids = Vec::new();
+    let mut features = Vec::new();
+    let rows = for_each_batch(store, entries, expected_schema.as_deref(), |_, batch| {
+        let column = batch
+            .column(0)
+            .as_any()
+            .downcast_ref::<UInt32Array>()
+            .unwrap();
+        ids.extend(column.values().iter().copied());
+        features.extend(read_fixed_list_f32(batch.column(1), Some(8)).unwrap());
+        Ok(())
+    })
+    .await
+    .unwrap();
+    assert_eq!(rows as usize, ids.len());
+    (ids, features)
+}
+
 #[tokio::test]
 async fn shards_cut_at_fixed_rows_and_read_back_exactly() {
     for (name, store, _guard) in backends() {
@@ -193,22 +219,7 @@ async fn shards_cut_at_fixed_rows_and_read_back_exactly() {
             let ranges: Vec<(u64, u64)> =
                 entries.iter().map(|e| (e.row_start, e.num_rows)).collect();
             assert_eq!(ranges, [(0, 4), (4, 4), (8, 2)], "{name}");
-            let mut ids = Vec::new();
-            let mut features = Vec::new();
-            let expected_schema = schema(8, precision);
-            let rows = for_each_batch(&store, &entries, Some(&expected_schema), |_, batch| {
-                let column = batch
-                    .column(0)
-                    .as_any()
-                    .downcast_ref::<UInt32Array>()
-                    .unwrap();
-                ids.extend(column.values().iter().copied());
-                features.extend(read_fixed_list_f32(batch.column(1), Some(8)).unwrap());
-                Ok(())
-            })
-            .await
-            .unwrap();
-            assert_eq!(rows, 10, "{name}");
+            let (ids, features) = read_back(&store, &entries, Some(precision)).await;
             assert_eq!(ids, (0..10).collect::<Vec<u32>>(), "{name}");
             // Multiples of 1/8 below 16 are exact in f16 as in f32.
             let expected: Vec<f32> = (0..10u32)
@@ -238,20 +249,7 @@ async fn float_lists_are_byte_stream_split_without_statistics_and_large_batches_
         writer.write(&batch(0..rows, 8, precision)).await.unwrap();
         let entries = writer.finish().await.unwrap();
         assert_eq!(entries.len(), 1);
-        let mut ids = Vec::new();
-        let mut features = Vec::new();
-        for_each_batch(&store, &entries, None, |_, batch| {
-            let column = batch
-                .column(0)
-                .as_any()
-                .downcast_ref::<UInt32Array>()
-                .unwrap();
-            ids.extend(column.values().iter().copied());
-            features.extend(read_fixed_list_f32(batch.column(1), Some(8)).unwrap());
-            Ok(())
-        })
-        .await
-        .unwrap();
+        let (ids, features) = read_back(&store, &entries, None).await;
         assert_eq!(ids, (0..rows).collect::<Vec<u32>>(), "{precision:?}");
         let expected: Vec<f32> = (0..rows)
             .flat_map(|id| (0..8).map(move |d| id as f32 + d as f32 / 8.0))
