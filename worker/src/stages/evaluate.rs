@@ -275,6 +275,20 @@ fn max_subspace_rank(dim: usize, num_directions: usize) -> usize {
     (dim / 2).saturating_sub(num_directions)
 }
 
+/// Seconds per phase of [`evaluate_scene`] besides rendering, logged at the end: loading the
+/// Gaussians, pruned flags and frames; projecting the views; reading the feature levels;
+/// normalizing them and taking their span or projections; the per-query relevancy, filters
+/// and metrics; the heatmap PNGs.
+#[derive(Debug, Default)]
+struct Phases {
+    setup: f64,
+    project: f64,
+    read: f64,
+    features: f64,
+    queries: f64,
+    heatmaps: f64,
+}
+
 /// Evaluates the scene: the rows, figures and heatmap PNGs (`relevancy/<frame>_<query
 /// index>.png`), writing the dumps of `options`; commits nothing ([`run_evaluate_with`] does).
 pub async fn evaluate_scene(
@@ -316,6 +330,11 @@ pub async fn evaluate_scene(
                 .map_err(|e| StageError::bad_input(format!("{}: {e}", f.label_key)))
         })
         .collect::<Result<_, _>>()?;
+    let mut phases = Phases {
+        setup: started.elapsed().as_secs_f64(),
+        ..Phases::default()
+    };
+    let clock = Instant::now();
     let mut projections: Vec<Projection> = Vec::with_capacity(frames.len());
     for camera in &cameras {
         projections.push(
@@ -323,6 +342,7 @@ pub async fn evaluate_scene(
                 .map_err(|e| StageError::bad_input(e.to_string()))?,
         );
     }
+    phases.project = clock.elapsed().as_secs_f64();
     // outcomes[frame][query][level] and the quantized blended maps for the heatmaps.
     let mut outcomes: Vec<Vec<Vec<LevelOutcome>>> = frames
         .iter()
@@ -338,6 +358,7 @@ pub async fn evaluate_scene(
     let total = (LEVELS.len() * frames.len()) as u64;
     for (level_index, &level) in LEVELS.iter().enumerate() {
         ctx.check_cancelled()?;
+        let clock = Instant::now();
         let (features, dim) = read_feature_level(&ctx.store, features_manifest, level, n).await?;
         if directions_of.is_none() {
             let embeddings = inputs::load_text_embeddings(&ctx.store, dataset, dim).await?;
@@ -357,6 +378,8 @@ pub async fn evaluate_scene(
         }
         drop(features);
         normalize_rows(&mut selected, dim);
+        phases.read += clock.elapsed().as_secs_f64();
+        let clock = Instant::now();
         let refs: Vec<&[f32]> = directions.iter().map(Vec::as_slice).collect();
         // pixel_norm off: K projection channels; on: the features, reduced per pixel, or
         // their coordinates in a small span.
@@ -382,6 +405,7 @@ pub async fn evaluate_scene(
         } else {
             LevelFeatures::Projected(direction_dots(&selected, dim, &refs))
         };
+        phases.features += clock.elapsed().as_secs_f64();
         let num_all = directions.len();
         let negatives = num_all - nrgs_schemas::stage::CANONICAL_NEGATIVES.len()..num_all;
         for (f, frame) in frames.iter().enumerate() {
@@ -450,6 +474,7 @@ pub async fn evaluate_scene(
             };
             // The queries are independent: one task each (the filters' serial passes, the
             // quantization), in query order.
+            let clock = Instant::now();
             let per_query = (0..frame.queries.len())
                 .into_par_iter()
                 .map(|q| -> Result<_, StageError> {
@@ -474,6 +499,7 @@ pub async fn evaluate_scene(
                     Ok((outcome, quantize(&blended)))
                 })
                 .collect::<Result<Vec<_>, StageError>>()?;
+            phases.queries += clock.elapsed().as_secs_f64();
             for (q, (outcome, blended)) in per_query.into_iter().enumerate() {
                 outcomes[f][q].push(outcome);
                 blended_maps[f][q].push(blended);
@@ -510,6 +536,7 @@ pub async fn evaluate_scene(
         }
     }
     // PNG deflate is serial per image: one task per heatmap, in row order.
+    let clock = Instant::now();
     let heatmaps = pairs
         .into_par_iter()
         .zip(chosen.par_iter())
@@ -536,6 +563,17 @@ pub async fn evaluate_scene(
         let text = serde_json::to_vec_pretty(&results).expect("results serialize");
         dump(dir, "results.json", &text)?;
     }
+    phases.heatmaps = clock.elapsed().as_secs_f64();
+    tracing::info!(
+        "evaluate {dataset}/{scene} {trial}: {:.1} s = setup {:.1} + project {:.1} + read {:.1} + features {:.1} + render {render_seconds:.1} + queries {:.1} + heatmaps {:.1} s",
+        started.elapsed().as_secs_f64(),
+        phases.setup,
+        phases.project,
+        phases.read,
+        phases.features,
+        phases.queries,
+        phases.heatmaps
+    );
     let evaluation = SceneEvaluation {
         scene: scene.to_string(),
         trial: trial.to_string(),
