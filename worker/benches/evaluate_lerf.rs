@@ -9,83 +9,28 @@
 //! (`full_render`) and in their span (the stage's default). Prints the ratio and checks that
 //! both give the same figures. Takes about 10 minutes on 2 cores.
 
-use nrgs_schemas::DatasetName;
-use nrgs_schemas::stage::{EvaluateParams, IngestParams, LiftParams, RegularizeParams};
-use nrgs_schemas::synth::{SynthParams, SynthPreset};
-use nrgs_store::Store;
-use nrgs_worker::stages::evaluate::{
-    BASELINE_TRIAL, EvaluateOptions, SceneEvaluation, evaluate_scene,
-};
-use nrgs_worker::stages::synth::{run_synth, scene_name};
-use nrgs_worker::stages::{StageContext, ingest, lift, regularize};
+use nrgs_worker::bench::chain::LerfScene;
+use nrgs_worker::stages::evaluate::{BASELINE_TRIAL, SceneEvaluation};
 use std::time::Instant;
 
 fn main() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let folder = tempfile::tempdir().unwrap();
-    let store = Store::open(&folder.path().display().to_string()).unwrap();
-    let dataset = DatasetName::new("synth-lerf").unwrap();
-    let scene = scene_name(0);
-    let synth = SynthParams {
-        preset: SynthPreset::Lerf,
-        num_scenes: 1,
-        num_train_views: Some(12),
-        num_test_views: Some(3),
-        ..Default::default()
-    };
-    let sizes = synth.sizes();
     println!(
-        "evaluate benchmark, synthetic lerf preset: {} | {} Gaussians, {}x{}, {} test views, 3 levels, 512-d features",
-        nrgs_worker::machine::describe(),
-        sizes.num_gaussians,
-        sizes.width,
-        sizes.height,
-        sizes.num_test_views
+        "evaluate benchmark, synthetic lerf preset: {}",
+        nrgs_worker::machine::describe()
     );
-    let ctx = StageContext::new(store.clone());
     let started = Instant::now();
-    let (gaussians, lifted, regularized) = runtime.block_on(async {
-        run_synth(&store, &dataset, &synth, |_, _, _| {})
-            .await
-            .unwrap();
-        let gaussians = ingest::run_ingest(&ctx, &dataset, &scene, &IngestParams::default())
-            .await
-            .unwrap();
-        let lifted = lift::run_lift(&ctx, &gaussians, &LiftParams::default())
-            .await
-            .unwrap();
-        let params = RegularizeParams {
-            epochs: 1,
-            ..Default::default()
-        };
-        let regularized = regularize::run_regularize(&ctx, &gaussians, &lifted, &params)
-            .await
-            .unwrap();
-        (gaussians, lifted, regularized)
-    });
+    let scene = runtime
+        .block_on(LerfScene::prepare(Some(12), Some(1)))
+        .unwrap();
     println!(
         "prepared (synth, ingest, lift, 1-epoch regularize) in {:.0} s",
         started.elapsed().as_secs_f64()
     );
     let evaluate = |features: &nrgs_schemas::Manifest, trial: &str, full_render: bool| {
-        runtime.block_on(async {
-            let options = EvaluateOptions {
-                full_render,
-                ..Default::default()
-            };
-            let (evaluation, _) = evaluate_scene(
-                &ctx,
-                &gaussians,
-                &lifted,
-                features,
-                trial,
-                &EvaluateParams::default(),
-                &options,
-            )
-            .await
-            .unwrap();
-            evaluation
-        })
+        runtime
+            .block_on(scene.evaluate(features, trial, full_render))
+            .unwrap()
     };
     let per_view = |e: &SceneEvaluation| e.seconds / e.num_frames.max(1) as f64;
     for threads in [1usize, 2] {
@@ -94,9 +39,9 @@ fn main() {
             .build()
             .unwrap();
         pool.install(|| {
-            let baseline = evaluate(&lifted, BASELINE_TRIAL, false);
-            let full = evaluate(&regularized, "regularized", true);
-            let span = evaluate(&regularized, "regularized", false);
+            let baseline = evaluate(&scene.lifted, BASELINE_TRIAL, false);
+            let full = evaluate(&scene.regularized, "regularized", true);
+            let span = evaluate(&scene.regularized, "regularized", false);
             // The two paths sum in different orders, so a level whose score ties another to
             // f32 rounding may flip; count such rows rather than demand bitwise equality.
             let differing = full

@@ -8,6 +8,7 @@ use crate::formats::cameras_json::write_cameras_json;
 use crate::formats::npy::write_npy_f32;
 use crate::formats::ply::write_gaussian_ply;
 use crate::gaussians::GaussianCloud;
+use crate::stages::synth::cameras::{frame_camera, look_at};
 use crate::stages::{Progress, StageContext, ingest, lift};
 use anyhow::Result;
 use bytes::Bytes;
@@ -35,42 +36,13 @@ pub struct LiftTimes {
     pub read_seconds: f64,
 }
 
-/// A camera on a circle of radius 5 at height 1.5, looking at the origin, 60° horizontal FoV.
+/// A camera on a circle of radius 5 at height 1.5, looking at the origin, 60° horizontal FoV
+/// (+y points down in the camera's OpenCV axes, so the image's up is −y).
 fn orbit_camera(index: usize, count: usize, width: u32, height: u32) -> CameraRecord {
     let angle = index as f64 / count as f64 * std::f64::consts::TAU;
     let centre = [5.0 * angle.cos(), -1.5, 5.0 * angle.sin()];
-    let norm = |v: [f64; 3]| {
-        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        [v[0] / n, v[1] / n, v[2] / n]
-    };
-    let cross = |a: [f64; 3], b: [f64; 3]| {
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
-    };
-    let z = norm([-centre[0], -centre[1], -centre[2]]);
-    let x = norm(cross([0.0, 1.0, 0.0], z));
-    let y = cross(z, x);
-    let t = [x, y, z].map(|r| -(r[0] * centre[0] + r[1] * centre[1] + r[2] * centre[2]));
-    let focal = f64::from(width) / (2.0 * (30f64.to_radians()).tan());
-    CameraRecord {
-        name: format!("frame_{:05}", index + 1),
-        width,
-        height,
-        fx: focal,
-        fy: focal,
-        cx: f64::from(width) / 2.0,
-        cy: f64::from(height) / 2.0,
-        world_to_camera: [
-            [x[0], x[1], x[2], t[0]],
-            [y[0], y[1], y[2], t[1]],
-            [z[0], z[1], z[2], t[2]],
-            [0.0, 0.0, 0.0, 1.0],
-        ],
-        split: Split::Train,
-    }
+    let world_to_camera = look_at(centre, [0.0; 3], [0.0, -1.0, 0.0]);
+    frame_camera(index, width, height, world_to_camera, Split::Train)
 }
 
 /// Writes the scene into `store` and ingests it; returns the gaussians manifest.

@@ -136,23 +136,43 @@ pub fn scene_cameras(
         CameraLayout::Orbit { .. } => [0.0, 0.0, 1.0],
         CameraLayout::Sphere { up, .. } => up,
     };
-    let (width, height) = (sizes.width, sizes.height);
-    let focal = f64::from(width) / (2.0 * (FIELD_OF_VIEW_X_DEGREES.to_radians() / 2.0).tan());
     views
         .into_iter()
         .enumerate()
-        .map(|(index, (_, eye, target, split))| CameraRecord {
-            name: format!("frame_{:05}", index + 1),
-            width,
-            height,
-            fx: focal,
-            fy: focal,
-            cx: f64::from(width) / 2.0,
-            cy: f64::from(height) / 2.0,
-            world_to_camera: look_at(eye, target, up),
-            split,
+        .map(|(index, (_, eye, target, split))| {
+            frame_camera(
+                index,
+                sizes.width,
+                sizes.height,
+                look_at(eye, target, up),
+                split,
+            )
         })
         .collect()
+}
+
+/// View `index` (0-based) as `frame_<index + 1:05>`: PINHOLE with the
+/// [`FIELD_OF_VIEW_X_DEGREES`] horizontal field of view and the principal point at the image
+/// centre.
+pub fn frame_camera(
+    index: usize,
+    width: u32,
+    height: u32,
+    world_to_camera: [[f64; 4]; 4],
+    split: Split,
+) -> CameraRecord {
+    let focal = f64::from(width) / (2.0 * (FIELD_OF_VIEW_X_DEGREES.to_radians() / 2.0).tan());
+    CameraRecord {
+        name: format!("frame_{:05}", index + 1),
+        width,
+        height,
+        fx: focal,
+        fy: focal,
+        cx: f64::from(width) / 2.0,
+        cy: f64::from(height) / 2.0,
+        world_to_camera,
+        split,
+    }
 }
 
 /// `sparse/0/cameras.bin` and `images.bin` of the cameras (one shared PINHOLE camera), and
