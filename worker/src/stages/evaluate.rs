@@ -276,9 +276,10 @@ fn max_subspace_rank(dim: usize, num_directions: usize) -> usize {
 }
 
 /// Seconds per phase of [`evaluate_scene`] besides rendering, logged at the end: loading the
-/// Gaussians, pruned flags and frames; projecting the views; reading the feature levels;
-/// normalizing them and taking their span or projections; the per-query relevancy, filters
-/// and metrics; the heatmap PNGs.
+/// Gaussians, pruned flags and frames; projecting the views; reading the feature levels (with
+/// the text embeddings, and keeping and normalizing the rendered rows); taking their span or
+/// their projections on the queries; the per-query relevancy, filters and metrics; the
+/// heatmap PNGs.
 #[derive(Debug, Default)]
 struct Phases {
     setup: f64,

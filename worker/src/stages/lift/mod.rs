@@ -262,7 +262,6 @@ async fn write_levels(
                 dim: params.feature_dim as usize,
                 precision: params.precision,
                 level_index,
-                level,
                 num_gaussians,
             };
             async move {
@@ -288,21 +287,22 @@ struct LevelWrite {
     schema: Arc<arrow_schema::Schema>,
     dim: usize,
     precision: nrgs_schemas::stage::FeaturePrecision,
+    /// Index into [`LEVELS`].
     level_index: usize,
-    level: u8,
     num_gaussians: usize,
 }
 
 impl LevelWrite {
     async fn run(self, mut shards: ShardSetWriter) -> Result<Vec<ShardEntry>, StageError> {
         let result = &self.result;
+        let level = LEVELS[self.level_index];
         for start in (0..self.num_gaussians).step_by(WRITE_BATCH_ROWS) {
             let end = (start + WRITE_BATCH_ROWS).min(self.num_gaussians);
             let rows = result.finalize(self.level_index, start..end);
             let count = end - start;
             let columns: Vec<ArrayRef> = vec![
                 Arc::new(UInt32Array::from_iter_values(start as u32..end as u32)),
-                Arc::new(UInt8Array::from(vec![self.level; count])),
+                Arc::new(UInt8Array::from(vec![level; count])),
                 Arc::new(feature_array(&rows.features, self.dim, self.precision)),
                 Arc::new(Float32Array::from(rows.variance_norms)),
                 Arc::new(Float32Array::from(rows.weight_sums)),
