@@ -167,7 +167,7 @@ pub fn normalize(
         }
     }
     let mut trials: BTreeMap<String, RegularizeParams> = BTreeMap::new();
-    for (name, params, swept) in candidates {
+    for (given_name, params, swept) in candidates {
         for &seed in &request.seeds {
             let params = RegularizeParams {
                 seed,
@@ -176,7 +176,7 @@ pub fn normalize(
             params
                 .validate()
                 .map_err(|message| ScheduleError::Invalid(format!("trial: {message}")))?;
-            let name = match &name {
+            let name = match &given_name {
                 Some(name) if request.seeds.len() > 1 => format!("{name}_s{seed}"),
                 Some(name) => name.clone(),
                 None => params.trial_name_swept(&swept),
@@ -191,7 +191,15 @@ pub fn normalize(
             match trials.get(&name) {
                 Some(existing) if existing != &params => {
                     return Err(ScheduleError::Invalid(format!(
-                        "two different trials are both named {name:?}"
+                        "two different trials are both named {name:?}{}",
+                        if given_name.is_some() {
+                            ""
+                        } else {
+                            ": a name made from the params carries only gamma, lambda_cos, \
+                             the variant, the weighting, the grid's other axes and the seed, \
+                             so give each explicit trial its own \"name\" or sweep the field \
+                             that differs on the grid"
+                        }
                     )));
                 }
                 _ => {

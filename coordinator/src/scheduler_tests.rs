@@ -200,6 +200,13 @@ fn requests_with_bad_values_are_refused_with_a_clear_message() {
         {"name": "t", "params": {"gamma": 1.0}}, {"name": "t", "params": {"gamma": 2.0}}]}))
         .contains("both named")
     );
+    // Made from the params, the names hide the field that differs: the message says so.
+    let hidden = message(serde_json::json!({"dataset": "d", "trials": [
+        {"params": {"epochs": 10}}, {"params": {"epochs": 20}}]}));
+    assert!(
+        hidden.contains("both named \"g3_l1_shared_s0\"") && hidden.contains("its own \"name\""),
+        "{hidden}"
+    );
     assert!(
         message(serde_json::json!({"dataset": "d", "trials": [{"name": "../x"}]}))
             .contains("trial name")
