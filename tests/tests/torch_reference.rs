@@ -59,10 +59,10 @@ fn first_line(stdout: &str) -> Result<String> {
         .with_context(|| format!("no manifest key in {stdout:?}"))
 }
 
-/// `stage evaluate --json` of a trial (optionally of an artifact by manifest key): mIoU and
-/// localization accuracy.
-fn evaluate(store: &str, trial: &str, manifest: Option<&str>) -> Result<(f64, f64)> {
-    let mut args = vec![
+/// `stage evaluate --json` of the artifact whose manifest key is `manifest`, labelled `trial`:
+/// mIoU and localization accuracy.
+fn evaluate(store: &str, trial: &str, manifest: &str) -> Result<(f64, f64)> {
+    let args = [
         "stage",
         "evaluate",
         "--store",
@@ -74,10 +74,9 @@ fn evaluate(store: &str, trial: &str, manifest: Option<&str>) -> Result<(f64, f6
         "--features",
         trial,
         "--json",
+        "--features-manifest",
+        manifest,
     ];
-    if let Some(key) = manifest {
-        args.extend(["--features-manifest", key]);
-    }
     let stdout = worker(&args, &[])?;
     let evaluation: serde_json::Value =
         serde_json::from_str(&stdout).with_context(|| format!("not JSON: {stdout}"))?;
@@ -157,8 +156,8 @@ fn regularize_agrees_with_the_pytorch_reference() -> Result<()> {
         .to_owned();
 
     let trial = "g3_l1_shared_s9";
-    let (ours_miou, ours_loc) = evaluate(store, trial, Some(&regularized))?;
-    let (torch_miou, torch_loc) = evaluate(store, "torch-reference", Some(&reference_key))?;
+    let (ours_miou, ours_loc) = evaluate(store, trial, &regularized)?;
+    let (torch_miou, torch_loc) = evaluate(store, "torch-reference", &reference_key)?;
     println!(
         "mIoU: rust {ours_miou:.4}, pytorch {torch_miou:.4}; localization: rust {ours_loc:.4}, \
          pytorch {torch_loc:.4}"
