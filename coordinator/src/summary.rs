@@ -16,6 +16,7 @@ use nrgs_schemas::api::{BestCell, GridCell, ResultRow, RunInfo, RunRequest, Scen
 use nrgs_schemas::evaluation::metric;
 use nrgs_schemas::stage::RegularizeParams;
 use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
 use std::sync::{Arc, Mutex};
 
 /// The trial name of the lift-only baseline.
@@ -825,20 +826,35 @@ pub fn setting_label(setting: &Setting) -> String {
 }
 
 fn params_label(params: Option<&RegularizeParams>) -> String {
-    match params {
-        None => "lift only (baseline)".into(),
-        Some(p) => format!(
-            "NRGS γ={} λ_cos={} {}{}",
-            p.gamma,
-            p.lambda_cos,
-            p.variant.as_str(),
-            if p.variance_weighted {
-                ""
-            } else {
-                " equal-weights"
-            }
-        ),
+    let Some(p) = params else {
+        return "lift only (baseline)".into();
+    };
+    let mut label = format!(
+        "NRGS γ={} λ_cos={} {}{}",
+        p.gamma,
+        p.lambda_cos,
+        p.variant.as_str(),
+        if p.variance_weighted {
+            ""
+        } else {
+            " equal-weights"
+        }
+    );
+    // Every other field that is not the default, so that settings that differ only there
+    // (a grid over epochs, a capacity probe) never share a label. Two settings that differ in
+    // a field differ from the default in it at least once.
+    let defaults = RegularizeParams::default();
+    for (field, _) in nrgs_schemas::stage::TRIAL_NAME_AXES {
+        let value = p.numeric_field(field);
+        if value != defaults.numeric_field(field) {
+            let _ = write!(label, " {field}={}", value.unwrap_or(f64::NAN));
+        }
     }
+    if p.precision != defaults.precision {
+        let precision = serde_json::to_value(p.precision).unwrap_or_default();
+        let _ = write!(label, " precision={}", precision.as_str().unwrap_or("?"));
+    }
+    label
 }
 
 /// Whether two settings' figures are within one standard deviation (the larger of the two)
@@ -1085,6 +1101,45 @@ mod tests {
                 .map(|(i, v)| TableRow::of_values(&format!("t{i}"), format!("t{i}"), v.to_vec()))
                 .collect(),
         )
+    }
+
+    #[test]
+    fn labels_name_every_field_that_is_not_the_default() {
+        let defaults = RegularizeParams::default();
+        assert_eq!(
+            params_label(Some(&defaults)),
+            "NRGS γ=3 λ_cos=1 shared",
+            "the defaults add nothing"
+        );
+        assert_eq!(params_label(None), "lift only (baseline)");
+        let probe = RegularizeParams {
+            epochs: 60,
+            pe_frequencies: 10,
+            learning_rate: 0.0005,
+            variance_weighted: false,
+            precision: nrgs_schemas::stage::FeaturePrecision::F32,
+            seed: 7,
+            ..defaults.clone()
+        };
+        assert_eq!(
+            params_label(Some(&probe)),
+            "NRGS γ=3 λ_cos=1 shared equal-weights epochs=60 pe_frequencies=10 \
+             learning_rate=0.0005 precision=f32",
+            "the seed is a replicate, not part of a setting's label"
+        );
+        // Settings that differ in one field only never share a label.
+        let mut labels = std::collections::BTreeSet::new();
+        for (field, _) in nrgs_schemas::stage::TRIAL_NAME_AXES {
+            let mut params = defaults.clone();
+            let value = params.numeric_field(field).unwrap();
+            let changed = if field == "learning_rate" || field == "weight_decay" {
+                value + 0.25
+            } else {
+                value + 1.0
+            };
+            params.set_axis(field, changed).unwrap();
+            assert!(labels.insert(params_label(Some(&params))), "{field}");
+        }
     }
 
     #[test]
