@@ -39,13 +39,15 @@ pub async fn claim(
     worker_id: &str,
 ) -> Result<Option<Lease>, DbError> {
     let now = now_ms();
-    let stages_json = workers::touch(pool, worker_id, now).await?.ok_or_else(|| {
-        DbError::NotFound(format!(
-            "worker {worker_id:?} is not registered (unknown, or it deregistered)"
-        ))
-    })?;
     let token = new_lease_token();
+    // One transaction: the worker is seen, then the claim (a write lock taken once per try).
     let mut tx = crate::db::begin_write(pool).await?;
+    let Some(stages_json) = workers::touch(&mut tx, worker_id, now).await? else {
+        tx.rollback().await?;
+        return Err(DbError::NotFound(format!(
+            "worker {worker_id:?} is not registered (unknown, or it deregistered)"
+        )));
+    };
     let Some(row) = jobs::claim(
         &mut tx,
         crate::db::Backend::of(pool),
@@ -57,7 +59,7 @@ pub async fn claim(
     )
     .await?
     else {
-        tx.rollback().await?;
+        tx.commit().await?; // the worker was seen
         return Ok(None);
     };
     events::insert(
@@ -301,7 +303,7 @@ pub async fn reap(pool: &Pool, timings: &Timings) -> Result<usize, DbError> {
     if crate::db::Backend::of(pool) == crate::db::Backend::Postgres {
         let locked: bool = sqlx::query_scalar("SELECT pg_try_advisory_xact_lock($1)")
             .bind(REAPER_LOCK)
-            .fetch_one(&mut *tx)
+            .fetch_one(&mut **tx)
             .await?;
         if !locked {
             tx.rollback().await?;

@@ -74,7 +74,7 @@ pub async fn submit_synth(
     let mut tx = crate::db::begin_write(pool).await?;
     let registered = sqlx::query_scalar::<_, i64>("SELECT count(*) FROM datasets WHERE name = $1")
         .bind(dataset.as_str())
-        .fetch_one(&mut *tx)
+        .fetch_one(&mut **tx)
         .await?
         > 0;
     if registered {

@@ -58,7 +58,7 @@ pub async fn register(
     db::datasets::insert_dataset(&mut tx, body.name.as_str(), body.protocol, now_ms()).await?;
     // The first registration's protocol, read in the transaction that may have made it: a
     // concurrent first registration with another protocol is refused, not answered as ours.
-    let protocol = db::datasets::protocol(&mut *tx, body.name.as_str())
+    let protocol = db::datasets::protocol(&mut **tx, body.name.as_str())
         .await?
         .unwrap_or(body.protocol);
     if protocol != body.protocol {

@@ -157,11 +157,13 @@ async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
         format!("sqlite://{database}?mode=rwc")
     };
     // The Any driver takes SQLite's options from the URL only; the rest are set per connection.
+    // mmap: a connection re-reads its pages after another one wrote (its page cache is
+    // dropped), and mapped pages are read without a copy through pread.
     let pragmas = if memory {
         "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000;"
     } else {
         "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000; PRAGMA journal_mode = WAL; \
-         PRAGMA synchronous = NORMAL;"
+         PRAGMA synchronous = NORMAL; PRAGMA mmap_size = 268435456;"
     };
     AnyPoolOptions::new()
         .max_connections(if memory { 1 } else { 8 })
@@ -180,17 +182,84 @@ async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
         })
 }
 
-/// Begins a transaction that will write. On SQLite it is `BEGIN IMMEDIATE`: the write lock is
-/// taken at the start, waiting out the busy timeout for it. A deferred transaction that reads
-/// first and writes later instead fails at its first write with `SQLITE_BUSY_SNAPSHOT` (517,
-/// "database is locked", no wait) whenever another connection committed in between, which a
-/// demo's workers registering while the synth dataset is created did (CI, 2026-12-18).
-/// PostgreSQL's row locks need nothing of the kind.
-pub async fn begin_write(pool: &Pool) -> Result<Tx<'static>, sqlx::Error> {
-    match Backend::of(pool) {
-        Backend::Sqlite => pool.begin_with("BEGIN IMMEDIATE").await,
-        Backend::Postgres => pool.begin().await,
+/// Begins a transaction that will write, after this process's writers before it
+/// ([`write_gate`]). On SQLite it is `BEGIN IMMEDIATE`: the write lock is taken at the start.
+/// A deferred transaction that reads first and writes later instead fails at its first write
+/// with `SQLITE_BUSY_SNAPSHOT` (517, "database is locked", no wait) whenever another
+/// connection committed in between, which a demo's workers registering while the synth
+/// dataset is created did (CI, 2026-12-18). PostgreSQL's row locks need nothing of the kind.
+pub async fn begin_write(pool: &Pool) -> Result<WriteTx, sqlx::Error> {
+    let gate = write_gate(pool).await;
+    let tx = match Backend::of(pool) {
+        Backend::Sqlite => pool.begin_with("BEGIN IMMEDIATE").await?,
+        Backend::Postgres => pool.begin().await?,
+    };
+    Ok(WriteTx { tx, _gate: gate })
+}
+
+/// A write transaction holding its turn at the [`write_gate`] until it commits or rolls back
+/// (or is dropped). It derefs to the [`Tx`] the `db` functions take.
+pub struct WriteTx {
+    // Declared first so that a dropped transaction lets go of its connection before the gate
+    // opens.
+    tx: Tx<'static>,
+    _gate: Option<tokio::sync::OwnedMutexGuard<()>>,
+}
+
+impl WriteTx {
+    pub async fn commit(self) -> Result<(), sqlx::Error> {
+        self.tx.commit().await
     }
+
+    pub async fn rollback(self) -> Result<(), sqlx::Error> {
+        self.tx.rollback().await
+    }
+}
+
+impl std::ops::Deref for WriteTx {
+    type Target = Tx<'static>;
+    fn deref(&self) -> &Tx<'static> {
+        &self.tx
+    }
+}
+
+impl std::ops::DerefMut for WriteTx {
+    fn deref_mut(&mut self) -> &mut Tx<'static> {
+        &mut self.tx
+    }
+}
+
+/// This process's turn to write to a SQLite database (`None` on PostgreSQL, whose writers do
+/// not exclude each other). SQLite lets one connection write at a time, and one that finds the
+/// lock taken waits in SQLite's busy handler, which sleeps 1, 2, 5, 10, … up to 100 ms between
+/// tries whatever the holder does: with 8 clients cycling leases, the pool's connections slept
+/// 15 s in 7 s of wall time (2066 sleeps of 7.4 ms on average, measured with strace,
+/// 2026-12-22). Writers that queue here instead start the moment the one before them commits.
+/// Another process writing the same file (a second `serve` on SQLite, which is not supported,
+/// or a hand-run `sqlite3`) still meets the busy handler. Every write of the coordinator, a
+/// transaction ([`begin_write`]) or a single statement, takes its turn here.
+pub async fn write_gate(pool: &Pool) -> Option<tokio::sync::OwnedMutexGuard<()>> {
+    use std::collections::HashMap;
+    use std::sync::{Arc, LazyLock, Mutex};
+    type Gates = Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>;
+    // One gate per database file: pools opened on the same file share it. An in-memory
+    // database has one connection, which is its own gate.
+    static GATES: LazyLock<Gates> = LazyLock::new(Default::default);
+    let options = pool.connect_options();
+    let url = options.database_url.as_str();
+    if Backend::of(pool) == Backend::Postgres
+        || url.contains(":memory:")
+        || url.contains("mode=memory")
+    {
+        return None;
+    }
+    let gate = GATES
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+        .entry(url.to_string())
+        .or_default()
+        .clone();
+    Some(gate.lock_owned().await)
 }
 
 /// Runs the backend's migrations (`migrations/sqlite/` or `migrations/postgres/`).

@@ -10,7 +10,7 @@ crate::db::conformance! {
 async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_instead_of_failing(pool) {
     let mut tx = begin_write(&pool).await.unwrap();
     let before: i64 = sqlx::query_scalar("SELECT count(*) FROM datasets")
-        .fetch_one(&mut *tx)
+        .fetch_one(&mut **tx)
         .await
         .unwrap();
     assert_eq!(before, 0);
@@ -30,7 +30,7 @@ async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_inst
     tokio::time::sleep(Duration::from_millis(100)).await;
     sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ('d', $1)")
         .bind(now_ms())
-        .execute(&mut *tx)
+        .execute(&mut **tx)
         .await
         .expect("the transaction's write after its read");
     tx.commit().await.unwrap();
@@ -41,6 +41,66 @@ async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_inst
         .unwrap();
     assert_eq!(workers, 1);
 }
+}
+
+/// This process's SQLite writers take turns at the write gate: a second write transaction
+/// starts only when the first has committed (instead of retrying in SQLite's busy handler,
+/// which sleeps up to 100 ms per try), and a single-statement write waits its turn as well.
+#[tokio::test]
+async fn sqlite_writers_take_turns_at_the_gate() {
+    let (_folder, pool) = super::open_temp().await;
+    let first = begin_write(&pool).await.unwrap();
+    let second = {
+        let pool = pool.clone();
+        tokio::spawn(async move {
+            let mut tx = begin_write(&pool).await.unwrap();
+            sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ('second', 0)")
+                .execute(&mut **tx)
+                .await
+                .unwrap();
+            tx.commit().await.unwrap();
+        })
+    };
+    let worker = crate::db::workers::WorkerRow {
+        id: "w".into(),
+        name: "w".into(),
+        threads: 1,
+        stages_json: "[]".into(),
+        registered_at_ms: 0,
+        last_seen_at_ms: 0,
+        left_at_ms: None,
+    };
+    let single = {
+        let pool = pool.clone();
+        tokio::spawn(async move { crate::db::workers::insert(&pool, &worker).await })
+    };
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert!(
+        !second.is_finished(),
+        "the second transaction waits for the first"
+    );
+    assert!(
+        !single.is_finished(),
+        "a single write waits for the open transaction"
+    );
+    first.commit().await.unwrap();
+    tokio::time::timeout(Duration::from_secs(10), second)
+        .await
+        .expect("the second transaction runs once the first committed")
+        .unwrap();
+    tokio::time::timeout(Duration::from_secs(10), single)
+        .await
+        .expect("the single write runs")
+        .unwrap()
+        .unwrap();
+    let datasets: i64 = sqlx::query_scalar("SELECT count(*) FROM datasets")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(datasets, 1);
+    // An in-memory database has one connection, which is its own gate.
+    let memory = super::open("sqlite::memory:").await.unwrap();
+    assert!(super::write_gate(&memory).await.is_none());
 }
 
 /// A PostgreSQL server that cannot be reached is an error naming the URL (its password

@@ -1,6 +1,6 @@
 //! Registered workers.
 
-use crate::db::Pool;
+use crate::db::{Pool, Tx};
 
 /// A worker as stored.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
@@ -17,6 +17,7 @@ pub struct WorkerRow {
 
 /// Inserts a worker.
 pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> {
+    let _turn = crate::db::write_gate(pool).await;
     sqlx::query(
         "INSERT INTO workers (id, name, threads, stages_json, registered_at_ms, last_seen_at_ms) \
          VALUES ($1, $2, $3, $4, $5, $6)",
@@ -33,21 +34,22 @@ pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> 
 }
 
 /// Marks a registered worker seen now; returns its stages JSON (`None`: unknown, or it has
-/// deregistered).
-pub async fn touch(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
+/// deregistered). Part of the claim's transaction.
+pub async fn touch(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
     sqlx::query_scalar(
         "UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 AND left_at_ms IS NULL \
          RETURNING stages_json",
     )
     .bind(now_ms)
     .bind(id)
-    .fetch_optional(pool)
+    .fetch_optional(&mut **tx)
     .await
 }
 
 /// Marks a worker as gone (the first time only: leaving again keeps the first time); returns
 /// the row, or `None` for an unknown worker.
 pub async fn leave(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<WorkerRow>, sqlx::Error> {
+    let _turn = crate::db::write_gate(pool).await;
     sqlx::query_as(
         "UPDATE workers SET left_at_ms = COALESCE(left_at_ms, $1) WHERE id = $2 \
          RETURNING id, name, threads, stages_json, registered_at_ms, last_seen_at_ms, left_at_ms",
