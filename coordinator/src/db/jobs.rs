@@ -228,6 +228,7 @@ pub async fn heartbeat(
     progress: (i64, i64, &str),
     now_ms: i64,
 ) -> Result<Option<i64>, sqlx::Error> {
+    let _turn = crate::db::write_gate(pool).await;
     sqlx::query_scalar(
         "UPDATE jobs SET lease_expires_at_ms = $3, progress_done = $4, progress_total = $5, \
          progress_message = $6, updated_at_ms = $7 \
@@ -352,39 +353,48 @@ pub async fn reap_expired(
     .await
 }
 
+/// The statements that change the jobs next to one job (its dependents, its downstream, its
+/// run's) go from that job's rows to the jobs by key: `x CROSS JOIN jobs j` fixes that join
+/// order on SQLite, whose planner (without statistics) would otherwise drive `WHERE state =
+/// 'blocked' AND id IN (…)` from the state index and read every blocked job of every run on
+/// each completion: 1,000 per completion in the lease benchmark, 10,000 in a full run.
+/// PostgreSQL reads a CROSS JOIN with a WHERE as an inner join and plans it as it likes.
+/// `state_sql_tests` holds the SQLite plans to that.
+pub(crate) const PROMOTE_DEPENDENTS_SQL: &str = "UPDATE jobs SET state = 'queued', updated_at_ms = $2 WHERE id IN (\
+           SELECT j.id FROM job_dependencies x CROSS JOIN jobs j \
+           WHERE x.depends_on = $1 AND j.id = x.job_id AND j.state = 'blocked' \
+           AND NOT EXISTS (SELECT 1 FROM job_dependencies d JOIN jobs u ON u.id = d.depends_on \
+             WHERE d.job_id = j.id AND u.state != 'succeeded'))";
+
 /// `blocked → queued` for the dependents of `id` whose every dependency succeeded.
 pub async fn promote_dependents(
     tx: &mut Tx<'_>,
     id: &str,
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
-    Ok(sqlx::query(
-        "UPDATE jobs SET state = 'queued', updated_at_ms = $2 WHERE state = 'blocked' \
-         AND id IN (SELECT job_id FROM job_dependencies WHERE depends_on = $1) \
-         AND NOT EXISTS (SELECT 1 FROM job_dependencies d JOIN jobs u ON u.id = d.depends_on \
-           WHERE d.job_id = jobs.id AND u.state != 'succeeded')",
-    )
-    .bind(id)
-    .bind(now_ms)
-    .execute(&mut **tx)
-    .await?
-    .rows_affected())
+    Ok(sqlx::query(PROMOTE_DEPENDENTS_SQL)
+        .bind(id)
+        .bind(now_ms)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected())
 }
 
-/// `blocked → failed` for everything downstream of a job that failed for good.
-pub async fn fail_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
-    Ok(sqlx::query(
-        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
+pub(crate) const FAIL_DOWNSTREAM_SQL: &str = "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
            UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
          UPDATE jobs SET state = 'failed', failed_upstream = 1, \
            error = 'upstream job ' || $1 || ' failed', updated_at_ms = $2 \
-         WHERE state = 'blocked' AND id IN (SELECT id FROM down)",
-    )
-    .bind(id)
-    .bind(now_ms)
-    .execute(&mut **tx)
-    .await?
-    .rows_affected())
+         WHERE id IN (SELECT j.id FROM down CROSS JOIN jobs j \
+           WHERE j.id = down.id AND j.state = 'blocked')";
+
+/// `blocked → failed` for everything downstream of a job that failed for good.
+pub async fn fail_downstream(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<u64, sqlx::Error> {
+    Ok(sqlx::query(FAIL_DOWNSTREAM_SQL)
+        .bind(id)
+        .bind(now_ms)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected())
 }
 
 /// `failed | cancelled → queued | blocked` with a fresh attempt count (an operator's retry).
@@ -421,25 +431,32 @@ pub async fn run_root_failures(tx: &mut Tx<'_>, run_id: &str) -> Result<Vec<Stri
     .await
 }
 
+pub(crate) const UNBLOCK_DOWNSTREAM_SQL: &str = "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
+           UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
+         UPDATE jobs SET state = 'blocked', failed_upstream = 0, error = NULL, attempt = 0, \
+           updated_at_ms = $2 \
+         WHERE id IN (SELECT j.id FROM down CROSS JOIN jobs j \
+           WHERE j.id = down.id AND j.state = 'failed' AND j.failed_upstream = 1)";
+
 /// `failed → blocked` for the jobs downstream of `id` that failed only because it did.
 pub async fn unblock_downstream(
     tx: &mut Tx<'_>,
     id: &str,
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
-    Ok(sqlx::query(
-        "WITH RECURSIVE down(id) AS (SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
-           UNION SELECT d.job_id FROM job_dependencies d JOIN down ON d.depends_on = down.id) \
-         UPDATE jobs SET state = 'blocked', failed_upstream = 0, error = NULL, attempt = 0, \
-           updated_at_ms = $2 \
-         WHERE state = 'failed' AND failed_upstream = 1 AND id IN (SELECT id FROM down)",
-    )
-    .bind(id)
-    .bind(now_ms)
-    .execute(&mut **tx)
-    .await?
-    .rows_affected())
+    Ok(sqlx::query(UNBLOCK_DOWNSTREAM_SQL)
+        .bind(id)
+        .bind(now_ms)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected())
 }
+
+pub(crate) const CANCEL_FOR_RUN_SQL: &str = "UPDATE jobs SET state = 'cancelled', updated_at_ms = $2 WHERE id IN (\
+           SELECT j.id FROM run_jobs x CROSS JOIN jobs j \
+           WHERE x.run_id = $1 AND j.id = x.job_id AND j.state IN ('blocked', 'queued', 'leased') \
+           AND NOT EXISTS (SELECT 1 FROM run_jobs rj JOIN runs r ON r.id = rj.run_id \
+             WHERE rj.job_id = j.id AND r.state = 'active'))";
 
 /// `blocked | queued | leased → cancelled` for the open jobs of a cancelled run that no
 /// active run still needs.
@@ -448,18 +465,12 @@ pub async fn cancel_for_run(
     run_id: &str,
     now_ms: i64,
 ) -> Result<u64, sqlx::Error> {
-    Ok(sqlx::query(
-        "UPDATE jobs SET state = 'cancelled', updated_at_ms = $2 \
-         WHERE state IN ('blocked', 'queued', 'leased') \
-         AND id IN (SELECT job_id FROM run_jobs WHERE run_id = $1) \
-         AND NOT EXISTS (SELECT 1 FROM run_jobs rj JOIN runs r ON r.id = rj.run_id \
-           WHERE rj.job_id = jobs.id AND r.state = 'active')",
-    )
-    .bind(run_id)
-    .bind(now_ms)
-    .execute(&mut **tx)
-    .await?
-    .rows_affected())
+    Ok(sqlx::query(CANCEL_FOR_RUN_SQL)
+        .bind(run_id)
+        .bind(now_ms)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected())
 }
 
 /// One job.

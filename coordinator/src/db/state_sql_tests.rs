@@ -55,3 +55,37 @@ fn every_state_the_sql_names_is_a_state_of_the_enums() {
         [("queud".to_string(), false), ("active".to_string(), true)]
     );
 }
+
+/// The statements next to one job never read the jobs by state (every blocked job of every
+/// run) but by key, from that job's dependency or run rows (see `PROMOTE_DEPENDENTS_SQL`).
+#[tokio::test]
+async fn statements_next_to_one_job_read_the_jobs_by_key_not_by_state() {
+    use super::jobs::{
+        CANCEL_FOR_RUN_SQL, FAIL_DOWNSTREAM_SQL, PROMOTE_DEPENDENTS_SQL, UNBLOCK_DOWNSTREAM_SQL,
+    };
+    let (_folder, pool) = super::open_temp().await;
+    for (name, sql) in [
+        ("promote_dependents", PROMOTE_DEPENDENTS_SQL),
+        ("fail_downstream", FAIL_DOWNSTREAM_SQL),
+        ("unblock_downstream", UNBLOCK_DOWNSTREAM_SQL),
+        ("cancel_for_run", CANCEL_FOR_RUN_SQL),
+    ] {
+        let plan: Vec<(i64, i64, i64, String)> =
+            sqlx::query_as(sqlx::AssertSqlSafe(format!("EXPLAIN QUERY PLAN {sql}")))
+                .fetch_all(&pool)
+                .await
+                .unwrap();
+        let details: Vec<&str> = plan.iter().map(|row| row.3.as_str()).collect();
+        assert!(
+            details.iter().any(|d| d.starts_with("SEARCH jobs USING")
+                && d.ends_with("INDEX sqlite_autoindex_jobs_1 (id=?)")),
+            "{name} updates the jobs by key: {details:#?}"
+        );
+        assert!(
+            !details
+                .iter()
+                .any(|d| d.contains("(state=?)") || d.starts_with("SCAN j")),
+            "{name} reads jobs by state: {details:#?}"
+        );
+    }
+}
