@@ -2,7 +2,8 @@
 //! with 8 concurrent clients, and the p50/p99 latency of the results endpoints and of the
 //! dashboard's pages with 10k jobs and 100k result rows. `cargo bench -p nrgs-coordinator --bench leases`
 //! on SQLite (a temporary file), `… -- --db postgres://user@host:port/db` on PostgreSQL (each
-//! part of the bench creates a fresh database on that server).
+//! part of the bench creates a fresh database on that server); `… -- --only leases` or
+//! `--only results` runs one part.
 
 use nrgs_coordinator::config::{ServeConfig, Timings};
 use nrgs_coordinator::db;
@@ -285,6 +286,14 @@ fn main() -> anyhow::Result<()> {
         Some(url) => format!("PostgreSQL at {}", db::redacted(url)),
         None => "SQLite WAL on a temp file".to_string(),
     };
+    let only = args
+        .iter()
+        .position(|arg| arg == "--only")
+        .and_then(|at| args.get(at + 1).cloned());
+    anyhow::ensure!(
+        matches!(only.as_deref(), None | Some("leases" | "results")),
+        "--only takes leases or results, not {only:?}"
+    );
     POSTGRES.set(postgres).expect("set once");
     println!(
         "machine: {threads} cores available, tokio multi-thread runtime with {threads} threads, {backend}"
@@ -295,8 +304,13 @@ fn main() -> anyhow::Result<()> {
         .build()?;
     runtime.block_on(async {
         tokio::time::timeout(Duration::from_secs(600), async {
-            lease_cycles().await?;
-            results_latency().await
+            if only.as_deref() != Some("results") {
+                lease_cycles().await?;
+            }
+            if only.as_deref() != Some("leases") {
+                results_latency().await?;
+            }
+            anyhow::Ok(())
         })
         .await?
     })
