@@ -270,7 +270,10 @@ impl Store {
     /// `s3://` URL without a trailing `/`; anything else as given.
     pub fn shareable_url(url: &str) -> Result<String, StoreError> {
         if url.contains("://") && !url.starts_with("file://") {
-            return Ok(url.trim_end_matches('/').to_string());
+            // `s3://bucket/prefix/` loses its trailing `/`; `memory://` keeps its `//` (as
+            // `memory:` it would name a folder of that name in the working directory).
+            let trimmed = url.trim_end_matches('/');
+            return Ok(if trimmed.ends_with(':') { url } else { trimmed }.to_string());
         }
         let path = std::path::PathBuf::from(url.strip_prefix("file://").unwrap_or(url));
         let invalid = |reason: String| StoreError::InvalidUrl {

@@ -563,3 +563,22 @@ async fn errors_that_retrying_cannot_help_fail_at_once() {
     assert!(matches!(error, StoreError::NotFound { .. }), "{error}");
     assert!(started.elapsed() < std::time::Duration::from_millis(20));
 }
+
+/// What workers are told: a folder as its absolute path, an S3 URL without a trailing `/`, an
+/// in-memory store as `memory://` (the lease benchmark once wrote to a `memory:` folder).
+#[test]
+fn shareable_urls_keep_the_scheme_and_make_folders_absolute() {
+    assert_eq!(Store::shareable_url("memory://").unwrap(), "memory://");
+    assert_eq!(
+        Store::shareable_url("s3://bucket/prefix/").unwrap(),
+        "s3://bucket/prefix"
+    );
+    let folder = tempfile::tempdir().unwrap();
+    let relative = folder.path().join("a").join("..").join("store");
+    let shared = Store::shareable_url(relative.to_str().unwrap()).unwrap();
+    assert_eq!(
+        std::path::Path::new(&shared),
+        std::fs::canonicalize(folder.path()).unwrap().join("store")
+    );
+    assert!(Store::open(&Store::shareable_url("memory://").unwrap()).is_ok());
+}
