@@ -1,5 +1,5 @@
-//! The `nrgs-coordinator` command line: `serve`, `report`, `slurm-submit` and `completions`
-//! run here; every other command is a client of a running coordinator's REST API
+//! The `nrgs-coordinator` command line: `serve`, `report` (unless given `--coordinator`),
+//! `slurm-submit` and `completions` run here; every other command is a client of a running coordinator's REST API
 //! (`--coordinator`, `NRGS_COORDINATOR`), so it works from any host that reaches it. Every
 //! listing takes `--json` for scripts.
 
@@ -23,8 +23,35 @@ use std::time::Duration;
 #[derive(Parser)]
 #[command(name = "nrgs-coordinator", version, about)]
 pub struct Cli {
+    /// How log lines are written to stderr: text, or one JSON object per line.
+    #[arg(long, global = true, env = "NRGS_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
     #[command(subcommand)]
     pub command: Command,
+}
+
+/// How log lines are written to stderr (`--log-format`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    #[default]
+    Text,
+    /// One JSON object per line (`timestamp`, `level`, `target`, `fields`), for log
+    /// collectors.
+    Json,
+}
+
+/// Installs the process's log subscriber: `RUST_LOG` filters (default `info`), stderr.
+pub fn init_logging(format: LogFormat) {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
 }
 
 #[derive(Subcommand)]
@@ -44,7 +71,8 @@ pub enum Command {
     /// Export a run's results.
     #[command(subcommand)]
     Results(ResultsCommand),
-    /// Write the benchmark report (Markdown + SVG, LaTeX tables) of a run from the database.
+    /// Write the benchmark report (Markdown + SVG, LaTeX tables) of a run from the database, or
+    /// from a running coordinator over REST (`--coordinator`).
     Report(ReportArgs),
     /// Submit a Slurm job array of workers (deploy/slurm/workers.sbatch, filled), or print it.
     SlurmSubmit(crate::slurm::SlurmSubmitArgs),
@@ -848,8 +876,13 @@ pub async fn run(cli: Cli) -> Result<()> {
         Command::Runs(command) => runs(&command).await?,
         Command::Results(command) => results(&command).await?,
         Command::Report(args) => {
-            let pool = crate::db::open(&args.database).await?;
-            let path = crate::report::write(&pool, &args).await?;
+            let path = match &args.coordinator {
+                Some(coordinator) => crate::report::fetch(coordinator, &args).await?,
+                None => {
+                    let pool = crate::db::open(&args.database).await?;
+                    crate::report::write(&pool, &args).await?
+                }
+            };
             println!("wrote {}", path.display());
         }
         Command::SlurmSubmit(args) => crate::slurm::submit(&args)?,

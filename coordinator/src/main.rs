@@ -3,15 +3,10 @@
 
 use anyhow::Result;
 use clap::Parser;
-use nrgs_coordinator::cli::{Cli, run};
+use nrgs_coordinator::cli::{Cli, init_logging, run};
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let cli = Cli::parse();
+    init_logging(cli.log_format);
     tokio::runtime::Runtime::new()?.block_on(run(cli))
 }

@@ -39,6 +39,13 @@ pub struct ReportArgs {
     /// tables as LaTeX (booktabs) for a paper.
     #[arg(long, value_enum, default_value_t = ReportFormat::Markdown)]
     pub format: ReportFormat,
+    /// Read the report from a running coordinator over REST (`GET /api/runs/{id}/report`)
+    /// instead of from `--db` and `--store`, so that it runs on any host that reaches the
+    /// coordinator.
+    #[arg(long)]
+    pub coordinator: Option<String>,
+    #[command(flatten)]
+    pub token: crate::config::TokenArgs,
 }
 
 /// What `report` writes.
@@ -584,6 +591,42 @@ pub async fn write(pool: &Pool, args: &ReportArgs) -> Result<PathBuf> {
     if args.format == ReportFormat::Latex {
         figures.push(("tables.tex".into(), report.latex()));
     }
+    write_files(&args.out, &markdown, &figures)
+}
+
+/// `report --coordinator URL`: the same files as [`write`], made by the coordinator from its
+/// database and store (`GET /api/runs/{id}/report`) and unpacked into `--out`.
+pub async fn fetch(coordinator: &str, args: &ReportArgs) -> Result<PathBuf> {
+    use std::io::Read as _;
+    let client = crate::cli::Client::new(&crate::cli::ClientArgs {
+        coordinator: coordinator.to_string(),
+        token: args.token.clone(),
+    });
+    let encode =
+        |text: &str| url::form_urlencoded::byte_serialize(text.as_bytes()).collect::<String>();
+    let mut path = format!("/api/runs/{}/report", encode(&args.run));
+    if !args.noise_runs.is_empty() {
+        let list: Vec<String> = args.noise_runs.iter().map(|run| encode(run)).collect();
+        path.push_str(&format!("?noise_runs={}", list.join(",")));
+    }
+    let bytes = client.get_bytes(&path).await?;
+    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes))
+        .with_context(|| format!("the report of {} from {coordinator} is not a zip", args.run))?;
+    let mut markdown = None;
+    let mut figures = Vec::new();
+    for index in 0..archive.len() {
+        let mut file = archive.by_index(index)?;
+        let name = file.name()?.to_string();
+        let mut contents = String::new();
+        file.read_to_string(&mut contents)
+            .with_context(|| format!("reading {name} of the report archive"))?;
+        match name.as_str() {
+            "report.md" => markdown = Some(contents),
+            "tables.tex" if args.format != ReportFormat::Latex => {}
+            _ => figures.push((name, contents)),
+        }
+    }
+    let markdown = markdown.context("the report archive holds no report.md")?;
     write_files(&args.out, &markdown, &figures)
 }
 

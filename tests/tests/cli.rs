@@ -1,8 +1,9 @@
 //! Every `nrgs-coordinator` client command against a real coordinator process: datasets
 //! (list, add, synth), submit with `--grid` axes, seeds, priority and variants, runs (list,
 //! show, cancel, retry-failed), status (table and JSON), results export (CSV, Parquet, job
-//! runtimes), the report as a zip over REST and as LaTeX, and `completions bash` (checked by
-//! `bash -n`). No worker runs: a job is leased and failed by hand through REST.
+//! runtimes), the report as a zip over REST, as LaTeX and through `report --coordinator`, and
+//! `completions bash` (checked by `bash -n`). No worker runs: a job is leased and failed by
+//! hand through REST.
 
 use anyhow::{Context, Result, ensure};
 use nrgs_schemas::api::{
@@ -291,6 +292,50 @@ async fn every_client_command_works_against_a_real_coordinator() -> Result<()> {
         "{tex}"
     );
     ensure!(out.join("report.md").exists());
+    // The same report over REST, from a host with no database: the same files, byte for byte.
+    let fetched = dir.path().join("report-rest");
+    cli(
+        &url,
+        &[
+            "report",
+            "--run",
+            &run.run_id,
+            "--format",
+            "latex",
+            "--coordinator",
+            &url,
+            "--db",
+            "/nonexistent/never-opened.db",
+            "--out",
+            fetched.to_str().context("path")?,
+        ],
+    )?;
+    let listing = |folder: &Path| -> Result<Vec<(String, Vec<u8>)>> {
+        let mut files = Vec::new();
+        for entry in std::fs::read_dir(folder)? {
+            let path = entry?.path();
+            let name = path
+                .file_name()
+                .context("name")?
+                .to_string_lossy()
+                .into_owned();
+            files.push((name, std::fs::read(&path)?));
+        }
+        files.sort();
+        Ok(files)
+    };
+    let (local, remote) = (listing(&out)?, listing(&fetched)?);
+    ensure!(
+        local.len() > 2,
+        "report.md, tables.tex and figures: {}",
+        local.len()
+    );
+    ensure!(
+        local == remote,
+        "the report over REST differs from the one from the database: {:?} against {:?}",
+        local.iter().map(|f| &f.0).collect::<Vec<_>>(),
+        remote.iter().map(|f| &f.0).collect::<Vec<_>>()
+    );
 
     // Cancel, then the run says so.
     let cancelled: RunInfo = json(&cli(&url, &["runs", "cancel", &run.run_id, "--json"])?)?;
@@ -326,5 +371,85 @@ async fn every_client_command_works_against_a_real_coordinator() -> Result<()> {
 fn check_bash(path: &Path) -> Result<()> {
     let status = Command::new("bash").arg("-n").arg(path).status()?;
     ensure!(status.success(), "bash -n refused {}", path.display());
+    Ok(())
+}
+
+/// `--log-format json` on the coordinator and `NRGS_LOG_FORMAT=json` on a worker: every line
+/// either writes to stderr is one JSON object with the event's level and fields, and the
+/// events a log collector looks for are there ("coordinator listening", "registered").
+#[test]
+fn json_logs_are_one_object_per_line_on_both_binaries() -> Result<()> {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let dir = tempfile::tempdir()?;
+    let store = dir.path().join("store").to_string_lossy().into_owned();
+    let coordinator_log = dir.path().join("coordinator.log");
+    let child = Command::new(binary("nrgs-coordinator"))
+        .args(["--log-format", "json", "serve", "--listen", "127.0.0.1:0"])
+        .args(["--store", &store, "--db"])
+        .arg(dir.path().join("state.db"))
+        .env("NRGS_TOKEN", TEST_TOKEN)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&coordinator_log)?)
+        .spawn()?;
+    let mut coordinator = nrgs_tests::Process {
+        child,
+        name: "coordinator".into(),
+    };
+    let mut line = String::new();
+    let stdout = coordinator.child.stdout.take().context("stdout")?;
+    BufReader::new(stdout).read_line(&mut line)?;
+    let url = line
+        .trim()
+        .strip_prefix("listening on ")
+        .with_context(|| format!("first line {line:?}"))?
+        .to_string();
+    let worker_log = dir.path().join("worker.log");
+    let mut worker = nrgs_tests::start_worker_with(
+        &url,
+        &store,
+        "json-logs",
+        &worker_log,
+        &[("NRGS_LOG_FORMAT".into(), "json".into())],
+    )?;
+    let started = std::time::Instant::now();
+    while !std::fs::read_to_string(&worker_log)?.contains("registered") {
+        ensure!(
+            started.elapsed() < std::time::Duration::from_secs(60),
+            "the worker did not register: {}",
+            std::fs::read_to_string(&worker_log)?
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    worker.kill();
+    coordinator.kill();
+    for (log, message) in [
+        (&coordinator_log, "coordinator listening"),
+        (&worker_log, "registered"),
+    ] {
+        let text = std::fs::read_to_string(log)?;
+        let events: Vec<serde_json::Value> = text
+            .lines()
+            .map(|line| {
+                serde_json::from_str(line)
+                    .with_context(|| format!("{}: not one JSON object: {line:?}", log.display()))
+            })
+            .collect::<Result<_>>()?;
+        ensure!(
+            events.iter().all(|event| event["level"].is_string()
+                && event["timestamp"].is_string()
+                && event["fields"].is_object()),
+            "{}: {text}",
+            log.display()
+        );
+        ensure!(
+            events
+                .iter()
+                .any(|event| event["fields"]["message"] == message && event["level"] == "INFO"),
+            "{} has no {message:?} event: {text}",
+            log.display()
+        );
+    }
     Ok(())
 }

@@ -413,17 +413,46 @@ pub async fn parquet(
     ))
 }
 
+/// Query of `GET /api/runs/{id}/report`.
+#[derive(Debug, Clone, Default, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct ReportQuery {
+    /// Runs of the same trials on datasets with other noise levels, in increasing noise,
+    /// comma-separated: with the main run they make the noise study (`report --noise-run`).
+    pub noise_runs: Option<String>,
+}
+
 /// A run's benchmark report as a zip archive (`report.md`, its SVG figures and
 /// `tables.tex`): what `nrgs-coordinator report` writes, from any host that reaches the
-/// coordinator.
-#[utoipa::path(get, path = "/api/runs/{id}/report", params(("id" = String, Path)),
+/// coordinator (`report --coordinator URL` fetches and unpacks it).
+#[utoipa::path(get, path = "/api/runs/{id}/report", params(("id" = String, Path), ReportQuery),
     responses((status = 200, content_type = "application/zip", body = Vec<u8>), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn report(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    super::ApiQuery(query): super::ApiQuery<ReportQuery>,
 ) -> Result<impl IntoResponse, AppError> {
     require_run(&state, &id).await?;
-    let report = crate::report::Report::load(&state.pool, &state.store, &id, &[])
+    let noise_runs: Vec<String> = match &query.noise_runs {
+        None => Vec::new(),
+        Some(list) => list.split(',').map(|run| run.trim().to_string()).collect(),
+    };
+    if noise_runs.len() > 16 {
+        return Err(AppError::BadRequest(format!(
+            "noise_runs names {} runs; a noise study takes at most 16",
+            noise_runs.len()
+        )));
+    }
+    for run in &noise_runs {
+        if run.is_empty() {
+            return Err(AppError::BadRequest(
+                "noise_runs holds an empty run id (a comma too many?)".into(),
+            ));
+        }
+        require_run(&state, run).await?;
+    }
+    let report = crate::report::Report::load(&state.pool, &state.store, &id, &noise_runs)
         .await
         .map_err(|e| AppError::Internal(format!("loading the report of {id}: {e:#}")))?;
     let bytes = crate::report::zip_archive(&report)
