@@ -594,7 +594,7 @@ pub async fn write(pool: &Pool, args: &ReportArgs) -> Result<PathBuf> {
     write_files(&args.out, &markdown, &figures)
 }
 
-/// `report --coordinator URL`: the same files as [`write`], made by the coordinator from its
+/// `report --coordinator URL`: the same files as [`write()`], made by the coordinator from its
 /// database and store (`GET /api/runs/{id}/report`) and unpacked into `--out`.
 pub async fn fetch(coordinator: &str, args: &ReportArgs) -> Result<PathBuf> {
     use std::io::Read as _;
