@@ -419,7 +419,9 @@ pub async fn parquet(
 #[serde(deny_unknown_fields)]
 pub struct ReportQuery {
     /// Runs of the same trials on datasets with other noise levels, in increasing noise,
-    /// comma-separated: with the main run they make the noise study (`report --noise-run`).
+    /// comma-separated (at most 16, none empty): with the main run they make the noise
+    /// study (`report --noise-run`).
+    #[param(pattern = r"^[^,\s]+(,[^,\s]+){0,15}$")]
     pub noise_runs: Option<String>,
 }
 
@@ -427,7 +429,8 @@ pub struct ReportQuery {
 /// `tables.tex`): what `nrgs-coordinator report` writes, from any host that reaches the
 /// coordinator (`report --coordinator URL` fetches and unpacks it).
 #[utoipa::path(get, path = "/api/runs/{id}/report", params(("id" = String, Path), ReportQuery),
-    responses((status = 200, content_type = "application/zip", body = Vec<u8>), (status = 404, body = nrgs_schemas::api::ErrorBody)))]
+    responses((status = 200, content_type = "application/zip", body = Vec<u8>),
+        (status = 404, body = nrgs_schemas::api::ErrorBody)))]
 pub async fn report(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
