@@ -273,6 +273,19 @@ impl Api {
         Ok(serde_json::from_str(&text)?)
     }
 
+    /// GET `path`; returns the status and the body text, whatever the status (an error only
+    /// when the coordinator could not be reached or did not answer within 10 s).
+    pub async fn get_status(&self, path: &str) -> Result<(u16, String)> {
+        let response = self
+            .http
+            .get(format!("{}{path}", self.base_url))
+            .bearer_auth(TEST_TOKEN)
+            .timeout(Duration::from_secs(10))
+            .send()
+            .await?;
+        Ok((response.status().as_u16(), response.text().await?))
+    }
+
     /// POST a JSON body; returns the status and the body text.
     pub async fn post(&self, path: &str, body: &serde_json::Value) -> Result<(u16, String)> {
         let response = self

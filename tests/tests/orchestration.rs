@@ -913,3 +913,6 @@ mod two_coordinators;
 
 #[path = "orchestration/slurm.rs"]
 mod slurm;
+
+#[path = "orchestration/postgres_restart.rs"]
+mod postgres_restart;
