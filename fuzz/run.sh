@@ -17,15 +17,34 @@ if [ ${#targets[@]} -eq 0 ]; then
     mapfile -t targets < <(cargo +nightly fuzz list)
 fi
 mkdir -p logs
-status=0
-printf '%-18s %12s %9s %9s %8s  %s\n' target executions exec/s coverage features result
-for target in "${targets[@]}"; do
+# libFuzzer runs one process per target: NRGS_FUZZ_JOBS targets at a time (default: one per
+# core), each for SECONDS, so that a machine's cores are all at work; the table comes in order.
+jobs=${NRGS_FUZZ_JOBS:-$(nproc)}
+
+run_one() {
+    local target=$1
     mkdir -p "corpus/$target"
-    log="logs/$target.log"
+    local log="logs/$target.log"
     cargo +nightly fuzz run "${NRGS_FUZZ_BUILD:--O}" "$target" "corpus/$target" -- \
         -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 \
         >"$log" 2>&1
-    rc=$?
+    echo $? >"logs/$target.rc"
+}
+
+for target in "${targets[@]}"; do
+    rm -f "logs/$target.rc"
+    while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do
+        wait -n || true
+    done
+    run_one "$target" &
+done
+wait
+
+status=0
+printf '%-18s %12s %9s %9s %8s  %s\n' target executions exec/s coverage features result
+for target in "${targets[@]}"; do
+    log="logs/$target.log"
+    rc=$(cat "logs/$target.rc" 2>/dev/null || echo '?')
     runs=$(sed -n 's/^Done \([0-9]*\) runs in.*/\1/p' "$log" | tail -n 1)
     rate=$(sed -n 's/^stat::average_exec_per_sec: *\([0-9]*\)/\1/p' "$log" | tail -n 1)
     last=$(grep -E '^#[0-9]+' "$log" | tail -n 1)
