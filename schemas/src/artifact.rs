@@ -242,6 +242,38 @@ pub struct FileEntry {
     pub sha256: String,
 }
 
+/// A file of the dataset that a stage read directly, as the store listed it when the stage
+/// ran: the stage's files' digest in the cache key (`nrgs_schemas::plan::SceneFiles`) is the
+/// hash of these, one `path \t size \t version` line each.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetFile {
+    /// The path inside the scene's folder (`point_cloud.ply`, `label/frame_00001.json`;
+    /// `../text_embeddings.parquet` for the dataset's embeddings).
+    pub path: String,
+    pub size_bytes: u64,
+    /// The store's ETag of the object, or its modification time in Unix milliseconds where
+    /// the store has no ETag.
+    pub version: String,
+}
+
+impl DatasetFile {
+    /// Its line in the digest of its stage's files.
+    pub fn digest_line(&self) -> String {
+        format!("{}\t{}\t{}\n", self.path, self.size_bytes, self.version)
+    }
+}
+
+/// The digest of a stage's dataset files (the value a cache key holds), over their lines in
+/// the order the store listed them.
+pub fn dataset_files_digest(files: &[DatasetFile]) -> String {
+    let mut hasher = Sha256::new();
+    for file in files {
+        hasher.update(file.digest_line().as_bytes());
+    }
+    hex::encode(hasher.finalize())
+}
+
 /// The manifest of a committed artifact.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -254,6 +286,13 @@ pub struct Manifest {
     pub params: serde_json::Value,
     /// Cache keys of the input artifacts.
     pub inputs: Vec<CacheKey>,
+    /// The dataset files the stage read directly (ingest: the scene's PLY, cameras and split
+    /// lists; lift: its feature files; evaluate: its labels and the text embeddings), as the
+    /// store listed them when the job ran. Empty for stages that read none, for a synthetic
+    /// dataset's (its files follow from its synth params) and in manifests of earlier
+    /// versions.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dataset_files: Vec<DatasetFile>,
     /// The job that produced it, when a coordinator scheduled it.
     pub producing_job: Option<String>,
     pub attempt_id: String,
@@ -364,6 +403,7 @@ mod tests {
             code_version: 1,
             params: serde_json::to_value(LiftParams::default()).unwrap(),
             inputs: vec![],
+            dataset_files: vec![],
             producing_job: Some("job-1".into()),
             attempt_id: "a1".into(),
             committed_at: "2026-12-12T00:00:00Z".into(),
@@ -382,6 +422,44 @@ mod tests {
         assert_eq!(serde_json::from_str::<Manifest>(&text).unwrap(), manifest);
         assert_eq!(manifest.num_rows_of("level_1"), 10);
         assert_eq!(manifest.num_rows_of("level_2"), 0);
+        // No dataset files: no key (the manifests of earlier versions read the same), and
+        // the listed ones round-trip.
+        assert!(!text.contains("dataset_files"));
+        let listed = Manifest {
+            dataset_files: vec![DatasetFile {
+                path: "point_cloud.ply".into(),
+                size_bytes: 12,
+                version: "\"e1\"".into(),
+            }],
+            ..manifest
+        };
+        let text = serde_json::to_string(&listed).unwrap();
+        assert_eq!(serde_json::from_str::<Manifest>(&text).unwrap(), listed);
+    }
+
+    /// The digest of a stage's dataset files is the one its cache keys have held since files
+    /// entered them: SHA-256 over one `path \t size \t version` line per file, in order.
+    #[test]
+    fn the_dataset_files_digest_hashes_one_line_per_file_in_order() {
+        let files = [
+            DatasetFile {
+                path: "point_cloud.ply".into(),
+                size_bytes: 12,
+                version: "e1".into(),
+            },
+            DatasetFile {
+                path: "test.txt".into(),
+                size_bytes: 3,
+                version: "1700000000000".into(),
+            },
+        ];
+        let expected = hex::encode(Sha256::digest(
+            b"point_cloud.ply\t12\te1\ntest.txt\t3\t1700000000000\n",
+        ));
+        assert_eq!(dataset_files_digest(&files), expected);
+        let reversed = [files[1].clone(), files[0].clone()];
+        assert_ne!(dataset_files_digest(&reversed), expected);
+        assert_eq!(dataset_files_digest(&[]), hex::encode(Sha256::digest(b"")));
     }
 }
 

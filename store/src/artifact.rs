@@ -9,7 +9,8 @@ use super::{Store, StoreError, sha256_hex};
 use arrow_schema::SchemaRef;
 use bytes::Bytes;
 use nrgs_schemas::artifact::{
-    ArtifactLocation, CacheKey, FileEntry, MANIFEST_SCHEMA_VERSION, Manifest, ShardEntry,
+    ArtifactLocation, CacheKey, DatasetFile, FileEntry, MANIFEST_SCHEMA_VERSION, Manifest,
+    ShardEntry,
 };
 use nrgs_schemas::stage::Stage;
 
@@ -19,6 +20,8 @@ pub struct CommitDetails {
     pub stage: Stage,
     pub params: serde_json::Value,
     pub inputs: Vec<CacheKey>,
+    /// The dataset files the stage read ([`nrgs_schemas::Manifest::dataset_files`]).
+    pub dataset_files: Vec<DatasetFile>,
     pub producing_job: Option<String>,
     pub summary: serde_json::Value,
 }
@@ -115,6 +118,7 @@ impl ArtifactWriter {
             code_version: details.stage.code_version(),
             params: details.params,
             inputs: details.inputs,
+            dataset_files: details.dataset_files,
             producing_job: details.producing_job,
             attempt_id: self.attempt_id.clone(),
             committed_at: humantime::format_rfc3339_seconds(std::time::SystemTime::now())

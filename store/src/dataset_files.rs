@@ -6,11 +6,12 @@
 //! whose files changed after it was planned.
 
 use crate::{Store, StoreError};
-use nrgs_schemas::artifact::{dataset_file_key, text_embeddings_key};
+use nrgs_schemas::artifact::{
+    DatasetFile, dataset_file_key, dataset_files_digest, text_embeddings_key,
+};
 use nrgs_schemas::plan::SceneFiles;
 use nrgs_schemas::{DatasetName, SceneName, Stage};
 use object_store::ObjectMeta;
-use sha2::{Digest, Sha256};
 
 /// The stage that reads a file of the scene's folder, by its path inside the folder.
 fn reader(relative: &str) -> Stage {
@@ -23,22 +24,83 @@ fn reader(relative: &str) -> Stage {
     }
 }
 
-/// One line of a digest: the key, the size and the ETag (or the modification time where the
-/// store has no ETag).
-fn line(key: &str, object: &ObjectMeta) -> String {
+/// A listed object as a [`DatasetFile`]: its path, size and ETag (or the modification time
+/// where the store has no ETag).
+fn dataset_file(path: &str, object: &ObjectMeta) -> DatasetFile {
     let version = object
         .e_tag
         .clone()
         .unwrap_or_else(|| object.last_modified.timestamp_millis().to_string());
-    format!("{key}\t{}\t{version}\n", object.size)
+    DatasetFile {
+        path: path.to_string(),
+        size_bytes: object.size,
+        version,
+    }
 }
 
-fn digest(lines: &[String]) -> String {
-    let mut hasher = Sha256::new();
-    for line in lines {
-        hasher.update(line.as_bytes());
+/// The dataset files each stage of a scene reads, in the store's listing order.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SceneListing {
+    /// `point_cloud.ply`, `cameras.json`, `sparse/`, `test.txt` and the rest of the scene's
+    /// folder but its features and labels.
+    pub ingest: Vec<DatasetFile>,
+    /// `language_features/`.
+    pub lift: Vec<DatasetFile>,
+    /// `label/` and the dataset's `text_embeddings.parquet`.
+    pub evaluate: Vec<DatasetFile>,
+}
+
+impl SceneListing {
+    /// The files a stage reads; none for a stage that reads no dataset file.
+    pub fn of_stage(&self, stage: Stage) -> &[DatasetFile] {
+        match stage {
+            Stage::Ingest => &self.ingest,
+            Stage::Lift => &self.lift,
+            Stage::Evaluate => &self.evaluate,
+            Stage::Synth | Stage::Regularize => &[],
+        }
     }
-    hex::encode(hasher.finalize())
+
+    /// Their digests, as the cache keys hold them.
+    pub fn digests(&self) -> SceneFiles {
+        SceneFiles {
+            ingest: Some(dataset_files_digest(&self.ingest)),
+            lift: Some(dataset_files_digest(&self.lift)),
+            evaluate: Some(dataset_files_digest(&self.evaluate)),
+        }
+    }
+}
+
+/// The files each stage of a scene reads, from the store as it is now: one listing of the
+/// scene's folder and a look at the dataset's text embeddings.
+pub async fn scene_listing(
+    store: &Store,
+    dataset: &DatasetName,
+    scene: &SceneName,
+) -> Result<SceneListing, StoreError> {
+    let folder = dataset_file_key(dataset, scene, "");
+    let folder = folder.trim_end_matches('/');
+    let mut listing = SceneListing::default();
+    for object in store.list(folder).await? {
+        let key = object.location.as_ref();
+        let relative = key
+            .strip_prefix(folder)
+            .unwrap_or(key)
+            .trim_start_matches('/');
+        let files = match reader(relative) {
+            Stage::Lift => &mut listing.lift,
+            Stage::Evaluate => &mut listing.evaluate,
+            _ => &mut listing.ingest,
+        };
+        files.push(dataset_file(relative, &object));
+    }
+    let texts = text_embeddings_key(dataset);
+    if let Some(object) = store.head(&texts).await? {
+        listing
+            .evaluate
+            .push(dataset_file("../text_embeddings.parquet", &object));
+    }
+    Ok(listing)
 }
 
 /// The digests of the files each stage of a scene reads, from the store as it is now.
@@ -47,31 +109,7 @@ pub async fn scene_files(
     dataset: &DatasetName,
     scene: &SceneName,
 ) -> Result<SceneFiles, StoreError> {
-    let folder = dataset_file_key(dataset, scene, "");
-    let folder = folder.trim_end_matches('/');
-    let (mut ingest, mut lift, mut evaluate) = (Vec::new(), Vec::new(), Vec::new());
-    for object in store.list(folder).await? {
-        let key = object.location.as_ref();
-        let relative = key
-            .strip_prefix(folder)
-            .unwrap_or(key)
-            .trim_start_matches('/');
-        let lines = match reader(relative) {
-            Stage::Lift => &mut lift,
-            Stage::Evaluate => &mut evaluate,
-            _ => &mut ingest,
-        };
-        lines.push(line(relative, &object));
-    }
-    let texts = text_embeddings_key(dataset);
-    if let Some(object) = store.head(&texts).await? {
-        evaluate.push(line("../text_embeddings.parquet", &object));
-    }
-    Ok(SceneFiles {
-        ingest: Some(digest(&ingest)),
-        lift: Some(digest(&lift)),
-        evaluate: Some(digest(&evaluate)),
-    })
+    Ok(scene_listing(store, dataset, scene).await?.digests())
 }
 
 #[cfg(test)]

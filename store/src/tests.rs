@@ -74,6 +74,7 @@ fn details() -> CommitDetails {
         stage: Stage::Lift,
         params: serde_json::json!({}),
         inputs: vec![],
+        dataset_files: vec![],
         producing_job: Some("job-7".into()),
         summary: serde_json::json!({"num_gaussians": 10}),
     }

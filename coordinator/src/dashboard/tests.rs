@@ -224,6 +224,7 @@ async fn user_strings_are_escaped_on_every_page() {
             stage: Stage::Evaluate,
             params: serde_json::json!({}),
             inputs: vec![],
+            dataset_files: vec![],
             producing_job: Some(job_id.clone()),
             summary: serde_json::to_value(&evaluation).unwrap(),
         })
@@ -649,6 +650,7 @@ async fn commit_training_logs(f: &crate::test_support::Fixture) {
                 stage: Stage::Regularize,
                 params: serde_json::json!({}),
                 inputs: vec![],
+                dataset_files: vec![],
                 producing_job: Some(job_id.clone()),
                 summary: serde_json::json!({"training_log": {"shared": log}}),
             })

@@ -183,6 +183,11 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
             "committed_at": manifest.committed_at,
             "producing_job": manifest.producing_job,
             "inputs": manifest.inputs,
+            "dataset_files": manifest
+                .dataset_files
+                .iter()
+                .map(|f| json!({"path": f.path, "bytes": f.size_bytes, "version": f.version}))
+                .collect::<Vec<_>>(),
             "shard_sets": sets,
             "files": manifest.files.iter().map(|f| json!({"name": f.name, "bytes": f.size_bytes})).collect::<Vec<_>>(),
             "summary": manifest.summary,

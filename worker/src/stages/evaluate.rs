@@ -214,6 +214,7 @@ async fn produce_evaluation(
                 lifted.location.cache_key.clone(),
                 features.location.cache_key.clone(),
             ],
+            dataset_files: job.dataset_files.clone(),
             producing_job: ctx.producing_job.clone(),
             summary: serde_json::to_value(&evaluation).expect("evaluation serializes"),
         })

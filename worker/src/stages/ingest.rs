@@ -12,7 +12,7 @@ use arrow_array::{Array, ArrayRef, Float32Array, RecordBatch, UInt32Array};
 use bytes::Bytes;
 use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::gaussians_schema;
-use nrgs_schemas::artifact::{ArtifactLocation, Manifest, dataset_file_key};
+use nrgs_schemas::artifact::{Manifest, dataset_file_key};
 use nrgs_schemas::limits::quote;
 use nrgs_schemas::stage::IngestParams;
 use nrgs_schemas::{CameraRecord, CamerasFile, DatasetName, SceneName, Split, Stage};
@@ -58,7 +58,7 @@ impl PipelineStage for Ingest {
         ctx: &StageContext,
         job: &StageJob<'_, IngestParams>,
     ) -> Result<Manifest, StageError> {
-        produce_gaussians(ctx, job.dataset, job.scene, job.params, job.output.clone()).await
+        produce_gaussians(ctx, job).await
     }
 }
 
@@ -287,14 +287,13 @@ pub async fn run_ingest(
     run_stage::<Ingest>(ctx, &job).await
 }
 
-/// Reads the scene and commits its gaussians artifact at `location`.
+/// Reads the scene and commits its gaussians artifact at the job's output.
 async fn produce_gaussians(
     ctx: &StageContext,
-    dataset: &DatasetName,
-    scene: &SceneName,
-    params: &IngestParams,
-    location: ArtifactLocation,
+    job: &StageJob<'_, IngestParams>,
 ) -> Result<Manifest, StageError> {
+    let (dataset, scene, params) = (job.dataset, job.scene, job.params);
+    let location = job.output.clone();
     let ply_key = dataset_file_key(dataset, scene, "point_cloud.ply");
     let ply_bytes = get_optional(&ctx.store, &ply_key).await?.ok_or_else(|| {
         StageError::bad_input(format!(
@@ -372,6 +371,7 @@ async fn produce_gaussians(
             stage: Stage::Ingest,
             params: serde_json::to_value(params).expect("params serialize"),
             inputs: vec![],
+            dataset_files: job.dataset_files.clone(),
             producing_job: ctx.producing_job.clone(),
             summary,
         })

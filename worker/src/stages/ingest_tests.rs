@@ -347,6 +347,26 @@ async fn a_job_whose_files_changed_after_planning_is_refused() {
         .await
         .unwrap();
     assert_eq!(output.manifest.location, replanned.output);
+    // The manifest lists the files it was made from; their digest is the planned one.
+    let read: Vec<&str> = output
+        .manifest
+        .dataset_files
+        .iter()
+        .map(|file| file.path.as_str())
+        .collect();
+    assert_eq!(read, ["cameras.json", "point_cloud.ply"]);
+    let cameras = store
+        .head(&dataset_file_key(&dataset, &scene, "cameras.json"))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(output.manifest.dataset_files[0].size_bytes, cameras.size);
+    assert_eq!(
+        Some(nrgs_schemas::artifact::dataset_files_digest(
+            &output.manifest.dataset_files
+        )),
+        replanned.files
+    );
 }
 
 /// A 3DGS output folder's `cameras.json` (graphdeco's form) is read as itself, with the splits

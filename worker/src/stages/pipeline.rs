@@ -11,11 +11,11 @@
 
 use super::{StageContext, StageError};
 use nrgs_schemas::api::{InputRole, JobInputs, JobSpec, MetricRow, StageParams};
-use nrgs_schemas::artifact::ArtifactLocation;
+use nrgs_schemas::artifact::{ArtifactLocation, DatasetFile};
 use nrgs_schemas::evaluation::summary_metrics;
 use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
 use nrgs_store::artifact::{read_manifest, require_manifest};
-use nrgs_store::dataset_files::scene_files;
+use nrgs_store::dataset_files::scene_listing;
 use std::future::Future;
 
 /// A stage of the pipeline as a worker runs it.
@@ -63,6 +63,9 @@ pub struct StageJob<'a, P> {
     pub trial: Option<&'a str>,
     /// Where the artifact is committed.
     pub output: ArtifactLocation,
+    /// The dataset files the stage reads, as the store listed them when the job started
+    /// (recorded in the manifest); empty for a job planned without their digest.
+    pub dataset_files: Vec<DatasetFile>,
     inputs: Vec<(InputRole, Manifest)>,
 }
 
@@ -76,10 +79,11 @@ impl<'a, P> StageJob<'a, P> {
         inputs: Vec<(InputRole, Manifest)>,
         trial: Option<&'a str>,
     ) -> Result<StageJob<'a, P>, StageError> {
-        Self::planned::<S>(dataset, scene, params, inputs, trial, None)
+        Self::planned::<S>(dataset, scene, params, inputs, trial, None, Vec::new())
     }
 
-    /// [`StageJob::new`] for dataset files of the given digest (`nrgs_schemas::plan::SceneFiles`).
+    /// [`StageJob::new`] for dataset files of the given digest (`nrgs_schemas::plan::SceneFiles`),
+    /// listed in `dataset_files` (the files whose digest it is).
     pub fn planned<S: PipelineStage<Params = P>>(
         dataset: &'a DatasetName,
         scene: &'a SceneName,
@@ -87,6 +91,7 @@ impl<'a, P> StageJob<'a, P> {
         inputs: Vec<(InputRole, Manifest)>,
         trial: Option<&'a str>,
         files: Option<&str>,
+        dataset_files: Vec<DatasetFile>,
     ) -> Result<StageJob<'a, P>, StageError> {
         let locations = inputs
             .iter()
@@ -102,6 +107,7 @@ impl<'a, P> StageJob<'a, P> {
             params,
             trial,
             output,
+            dataset_files,
             inputs,
         })
     }
@@ -189,9 +195,10 @@ pub async fn run_spec<S: PipelineStage>(
         })?;
         inputs.push((role, require_manifest(&ctx.store, location).await?));
     }
+    let mut dataset_files = Vec::new();
     if let Some(planned) = &spec.files {
-        let now = scene_files(&ctx.store, &spec.dataset, &spec.scene).await?;
-        if now.of_stage(S::STAGE) != Some(planned.as_str()) {
+        let listing = scene_listing(&ctx.store, &spec.dataset, &spec.scene).await?;
+        if listing.digests().of_stage(S::STAGE) != Some(planned.as_str()) {
             return Err(StageError::bad_input(format!(
                 "job {}: the dataset files of {}/{} that the {} stage reads changed after the \
                  run was planned; submit the run again (the changed files make new artifacts)",
@@ -201,6 +208,7 @@ pub async fn run_spec<S: PipelineStage>(
                 S::STAGE
             )));
         }
+        dataset_files = listing.of_stage(S::STAGE).to_vec();
     }
     let job = StageJob::planned::<S>(
         &spec.dataset,
@@ -209,6 +217,7 @@ pub async fn run_spec<S: PipelineStage>(
         inputs,
         spec.trial.as_deref(),
         spec.files.as_deref(),
+        dataset_files,
     )?;
     if job.output != spec.output {
         return Err(StageError::internal(format!(

@@ -328,6 +328,7 @@ async fn produce_regularized(
                 gaussians.location.cache_key.clone(),
                 lifted.location.cache_key.clone(),
             ],
+            dataset_files: vec![],
             producing_job: ctx.producing_job.clone(),
             summary,
         })

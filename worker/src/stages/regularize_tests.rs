@@ -139,6 +139,7 @@ async fn write_lifted(
             stage: Stage::Lift,
             params: serde_json::to_value(&params).unwrap(),
             inputs: vec![gaussians.location.cache_key.clone()],
+            dataset_files: vec![],
             producing_job: None,
             summary: serde_json::json!({}),
         })

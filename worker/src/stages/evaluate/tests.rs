@@ -203,6 +203,7 @@ async fn regularized_copy(store: &Store, lifted: &Manifest) -> Manifest {
         stage: Stage::Regularize,
         params: serde_json::json!({}),
         inputs: vec![],
+        dataset_files: vec![],
         producing_job: None,
         summary: serde_json::json!({}),
     };

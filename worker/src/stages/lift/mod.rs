@@ -24,7 +24,7 @@ use futures::StreamExt;
 use nrgs_schemas::api::{InputRole, StageParams};
 use nrgs_schemas::arrow::lifted_schema;
 use nrgs_schemas::artifact::ShardEntry;
-use nrgs_schemas::artifact::{ArtifactLocation, Manifest, dataset_file_key};
+use nrgs_schemas::artifact::{ArtifactLocation, DatasetFile, Manifest, dataset_file_key};
 use nrgs_schemas::stage::{LEVELS, LiftParams};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split, Stage};
 use nrgs_store::Store;
@@ -74,6 +74,7 @@ impl PipelineStage for Lift {
             job.input(InputRole::Gaussians)?,
             job.params,
             job.output.clone(),
+            job.dataset_files.clone(),
         )
         .await
     }
@@ -141,6 +142,7 @@ async fn produce_lift(
     gaussians_manifest: &Manifest,
     params: &LiftParams,
     location: ArtifactLocation,
+    dataset_files: Vec<DatasetFile>,
 ) -> Result<Manifest, StageError> {
     let started = Instant::now();
     let (dataset, scene) = (&location.dataset, &location.scene);
@@ -225,6 +227,7 @@ async fn produce_lift(
             stage: Stage::Lift,
             params: serde_json::to_value(params).expect("params serialize"),
             inputs: vec![gaussians_manifest.location.cache_key.clone()],
+            dataset_files,
             producing_job: ctx.producing_job.clone(),
             summary,
         })

@@ -92,6 +92,7 @@ async fn produce_synth(
             stage: Stage::Synth,
             params: serde_json::to_value(task).expect("params serialize"),
             inputs: vec![],
+            dataset_files: vec![],
             producing_job: ctx.producing_job.clone(),
             summary,
         })
