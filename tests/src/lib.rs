@@ -102,6 +102,25 @@ where
     }
 }
 
+/// Prints a line of a test's figures (a timeline, a fault schedule's seed and counts) to the
+/// process's stderr directly, named after the test: not through `eprintln!`, which the test
+/// harness captures and shows only for failing tests, so that `cargo test` (and CI's log)
+/// shows the figures of passing tests too.
+pub fn figure_line(line: &str) {
+    use std::io::Write;
+    let thread = std::thread::current();
+    let test = thread.name().unwrap_or("test");
+    let _ = writeln!(std::io::stderr().lock(), "[{test}] {line}");
+}
+
+/// [`figure_line`] with `format!`'s arguments.
+#[macro_export]
+macro_rules! figure {
+    ($($arg:tt)*) => {
+        $crate::figure_line(&format!($($arg)*))
+    };
+}
+
 /// A child process killed when dropped.
 pub struct Process {
     pub child: Child,

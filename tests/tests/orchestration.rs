@@ -352,7 +352,7 @@ async fn a_worker_without_a_store_uses_the_coordinators_and_exits_when_idle() ->
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     let exited = started.elapsed();
-    eprintln!(
+    nrgs_tests::figure!(
         "timeline: run done at {:.1} s, idle worker exited at {:.1} s ({status})",
         done.as_secs_f64(),
         exited.as_secs_f64()

@@ -207,7 +207,7 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
 
     postgres.stop("fast")?;
     let stopped = started.elapsed();
-    eprintln!("timeline: PostgreSQL stopped at {stopped:.1?}");
+    nrgs_tests::figure!("timeline: PostgreSQL stopped at {stopped:.1?}");
     let (status, text) = wait_for(
         "the coordinator to answer 503",
         Duration::from_secs(30),
@@ -219,7 +219,9 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
     let unavailable = started.elapsed();
-    eprintln!("timeline: first answer without the database at {unavailable:.1?}: {status} {text}");
+    nrgs_tests::figure!(
+        "timeline: first answer without the database at {unavailable:.1?}: {status} {text}"
+    );
     assert_eq!(status, 503, "without its database: {text}");
     let body: serde_json::Value = serde_json::from_str(&text)?;
     assert_eq!(body["error"], "unavailable", "{text}");
@@ -240,7 +242,7 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
 
     postgres.start()?;
     let restarted = started.elapsed();
-    eprintln!("timeline: PostgreSQL started again at {restarted:.1?}");
+    nrgs_tests::figure!("timeline: PostgreSQL started again at {restarted:.1?}");
     wait_until(
         "the coordinator to answer 200 again",
         Duration::from_secs(30),
@@ -249,7 +251,7 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
     let recovered = started.elapsed();
-    eprintln!("timeline: the coordinator answers 200 again at {recovered:.1?}");
+    nrgs_tests::figure!("timeline: the coordinator answers 200 again at {recovered:.1?}");
 
     wait_until("the run to succeed", Duration::from_secs(300), || async {
         let info: RunInfo = api.get(&run_path).await?;
@@ -258,7 +260,7 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
     })
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
-    eprintln!(
+    nrgs_tests::figure!(
         "timeline: the run succeeded at {:.1?} (outage {:.1?})",
         started.elapsed(),
         restarted - stopped

@@ -72,7 +72,7 @@ async fn a_slurm_job_array_of_workers_runs_a_sweep_and_ends_by_itself() -> Resul
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
     let ended = started.elapsed();
-    eprintln!(
+    nrgs_tests::figure!(
         "timeline: array {job} submitted at 0.0 s, run done at {:.1} s, array ended at {:.1} s",
         done.as_secs_f64(),
         ended.as_secs_f64()

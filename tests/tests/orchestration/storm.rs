@@ -75,7 +75,7 @@ async fn a_kill_storm_loses_nothing_and_changes_no_result() -> Result<()> {
                 .map(|d| d.as_nanos() as u64)
                 .unwrap_or(1)
         });
-    eprintln!("kill storm: NRGS_STORM_SEED={seed}");
+    nrgs_tests::figure!("kill storm: NRGS_STORM_SEED={seed}");
     let mut schedule = Schedule(seed);
     let scenes = synth_scenes(2);
     let request = storm_request();
@@ -214,7 +214,7 @@ async fn a_kill_storm_loses_nothing_and_changes_no_result() -> Result<()> {
         }
     };
     let [mut after_worker, mut after_coordinator] = recoveries;
-    eprintln!(
+    nrgs_tests::figure!(
         "kill storm (seed {seed}): {worker_kills} worker kills and restarts, {coordinator_kills} \
          coordinator kills and restarts; {} jobs, {re_leased} leases lost and re-leased; next \
          completion after a worker kill {}, after a coordinator kill {}, {unrecovered} faults \

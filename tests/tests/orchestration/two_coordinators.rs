@@ -121,7 +121,7 @@ async fn two_coordinators_on_one_postgres_database_survive_the_kill_of_one() -> 
     .await
     .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
     let done = started.elapsed();
-    eprintln!(
+    nrgs_tests::figure!(
         "timeline: coordinator A killed at {:.1} s ({succeeded_at_kill} jobs done), first \
          completion through B at {:.1} s, run done at {:.1} s",
         killed.as_secs_f64(),
