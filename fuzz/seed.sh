@@ -49,6 +49,42 @@ for f in "$scene"/language_features/*_f.npy; do
     add language_features "$work/pair"
 done
 for label in "$scene"/label/*.json; do add lerf_labels "$label"; done
+# npz archives in gsplat's test layout (means3d, colors, viewmats, Ks, width, height), stored
+# and deflated, and npy/npz files of the other dtypes and orders, written with numpy where it
+# is installed: the real test_garden.npz is only in ../shared.
+if python3 -c 'import numpy' 2>/dev/null; then
+    python3 - "$work/numpy" <<'PY'
+import os, sys
+import numpy as np
+out = sys.argv[1]
+os.makedirs(out)
+rng = np.random.default_rng(0)
+n, views = 16, 2
+viewmats = np.tile(np.eye(4, dtype=np.float32), (views, 1, 1))
+viewmats[:, 2, 3] = 4.0
+ks = np.tile(np.array([[60, 0, 32], [0, 60, 24], [0, 0, 1]], dtype=np.float32), (views, 1, 1))
+garden = dict(
+    means3d=rng.uniform(-1, 1, (n, 3)).astype(np.float32),
+    colors=rng.integers(0, 256, (n, 3), dtype=np.uint8),
+    viewmats=viewmats, Ks=ks, width=np.array(64), height=np.array(48))
+np.savez(f"{out}/garden.npz", **garden)
+np.savez_compressed(f"{out}/garden_deflated.npz", **garden)
+others = {
+    "f64": rng.normal(size=(3, 4)), "f16": rng.normal(size=5).astype(np.float16),
+    "i16": np.arange(-4, 4, dtype=np.int16), "u32": np.arange(6, dtype=np.uint32).reshape(2, 3),
+    "bool": np.array([True, False, True]), "big": np.arange(4, dtype=">f4"),
+    "fortran": np.asfortranarray(np.arange(6, dtype=np.float32).reshape(2, 3)),
+    "empty": np.zeros((0, 3), dtype=np.float32), "scalar": np.array(7, dtype=np.int64),
+}
+np.savez(f"{out}/dtypes.npz", **others)
+for name, array in others.items():
+    np.save(f"{out}/{name}.npy", array)
+PY
+    for f in "$work"/numpy/*.npz; do add npz "$f"; done
+    for f in "$work"/numpy/*.npy; do add npy "$f"; done
+else
+    echo "no numpy for python3: the npz corpus has only ../shared's archive, if any"
+fi
 for f in "$scene"/sparse/0/*.txt; do [ -f "$f" ] && add colmap_txt "$f"; done
 if [ -f "$scene/sparse/0/cameras.bin" ]; then
     c="$scene/sparse/0/cameras.bin"
