@@ -277,16 +277,9 @@ impl Api {
 
     /// GET a JSON document.
     pub async fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
-        let response = self
-            .http
-            .get(format!("{}{path}", self.base_url))
-            .bearer_auth(TEST_TOKEN)
-            .timeout(Duration::from_secs(10))
-            .send()
-            .await?;
-        let status = response.status();
-        let text = response.text().await?;
-        if !status.is_success() {
+        let (status, text) = self.get_status(path).await?;
+        if !(200..300).contains(&status) {
+            let status = reqwest::StatusCode::from_u16(status)?;
             bail!("GET {path}: {status}: {text}");
         }
         Ok(serde_json::from_str(&text)?)

@@ -113,12 +113,25 @@ impl Cluster {
         timings: TestTimings,
         worker_env: &[(String, String)],
     ) -> Result<Cluster> {
+        Self::start_on(None, store_url, scenes, num_workers, timings, worker_env).await
+    }
+
+    /// [`Cluster::start_with`] on the database `database` names (a PostgreSQL URL, say), or
+    /// on a SQLite file in the cluster's folder.
+    async fn start_on(
+        database: Option<&str>,
+        store_url: Option<String>,
+        scenes: &Scenes,
+        num_workers: usize,
+        timings: TestTimings,
+        worker_env: &[(String, String)],
+    ) -> Result<Cluster> {
         let dir = tempfile::tempdir()?;
         let store_url =
             store_url.unwrap_or_else(|| dir.path().join("store").to_string_lossy().into_owned());
         let store = Store::open(&store_url)?;
         let names = scenes.write(&store, &DatasetName::new(DATASET)?).await?;
-        let database = dir.path().join("nrgs.db");
+        let database = database.map_or_else(|| dir.path().join("nrgs.db"), PathBuf::from);
         let (coordinator, url) = start_coordinator(
             &database,
             &store_url,

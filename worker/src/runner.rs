@@ -308,17 +308,8 @@ pub async fn run_lease(
         }
         Err(StageError::Cancelled) => JobEnd::Dropped,
         Err(error) => {
-            // The message may quote a multi-megabyte input; the coordinator keeps at most
-            // MAX_MESSAGE_BYTES of it, so only that much travels (and is logged).
-            let message = error.to_string();
-            let message =
-                nrgs_schemas::limits::clip(&message, nrgs_schemas::limits::MAX_MESSAGE_BYTES);
-            tracing::warn!(job = %job_id, error = %message, retryable = error.is_retryable(), "stage failed");
-            let failure = Failure {
-                lease_token: token,
-                error: message.into_owned(),
-                retryable: error.is_retryable(),
-            };
+            let failure = failure_report(&error, token);
+            tracing::warn!(job = %job_id, error = %failure.error, retryable = failure.retryable, "stage failed");
             match client.fail(&job_id, &failure).await {
                 Ok(()) => JobEnd::Failed,
                 Err(error) => {
@@ -327,6 +318,20 @@ pub async fn run_lease(
                 }
             }
         }
+    }
+}
+
+/// The failure a worker reports for a stage's error. The message may quote a multi-megabyte
+/// input; the coordinator keeps at most `MAX_MESSAGE_BYTES` of it, so only that much travels
+/// (and is logged): a body past the coordinator's limit would be refused with 413 and the job
+/// would end as "lease expired", its cause lost.
+fn failure_report(error: &StageError, lease_token: String) -> Failure {
+    let message = error.to_string();
+    let message = nrgs_schemas::limits::clip(&message, nrgs_schemas::limits::MAX_MESSAGE_BYTES);
+    Failure {
+        lease_token,
+        error: message.into_owned(),
+        retryable: error.is_retryable(),
     }
 }
 
@@ -367,5 +372,39 @@ async fn heartbeat_loop(
             }
             Err(error) => tracing::warn!(job = %job_id, %error, "heartbeat failed; retrying"),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A stage error quoting a 10 MB input is reported clipped, in a body far under the
+    /// coordinator's 64 KiB limit for `/fail`, and keeps its start and its kind.
+    #[test]
+    fn a_failure_quoting_a_huge_input_is_reported_clipped() {
+        let huge = "x".repeat(10 << 20);
+        let error = StageError::bad_input(format!("label/frame_00001.json: category {huge:?}"));
+        let failure = failure_report(&error, "token".into());
+        assert!(
+            failure.error.len() <= nrgs_schemas::limits::MAX_MESSAGE_BYTES,
+            "{} bytes",
+            failure.error.len()
+        );
+        assert!(
+            failure.error.contains("label/frame_00001.json"),
+            "{}",
+            &failure.error[..80]
+        );
+        assert!(!failure.retryable);
+        let body = serde_json::to_vec(&failure).unwrap();
+        assert!(
+            body.len() < 64 * 1024,
+            "a /fail body of {} bytes",
+            body.len()
+        );
+        // A short message travels whole.
+        let failure = failure_report(&StageError::bad_input("no PLY".to_string()), "t".into());
+        assert!(failure.error.ends_with("no PLY"), "{}", failure.error);
     }
 }

@@ -170,3 +170,35 @@ fn a_malformed_ply_header_is_told_in_plain_words() {
         "{text}"
     );
 }
+
+/// Regularize params that would exhaust a worker (a hidden width of 10^8 once aborted the
+/// process on a 21 GB allocation, exit 134) are refused by `stage regularize` at once, naming
+/// the limit, before the ingest and lift it needs have run: nothing is written.
+#[test]
+fn stage_regularize_refuses_sizes_past_the_limits_before_running_anything() {
+    let folder = tempfile::tempdir().unwrap();
+    let store = folder.path().join("store");
+    let output = worker()
+        .args(["stage", "regularize", "--store"])
+        .arg(&store)
+        .args([
+            "--dataset",
+            "d",
+            "--scene",
+            "s",
+            "--hidden-width",
+            "100000000",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("MAX_HIDDEN_WIDTH") && text.contains("100000000"),
+        "{text}"
+    );
+    assert!(
+        !store.join("artifacts").exists(),
+        "nothing is committed before the refusal"
+    );
+}

@@ -153,57 +153,34 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
     let expected = results_of_a_fault_free_run(&scenes, 1, &request).await?;
 
     let postgres = OwnPostgres::init(bin)?;
-    let dir = tempfile::tempdir()?;
-    let store_url = dir.path().join("store").to_string_lossy().into_owned();
-    let names = scenes
-        .write(&Store::open(&store_url)?, &DatasetName::new(DATASET)?)
-        .await?;
     // Leases far longer than the outage: the worker keeps its job through it.
-    let (mut coordinator, url) = start_coordinator(
-        std::path::Path::new(&postgres.url()),
-        &store_url,
-        "127.0.0.1:0",
+    let mut cluster = Cluster::start_on(
+        Some(&postgres.url()),
+        None,
+        &scenes,
+        1,
         TestTimings::lease(30_000),
-        &dir.path().join("coordinator.log"),
-    )?;
-    let api = Api::new(&url);
-    let (status, text) = api
-        .post(
-            "/api/datasets",
-            &serde_json::json!({"name": DATASET, "scenes": names}),
-        )
-        .await?;
-    anyhow::ensure!(status == 200, "registering the dataset: {status} {text}");
-    let _worker = start_worker_with(&url, &store_url, "w0", &dir.path().join("w0.log"), &[])?;
-    let logs = || {
-        let mut out = String::new();
-        for name in ["coordinator", "w0"] {
-            let text =
-                std::fs::read_to_string(dir.path().join(format!("{name}.log"))).unwrap_or_default();
-            let tail: Vec<&str> = text.lines().rev().take(15).collect();
-            out += &format!("--- {name}\n");
-            out.extend(tail.into_iter().rev().map(|line| format!("{line}\n")));
-        }
-        out
-    };
+        &[],
+    )
+    .await?;
+    let api = cluster.api.clone();
     let started = Instant::now();
-    let (status, text) = api.post("/api/runs", &request).await?;
-    anyhow::ensure!(status == 200, "submitting: {status} {text}");
-    let run: RunCreated = serde_json::from_str(&text)?;
+    let run = cluster.submit(&request).await?;
     let run_path = format!("/api/runs/{}", run.run_id);
 
     wait_until(
         "a regularize job to start",
         Duration::from_secs(120),
         || async {
-            let jobs: Vec<JobInfo> = api.get(&format!("/api/jobs?run={}", run.run_id)).await?;
-            Ok(jobs
+            Ok(cluster
+                .jobs(&run.run_id)
+                .await?
                 .iter()
                 .any(|j| j.stage.as_str() == "regularize" && j.state == JobState::Leased))
         },
     )
     .await
-    .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
+    .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
 
     postgres.stop("fast")?;
     let stopped = started.elapsed();
@@ -217,7 +194,7 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
         },
     )
     .await
-    .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
+    .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
     let unavailable = started.elapsed();
     nrgs_tests::figure!(
         "timeline: first answer without the database at {unavailable:.1?}: {status} {text}"
@@ -235,9 +212,9 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
     assert_eq!(status, 503, "a write without the database: {text}");
     tokio::time::sleep(Duration::from_secs(2)).await;
     assert!(
-        coordinator.child.try_wait()?.is_none(),
+        cluster.coordinator.child.try_wait()?.is_none(),
         "the coordinator exited while its database was away\n{}",
-        logs()
+        cluster.logs()
     );
 
     postgres.start()?;
@@ -249,33 +226,29 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
         || async { Ok(api.get_status(&run_path).await?.0 == 200) },
     )
     .await
-    .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
+    .map_err(|e| anyhow::anyhow!("{e}\n{}", cluster.logs()))?;
     let recovered = started.elapsed();
     nrgs_tests::figure!("timeline: the coordinator answers 200 again at {recovered:.1?}");
 
-    wait_until("the run to succeed", Duration::from_secs(300), || async {
-        let info: RunInfo = api.get(&run_path).await?;
-        anyhow::ensure!(info.state != RunState::Failed, "the run failed: {info:?}");
-        Ok(info.state == RunState::Succeeded)
-    })
-    .await
-    .map_err(|e| anyhow::anyhow!("{e}\n{}", logs()))?;
+    cluster
+        .wait_for_success(&run.run_id, Duration::from_secs(300))
+        .await?;
     nrgs_tests::figure!(
         "timeline: the run succeeded at {:.1?} (outage {:.1?})",
         started.elapsed(),
         restarted - stopped
     );
 
-    let jobs: Vec<JobInfo> = api.get(&format!("/api/jobs?run={}", run.run_id)).await?;
+    let jobs = cluster.jobs(&run.run_id).await?;
     assert_eq!(jobs.len() as u64, run.num_jobs);
     for job in &jobs {
         assert_eq!(job.state, JobState::Succeeded, "{job:?}");
         assert_eq!(job.num_leases, 1, "{} was leased again: {job:?}", job.id);
         assert_eq!(job.num_completions, 1, "{job:?}");
     }
-    let results = results_from(&api, &run.run_id).await?;
+    let results = cluster.results(&run.run_id).await?;
     assert_same_results(&expected, &results, "after the database came back");
-    let status = coordinator.terminate(Duration::from_secs(10))?;
+    let status = cluster.coordinator.terminate(Duration::from_secs(10))?;
     assert!(status.success(), "the coordinator's exit: {status}");
     Ok(())
 }

@@ -67,10 +67,16 @@ pub async fn run(command: StageCommand) -> Result<()> {
             print_manifest(&manifest)?;
         }
         StageCommand::Regularize { scene, params } => {
+            let params = params.params();
+            // Refused before the stages it needs run: a width of 10^8 would otherwise be
+            // found out only after ingest and lift, or not at all (an allocation abort).
+            params
+                .validate()
+                .map_err(|problem| anyhow::anyhow!("regularize params: {problem}"))?;
             let manifest = run_planned(
                 &scene,
                 &LiftParams::default(),
-                Some(params.params()),
+                Some(params),
                 Stage::Regularize,
             )
             .await?;
