@@ -242,13 +242,21 @@ pub struct FileEntry {
     pub sha256: String,
 }
 
+/// The artifact file (in the manifest's `files`) that lists the dataset files the stage read
+/// directly, a JSON array of [`DatasetFile`]: ingest the scene's folder but its features and
+/// labels, lift the feature files, evaluate the labels and the text embeddings. Absent where
+/// the stage read none and for a synthetic dataset (its files follow from its synth params).
+/// A file rather than a manifest field, so that readers of earlier versions, which refuse
+/// unknown manifest fields, still read these manifests.
+pub const DATASET_FILES_NAME: &str = "dataset_files.json";
+
 /// A file of the dataset that a stage read directly, as the store listed it when the stage
 /// ran: the stage's files' digest in the cache key (`nrgs_schemas::plan::SceneFiles`) is the
 /// hash of these, one `path \t size \t version` line each.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetFile {
-    /// The path inside the scene's folder (`point_cloud.ply`, `label/frame_00001.json`;
+    /// The path relative to the scene's folder (`point_cloud.ply`, `label/frame_00001.json`;
     /// `../text_embeddings.parquet` for the dataset's embeddings).
     pub path: String,
     pub size_bytes: u64,
@@ -286,13 +294,6 @@ pub struct Manifest {
     pub params: serde_json::Value,
     /// Cache keys of the input artifacts.
     pub inputs: Vec<CacheKey>,
-    /// The dataset files the stage read directly (ingest: the scene's PLY, cameras and split
-    /// lists; lift: its feature files; evaluate: its labels and the text embeddings), as the
-    /// store listed them when the job ran. Empty for stages that read none, for a synthetic
-    /// dataset's (its files follow from its synth params) and in manifests of earlier
-    /// versions.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub dataset_files: Vec<DatasetFile>,
     /// The job that produced it, when a coordinator scheduled it.
     pub producing_job: Option<String>,
     pub attempt_id: String,
@@ -403,7 +404,6 @@ mod tests {
             code_version: 1,
             params: serde_json::to_value(LiftParams::default()).unwrap(),
             inputs: vec![],
-            dataset_files: vec![],
             producing_job: Some("job-1".into()),
             attempt_id: "a1".into(),
             committed_at: "2026-12-12T00:00:00Z".into(),
@@ -422,19 +422,6 @@ mod tests {
         assert_eq!(serde_json::from_str::<Manifest>(&text).unwrap(), manifest);
         assert_eq!(manifest.num_rows_of("level_1"), 10);
         assert_eq!(manifest.num_rows_of("level_2"), 0);
-        // No dataset files: no key (the manifests of earlier versions read the same), and
-        // the listed ones round-trip.
-        assert!(!text.contains("dataset_files"));
-        let listed = Manifest {
-            dataset_files: vec![DatasetFile {
-                path: "point_cloud.ply".into(),
-                size_bytes: 12,
-                version: "\"e1\"".into(),
-            }],
-            ..manifest
-        };
-        let text = serde_json::to_string(&listed).unwrap();
-        assert_eq!(serde_json::from_str::<Manifest>(&text).unwrap(), listed);
     }
 
     /// The digest of a stage's dataset files is the one its cache keys have held since files

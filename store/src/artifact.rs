@@ -9,8 +9,8 @@ use super::{Store, StoreError, sha256_hex};
 use arrow_schema::SchemaRef;
 use bytes::Bytes;
 use nrgs_schemas::artifact::{
-    ArtifactLocation, CacheKey, DatasetFile, FileEntry, MANIFEST_SCHEMA_VERSION, Manifest,
-    ShardEntry,
+    ArtifactLocation, CacheKey, DATASET_FILES_NAME, DatasetFile, FileEntry,
+    MANIFEST_SCHEMA_VERSION, Manifest, ShardEntry,
 };
 use nrgs_schemas::stage::Stage;
 
@@ -20,7 +20,8 @@ pub struct CommitDetails {
     pub stage: Stage,
     pub params: serde_json::Value,
     pub inputs: Vec<CacheKey>,
-    /// The dataset files the stage read ([`nrgs_schemas::Manifest::dataset_files`]).
+    /// The dataset files the stage read, written as the artifact's
+    /// [`DATASET_FILES_NAME`] file when there are any.
     pub dataset_files: Vec<DatasetFile>,
     pub producing_job: Option<String>,
     pub summary: serde_json::Value,
@@ -110,7 +111,13 @@ impl ArtifactWriter {
 
     /// Writes the manifest, last. If another attempt committed first, this attempt's objects
     /// are deleted and the existing manifest is returned.
-    pub async fn commit(self, details: CommitDetails) -> Result<CommitOutcome, StoreError> {
+    pub async fn commit(mut self, details: CommitDetails) -> Result<CommitOutcome, StoreError> {
+        if !details.dataset_files.is_empty() {
+            let listing =
+                serde_json::to_vec_pretty(&details.dataset_files).expect("listings serialize");
+            self.put_file(DATASET_FILES_NAME, Bytes::from(listing))
+                .await?;
+        }
         let manifest = Manifest {
             schema_version: MANIFEST_SCHEMA_VERSION,
             location: self.location.clone(),
@@ -118,7 +125,6 @@ impl ArtifactWriter {
             code_version: details.stage.code_version(),
             params: details.params,
             inputs: details.inputs,
-            dataset_files: details.dataset_files,
             producing_job: details.producing_job,
             attempt_id: self.attempt_id.clone(),
             committed_at: humantime::format_rfc3339_seconds(std::time::SystemTime::now())
@@ -239,6 +245,23 @@ pub async fn read_artifact_file(
         });
     }
     Ok(bytes)
+}
+
+/// The dataset files the artifact's stage read ([`DATASET_FILES_NAME`]), checksum checked;
+/// empty when it has no such file (a stage that reads none, a synthetic dataset's, an
+/// artifact of an earlier version).
+pub async fn read_dataset_files(
+    store: &Store,
+    manifest: &Manifest,
+) -> Result<Vec<DatasetFile>, StoreError> {
+    let Some(entry) = manifest.file(DATASET_FILES_NAME) else {
+        return Ok(Vec::new());
+    };
+    let bytes = read_artifact_file(store, manifest, DATASET_FILES_NAME).await?;
+    serde_json::from_slice(&bytes).map_err(|error| StoreError::Corrupt {
+        key: entry.key.clone(),
+        problem: format!("not a list of dataset files: {error}"),
+    })
 }
 
 /// Deletes the attempts of an artifact that its manifest does not name, except those in

@@ -183,11 +183,7 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
             "committed_at": manifest.committed_at,
             "producing_job": manifest.producing_job,
             "inputs": manifest.inputs,
-            "dataset_files": manifest
-                .dataset_files
-                .iter()
-                .map(|f| json!({"path": f.path, "bytes": f.size_bytes, "version": f.version}))
-                .collect::<Vec<_>>(),
+            "dataset_files": local_dataset_files(file, &manifest),
             "shard_sets": sets,
             "files": manifest.files.iter().map(|f| json!({"name": f.name, "bytes": f.size_bytes})).collect::<Vec<_>>(),
             "summary": manifest.summary,
@@ -196,6 +192,36 @@ fn describe_json(bytes: &[u8], file: &str) -> Result<Value> {
     bail!(
         "{file}: a JSON file this tool does not know; expected LERF-OVS labels (info, objects), camera records ({{cameras: […]}}), a graphdeco 3DGS cameras.json ([{{img_name, position, rotation, …}}]) or an artifact manifest"
     )
+}
+
+/// The dataset files a manifest's stage read (its `dataset_files.json`), read from the local
+/// folder store the manifest file sits in; `null` when the artifact has no such file, a note
+/// when the manifest is not in a folder store's layout or the file cannot be read.
+fn local_dataset_files(file: &str, manifest: &nrgs_schemas::Manifest) -> Value {
+    use nrgs_schemas::artifact::{DATASET_FILES_NAME, DatasetFile};
+    let Some(entry) = manifest.file(DATASET_FILES_NAME) else {
+        return Value::Null;
+    };
+    let manifest_key = manifest.location.manifest_key();
+    let Some(root) = file.strip_suffix(&manifest_key) else {
+        return json!(format!(
+            "in {} (this manifest is not at {manifest_key} of a folder store)",
+            entry.key
+        ));
+    };
+    let path = Path::new(root).join(&entry.key);
+    let listing = std::fs::read(&path)
+        .map_err(|e| e.to_string())
+        .and_then(|bytes| {
+            serde_json::from_slice::<Vec<DatasetFile>>(&bytes).map_err(|e| e.to_string())
+        });
+    match listing {
+        Ok(files) => files
+            .iter()
+            .map(|f| json!({"path": f.path, "bytes": f.size_bytes, "version": f.version}))
+            .collect(),
+        Err(error) => json!(format!("{}: {error}", path.display())),
+    }
 }
 
 fn describe_parquet(bytes: Vec<u8>, file: &str) -> Result<Value> {
@@ -279,4 +305,66 @@ pub fn run(path: &Path, as_json: bool) -> Result<()> {
         print_text(&value);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nrgs_schemas::artifact::{
+        ArtifactKind, ArtifactLocation, CacheKey, DATASET_FILES_NAME, FileEntry,
+        MANIFEST_SCHEMA_VERSION,
+    };
+    use nrgs_schemas::{DatasetName, Manifest, SceneName, Stage};
+
+    /// `inspect` of a manifest in a folder store lists the dataset files its stage read, from
+    /// the artifact's `dataset_files.json`; elsewhere it says where they are.
+    #[test]
+    fn a_manifest_in_a_folder_store_shows_the_dataset_files_it_was_made_from() {
+        let root = tempfile::tempdir().unwrap();
+        let location = ArtifactLocation {
+            dataset: DatasetName::new("d").unwrap(),
+            scene: SceneName::new("s").unwrap(),
+            kind: ArtifactKind::Gaussians,
+            cache_key: CacheKey::try_from("a".repeat(64)).unwrap(),
+        };
+        let key = format!(
+            "{}/files/{DATASET_FILES_NAME}",
+            location.attempt_prefix("x")
+        );
+        let listing = br#"[{"path": "point_cloud.ply", "size_bytes": 12, "version": "e1"}]"#;
+        let path = root.path().join(&key);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, listing).unwrap();
+        let manifest = Manifest {
+            schema_version: MANIFEST_SCHEMA_VERSION,
+            location: location.clone(),
+            stage: Stage::Ingest,
+            code_version: 1,
+            params: json!({}),
+            inputs: vec![],
+            producing_job: None,
+            attempt_id: "x".into(),
+            committed_at: "2026-12-24T00:00:00Z".into(),
+            shards: vec![],
+            files: vec![FileEntry {
+                name: DATASET_FILES_NAME.into(),
+                key: key.clone(),
+                size_bytes: listing.len() as u64,
+                sha256: String::new(),
+            }],
+            summary: json!({}),
+        };
+        let file = format!("{}/{}", root.path().display(), location.manifest_key());
+        assert_eq!(
+            local_dataset_files(&file, &manifest),
+            json!([{"path": "point_cloud.ply", "bytes": 12, "version": "e1"}])
+        );
+        let elsewhere = local_dataset_files("/tmp/copied/manifest.json", &manifest);
+        assert!(elsewhere.as_str().unwrap().contains(&key), "{elsewhere}");
+        let none = Manifest {
+            files: vec![],
+            ..manifest
+        };
+        assert_eq!(local_dataset_files(&file, &none), Value::Null);
+    }
 }

@@ -347,24 +347,20 @@ async fn a_job_whose_files_changed_after_planning_is_refused() {
         .await
         .unwrap();
     assert_eq!(output.manifest.location, replanned.output);
-    // The manifest lists the files it was made from; their digest is the planned one.
-    let read: Vec<&str> = output
-        .manifest
-        .dataset_files
-        .iter()
-        .map(|file| file.path.as_str())
-        .collect();
-    assert_eq!(read, ["cameras.json", "point_cloud.ply"]);
+    // The artifact lists the files it was made from; their digest is the planned one.
+    let read = nrgs_store::artifact::read_dataset_files(&store, &output.manifest)
+        .await
+        .unwrap();
+    let paths: Vec<&str> = read.iter().map(|file| file.path.as_str()).collect();
+    assert_eq!(paths, ["cameras.json", "point_cloud.ply"]);
     let cameras = store
         .head(&dataset_file_key(&dataset, &scene, "cameras.json"))
         .await
         .unwrap()
         .unwrap();
-    assert_eq!(output.manifest.dataset_files[0].size_bytes, cameras.size);
+    assert_eq!(read[0].size_bytes, cameras.size);
     assert_eq!(
-        Some(nrgs_schemas::artifact::dataset_files_digest(
-            &output.manifest.dataset_files
-        )),
+        Some(nrgs_schemas::artifact::dataset_files_digest(&read)),
         replanned.files
     );
 }
