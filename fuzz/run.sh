@@ -20,6 +20,18 @@ mkdir -p logs
 # libFuzzer runs one process per target: NRGS_FUZZ_JOBS targets at a time (default: one per
 # core), each for SECONDS, so that a machine's cores are all at work; the table comes in order.
 jobs=${NRGS_FUZZ_JOBS:-$(nproc)}
+if ! [[ "$jobs" =~ ^[1-9][0-9]*$ ]]; then
+    echo "NRGS_FUZZ_JOBS must be a positive integer, not '$jobs'" >&2
+    exit 2
+fi
+# An interrupted run stops its fuzzers too (background jobs would outlive the script): each
+# job's tree of processes (the subshell, cargo fuzz, the fuzzer), leaves first.
+kill_tree() {
+    local child
+    for child in $(pgrep -P "$1"); do kill_tree "$child"; done
+    kill "$1" 2>/dev/null || true
+}
+trap 'for pid in $(jobs -p); do kill_tree "$pid"; done; exit 130' INT TERM
 
 run_one() {
     local target=$1
@@ -44,7 +56,7 @@ status=0
 printf '%-18s %12s %9s %9s %8s  %s\n' target executions exec/s coverage features result
 for target in "${targets[@]}"; do
     log="logs/$target.log"
-    rc=$(cat "logs/$target.rc" 2>/dev/null || echo '?')
+    rc=$(cat "logs/$target.rc" 2>/dev/null || echo 'none: it did not finish')
     runs=$(sed -n 's/^Done \([0-9]*\) runs in.*/\1/p' "$log" | tail -n 1)
     rate=$(sed -n 's/^stat::average_exec_per_sec: *\([0-9]*\)/\1/p' "$log" | tail -n 1)
     last=$(grep -E '^#[0-9]+' "$log" | tail -n 1)

@@ -49,6 +49,11 @@ impl OwnPostgres {
         let uid = Command::new("id").arg("-u").output()?;
         let as_root = String::from_utf8_lossy(&uid.stdout).trim() == "0";
         if as_root {
+            let known = Command::new("id").args(["-u", "postgres"]).output()?;
+            anyhow::ensure!(
+                known.status.success(),
+                "running as root, the test runs PostgreSQL as the user postgres, and there is none"
+            );
             let status = Command::new("chown")
                 .arg("postgres")
                 .arg(dir.path())
@@ -153,13 +158,14 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
     let expected = results_of_a_fault_free_run(&scenes, 1, &request).await?;
 
     let postgres = OwnPostgres::init(bin)?;
-    // Leases far longer than the outage: the worker keeps its job through it.
+    // Leases far longer than the outage (about 12 s here, more on a slow machine): the
+    // worker keeps its job through it.
     let mut cluster = Cluster::start_on(
         Some(&postgres.url()),
         None,
         &scenes,
         1,
-        TestTimings::lease(30_000),
+        TestTimings::lease(120_000),
         &[],
     )
     .await?;
