@@ -310,8 +310,15 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
     Ok(out)
 }
 
-/// Checks the preamble and returns the header text. Refuses a header longer than the file
-/// and a shape whose non-zero dimensions multiply past 2⁴⁸ elements.
+/// The deepest nesting of brackets an npy header may have. numpy writes a dict holding a shape
+/// tuple (2 levels) for every dtype read here, a few more for structured ones. The header's
+/// parser (npyz's, through `py_literal`) takes time exponential in the depth: a fuzzed header
+/// of 22 unclosed `[` took 15 s, 26 would take minutes.
+pub const MAX_HEADER_DEPTH: usize = 8;
+
+/// Checks the preamble and returns the header text. Refuses a header longer than the file,
+/// one nested deeper than [`MAX_HEADER_DEPTH`] and a shape whose non-zero dimensions multiply
+/// past 2⁴⁸ elements.
 fn pre_check_header(bytes: &[u8]) -> Result<String, String> {
     let Some(rest) = bytes.strip_prefix(b"\x93NUMPY") else {
         return Err("expected an npy file starting with \\x93NUMPY, got other bytes".into());
@@ -335,6 +342,23 @@ fn pre_check_header(bytes: &[u8]) -> Result<String, String> {
             )
         })?;
     let text = String::from_utf8_lossy(text).into_owned();
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for c in text.chars() {
+        match c {
+            '(' | '[' | '{' => {
+                depth += 1;
+                deepest = deepest.max(depth);
+            }
+            ')' | ']' | '}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    if deepest > MAX_HEADER_DEPTH {
+        return Err(format!(
+            "expected an npy header nested at most {MAX_HEADER_DEPTH} brackets deep (numpy \
+             writes a dict with a shape tuple), got {deepest} (MAX_HEADER_DEPTH)"
+        ));
+    }
     let key = ["'shape'", "\"shape\""]
         .iter()
         .find_map(|k| text.find(k).map(|at| at + k.len()));

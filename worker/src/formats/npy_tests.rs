@@ -205,6 +205,45 @@ fn fortran_order_truncation_and_corrupt_headers_are_refused() {
     );
 }
 
+/// Found by fuzzing (`language_features`, a 10-minute run): a header of many unclosed `[`
+/// kept the parser busy for longer than libFuzzer's 10 s timeout (22 levels: 15 s, doubling
+/// with each level). Deep headers are refused at once, naming the limit; a header as numpy
+/// writes it, and a structured dtype's, are not.
+#[test]
+fn deeply_nested_headers_are_refused_at_once() {
+    let data = [0u8; 8];
+    for depth in [9, 22, 70] {
+        let descr = format!("<f4', {}'x", "[".repeat(depth));
+        let started = std::time::Instant::now();
+        let error = read_npy(&npy_bytes(&descr, false, "(2,)", &data), "deep.npy").unwrap_err();
+        assert!(
+            started.elapsed() < std::time::Duration::from_millis(500),
+            "{depth} levels took {:?}",
+            started.elapsed()
+        );
+        assert!(error.problem.contains("MAX_HEADER_DEPTH"), "{error}");
+        // The dict, the open brackets and the shape tuple inside them.
+        assert!(
+            error.problem.contains(&format!("got {}", depth + 2)),
+            "{error}"
+        );
+    }
+    // numpy's own headers are 2 deep; a structured dtype's 4: not refused for depth.
+    assert!(read_npy(&npy_bytes("<f4", false, "(2,)", &data), "ok.npy").is_ok());
+    let structured = "{'descr': [('a', '<f4', (2,))], 'fortran_order': False, 'shape': (1,), }";
+    let mut header = structured.to_string();
+    while !(10 + header.len() + 1).is_multiple_of(64) {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    bytes.extend((header.len() as u16).to_le_bytes());
+    bytes.extend(header.as_bytes());
+    bytes.extend(data);
+    let error = read_npy(&bytes, "s.npy").unwrap_err();
+    assert!(!error.problem.contains("MAX_HEADER_DEPTH"), "{error}");
+}
+
 #[test]
 fn npz_arrays_are_named_without_extension() {
     let arrays = read_npz(&small_npz(), "s.npz").unwrap();
