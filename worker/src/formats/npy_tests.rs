@@ -205,15 +205,16 @@ fn fortran_order_truncation_and_corrupt_headers_are_refused() {
     );
 }
 
-/// Found by fuzzing (`language_features`, a 10-minute run): a header of many unclosed `[`
-/// kept the parser busy for longer than libFuzzer's 10 s timeout (22 levels: 15 s, doubling
-/// with each level). Deep headers are refused at once, naming the limit; a header as numpy
+/// Found by fuzzing (`language_features` and `npy`, 10-minute runs): a header of many unclosed
+/// `[` or `{` kept the parser busy for longer than libFuzzer's 10 s timeout (22 levels: 15 s,
+/// doubling with each level). Deep headers are refused at once, naming the limit; a header as numpy
 /// writes it, and a structured dtype's, are not.
 #[test]
 fn deeply_nested_headers_are_refused_at_once() {
     let data = [0u8; 8];
-    for depth in [9, 22, 70] {
-        let descr = format!("<f4', {}'x", "[".repeat(depth));
+    // `[` (the language_features run) and `{` (the npy run) alike.
+    for (depth, open) in [(9, "["), (22, "["), (70, "["), (40, "{")] {
+        let descr = format!("<f4', {}'x", open.repeat(depth));
         let started = std::time::Instant::now();
         let error = read_npy(&npy_bytes(&descr, false, "(2,)", &data), "deep.npy").unwrap_err();
         assert!(
