@@ -4,8 +4,16 @@ use crate::formats::test_support::{data_file, fuzz};
 /// An npy file written by hand: version 1.0 header padded to 64 bytes, then `data`.
 fn npy_bytes(descr: &str, fortran: bool, shape: &str, data: &[u8]) -> Vec<u8> {
     let order = if fortran { "True" } else { "False" };
-    let mut dict = format!("{{'descr': '{descr}', 'fortran_order': {order}, 'shape': {shape}, }}");
-    while (10 + dict.len() + 1) % 64 != 0 {
+    npy_with_header(
+        &format!("{{'descr': '{descr}', 'fortran_order': {order}, 'shape': {shape}, }}"),
+        data,
+    )
+}
+
+/// An npy file of the header dict `dict` as written, padded as numpy pads it, then `data`.
+fn npy_with_header(dict: &str, data: &[u8]) -> Vec<u8> {
+    let mut dict = dict.to_string();
+    while !(10 + dict.len() + 1).is_multiple_of(64) {
         dict.push(' ');
     }
     dict.push('\n');
@@ -232,16 +240,7 @@ fn deeply_nested_headers_are_refused_at_once() {
     // numpy's own headers are 2 deep; a structured dtype's 4: not refused for depth.
     assert!(read_npy(&npy_bytes("<f4", false, "(2,)", &data), "ok.npy").is_ok());
     let structured = "{'descr': [('a', '<f4', (2,))], 'fortran_order': False, 'shape': (1,), }";
-    let mut header = structured.to_string();
-    while !(10 + header.len() + 1).is_multiple_of(64) {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
-    bytes.extend((header.len() as u16).to_le_bytes());
-    bytes.extend(header.as_bytes());
-    bytes.extend(data);
-    let error = read_npy(&bytes, "s.npy").unwrap_err();
+    let error = read_npy(&npy_with_header(structured, &data), "s.npy").unwrap_err();
     assert!(!error.problem.contains("MAX_HEADER_DEPTH"), "{error}");
 }
 
