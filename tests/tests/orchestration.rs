@@ -204,6 +204,19 @@ impl Cluster {
         self.api.get(&format!("/api/jobs?run={run_id}")).await
     }
 
+    /// The run's jobs, each of them succeeded, leased once and completed once (all of the
+    /// run's jobs are there).
+    async fn jobs_each_run_once(&self, run: &RunCreated) -> Result<Vec<JobInfo>> {
+        let jobs = self.jobs(&run.run_id).await?;
+        assert_eq!(jobs.len() as u64, run.num_jobs);
+        for job in &jobs {
+            assert_eq!(job.state, JobState::Succeeded, "{job:?}");
+            assert_eq!(job.num_leases, 1, "{} ran more than once: {job:?}", job.id);
+            assert_eq!(job.num_completions, 1, "{job:?}");
+        }
+        Ok(jobs)
+    }
+
     async fn wait_for_success(&self, run_id: &str, timeout: Duration) -> Result<()> {
         wait_until("the run to succeed", timeout, || async {
             let run = self.run(run_id).await?;
@@ -597,13 +610,7 @@ async fn results_of_a_fault_free_run(
     cluster
         .wait_for_success(&run.run_id, Duration::from_secs(300))
         .await?;
-    let jobs = cluster.jobs(&run.run_id).await?;
-    assert_eq!(jobs.len() as u64, run.num_jobs);
-    for job in &jobs {
-        assert_eq!(job.state, JobState::Succeeded, "{job:?}");
-        assert_eq!(job.num_leases, 1, "{} ran more than once", job.id);
-        assert_eq!(job.num_completions, 1, "{job:?}");
-    }
+    let jobs = cluster.jobs_each_run_once(&run).await?;
     let info = cluster.run(&run.run_id).await?;
     let lifts: Vec<&JobInfo> = jobs.iter().filter(|j| j.stage.as_str() == "lift").collect();
     let lifted_scenes: BTreeSet<&str> = lifts.iter().map(|j| j.scene.as_str()).collect();

@@ -245,13 +245,7 @@ async fn postgres_going_away_mid_run_gives_503_and_the_run_recovers_when_it_retu
         restarted - stopped
     );
 
-    let jobs = cluster.jobs(&run.run_id).await?;
-    assert_eq!(jobs.len() as u64, run.num_jobs);
-    for job in &jobs {
-        assert_eq!(job.state, JobState::Succeeded, "{job:?}");
-        assert_eq!(job.num_leases, 1, "{} was leased again: {job:?}", job.id);
-        assert_eq!(job.num_completions, 1, "{job:?}");
-    }
+    cluster.jobs_each_run_once(&run).await?;
     let results = cluster.results(&run.run_id).await?;
     assert_same_results(&expected, &results, "after the database came back");
     let status = cluster.coordinator.terminate(Duration::from_secs(10))?;
