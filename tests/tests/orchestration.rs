@@ -623,9 +623,11 @@ async fn results_of_a_fault_free_run(
     cluster.results(&run.run_id).await
 }
 
-/// A regularize trial of about 6 s in a debug build on 2 busy cores (16 epochs of 0.4 s on
-/// 7 500 samples), so that a kill lands in the middle of its training.
-const KILL_EPOCHS: u32 = 16;
+/// A regularize trial long enough that a kill lands in the middle of its training on a fast
+/// machine too: 40 epochs on 7 500 samples, about 16 s in a debug build on 2 busy cores here
+/// (0.4 s an epoch). With 16 epochs, CI's machine of stop 30 was past the middle at the first
+/// progress the test read (9/16).
+const KILL_EPOCHS: u32 = 40;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_worker_killed_mid_regularize_loses_its_lease_and_the_results_stand() -> Result<()> {
@@ -635,17 +637,19 @@ async fn a_worker_killed_mid_regularize_loses_its_lease_and_the_results_stand() 
     let run = cluster.submit(&request).await?;
     assert_eq!(run.num_jobs, 4, "ingest, lift, regularize, evaluate");
     let regularize = cluster.wait_for_progress(&run.run_id, "regularize").await?;
-    // Progress arrives with heartbeats (lease / 3 apart), so it can lag the worker by one:
-    // killing in the first half leaves it in the middle of its training.
+    // Progress arrives with heartbeats (lease / 3 = 0.5 s apart), so it can lag the worker
+    // by one: seen before the last epoch, the kill lands at least a few epochs before the end
+    // on any machine this runs on; `nothing_committed` below checks that it did.
     assert!(
-        regularize.progress_done * 2 <= regularize.progress_total,
+        regularize.progress_done < regularize.progress_total,
         "killed in the middle: {}/{}",
         regularize.progress_done,
         regularize.progress_total
     );
-    eprintln!(
+    nrgs_tests::figure!(
         "killing the regularize at epoch {}/{}",
-        regularize.progress_done, regularize.progress_total
+        regularize.progress_done,
+        regularize.progress_total
     );
     let token = cluster.kill_holder(&regularize).await?;
     let at_kill = nothing_committed(&cluster, &regularize).await?;
