@@ -5,8 +5,29 @@
 
 const LANES: usize = 16;
 
-/// Σ a_i b_i over the common length.
+/// Σ a_i b_i over the common length. On a CPU with AVX2, the same lanes compiled for AVX2
+/// (two 8-wide vectors instead of four 4-wide ones): the same multiplies and adds in the
+/// same order, so the same bits.
+#[allow(unsafe_code)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_lanes(a, b)
+}
+
+/// [`dot`] compiled with AVX2; the caller checks that the CPU has it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_lanes(a, b)
+}
+
+/// The body of [`dot`], inlined into each of its instruction-set variants.
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut lanes = [0.0f32; LANES];
@@ -41,5 +62,31 @@ mod tests {
             assert_eq!(squared_norm(&a), a.iter().map(|x| x * x).sum::<f32>());
         }
         assert_eq!(dot(&[1.0, 2.0, 3.0], &[4.0, 5.0]), 14.0);
+    }
+
+    #[test]
+    fn the_avx2_variant_gives_the_bits_of_the_portable_lanes() {
+        // Values whose partial sums round: the lane order has to be the same to the bit.
+        let a: Vec<f32> = (0..1000)
+            .map(|i| ((i as f32) * 0.618).sin() * 1e3)
+            .collect();
+        let b: Vec<f32> = (0..1000)
+            .map(|i| ((i as f32) * 0.377).cos() / 7.0)
+            .collect();
+        for n in [1, 16, 17, 512, 1000] {
+            let portable = dot_lanes(&a[..n], &b[..n]);
+            assert_eq!(
+                dot(&a[..n], &b[..n]).to_bits(),
+                portable.to_bits(),
+                "n = {n}"
+            );
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                #[allow(unsafe_code)]
+                // SAFETY: the CPU has AVX2, checked just above.
+                let avx2 = unsafe { dot_avx2(&a[..n], &b[..n]) };
+                assert_eq!(avx2.to_bits(), portable.to_bits(), "n = {n}");
+            }
+        }
     }
 }

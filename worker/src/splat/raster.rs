@@ -349,8 +349,43 @@ impl Kernel<'_> {
         }));
     }
 
-    /// Step 7 for every pixel of one tile.
+    /// Step 7 for every pixel of one tile. With many channels on a CPU with AVX2, the same
+    /// code compiled for AVX2: the channel loop (`o += f · visibility`) then runs 8 lanes wide
+    /// instead of SSE2's 4, with the same multiplies and adds (no FMA), so the same bits.
+    #[allow(unsafe_code)]
     fn tile(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        bands: (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if self.num_channels >= 8 && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { self.tile_avx2(tx, ty, scratch, bands, records) };
+        }
+        self.tile_portable(tx, ty, scratch, bands, records)
+    }
+
+    /// [`Kernel::tile`] compiled with AVX2; the caller checks that the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn tile_avx2(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        bands: (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+    ) {
+        self.tile_portable(tx, ty, scratch, bands, records)
+    }
+
+    /// The body of [`Kernel::tile`], inlined into each of its instruction-set variants.
+    #[inline(always)]
+    fn tile_portable(
         &self,
         tx: usize,
         ty: usize,

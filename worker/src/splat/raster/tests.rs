@@ -243,4 +243,27 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
         rasterize_with(&projection, &camera, &params, None, &[], true, traversal).unwrap()
     };
     assert_eq!(none(Traversal::PixelMajor), none(Traversal::GaussianMajor));
+
+    // 24 channels: the pixel walk takes its AVX2 variant where the CPU has one (8 lanes of the
+    // channel loop); the Gaussian walk never does. Their bits must still agree.
+    let wide: Vec<f32> = (0..n * 24)
+        .map(|i| ((i as f32) * 0.618).sin() * 3.0)
+        .collect();
+    let background: Vec<f32> = (0..24).map(|i| i as f32 / 24.0).collect();
+    let wide_run = |traversal| {
+        rasterize_with(
+            &projection,
+            &camera,
+            &params,
+            Some((&wide, 24)),
+            &background,
+            true,
+            traversal,
+        )
+        .unwrap()
+    };
+    assert_eq!(
+        wide_run(Traversal::PixelMajor),
+        wide_run(Traversal::GaussianMajor)
+    );
 }
