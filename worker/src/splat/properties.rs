@@ -163,6 +163,8 @@ proptest! {
             rasterize_with(&projection, &camera, &params, features, &[0.2; 3], true, traversal)
                 .unwrap()
         };
-        prop_assert_eq!(run(Traversal::PixelMajor), run(Traversal::GaussianMajor));
+        let reference = run(Traversal::PixelMajor);
+        prop_assert_eq!(&reference, &run(Traversal::GaussianMajor));
+        prop_assert_eq!(&reference, &run(Traversal::GaussianMajorScalar));
     }
 }

@@ -91,7 +91,12 @@ pub(crate) enum Traversal {
     PixelMajor,
     /// Each Gaussian visits only the pixels of its α ≥ alpha_min box, in list order, with
     /// per-pixel T and done flags in tile scratch: the same per-pixel sequence, less work.
+    /// Eight pixels at a time where the CPU has AVX2.
     GaussianMajor,
+    /// [`Traversal::GaussianMajor`] pixel by pixel whatever the CPU: what a CPU without AVX2
+    /// runs, for tests to hold against the others.
+    #[cfg(test)]
+    GaussianMajorScalar,
 }
 
 /// [`rasterize`] with a chosen traversal.
@@ -313,6 +318,10 @@ impl Kernel<'_> {
                 Traversal::GaussianMajor => {
                     self.tile_by_gaussian(tx, ty, &scratch, bands, &mut records, &mut state)
                 }
+                #[cfg(test)]
+                Traversal::GaussianMajorScalar => {
+                    self.tile_by_gaussian_scalar(tx, ty, &scratch, bands, &mut records, &mut state)
+                }
             }
         }
         records
@@ -467,12 +476,230 @@ fn extent(conic: [f32; 3], sigma_skip: f32) -> [f32; 2] {
 struct TileState {
     transmittance: Vec<f32>,
     done: Vec<bool>,
+    /// The AVX2 walk's: all-ones while a pixel composites, 0 once it has terminated.
+    live: Vec<u32>,
+    /// The AVX2 walk's channel-major sums Σ f α T: channel `ch` of pixel k at `ch * stride + k`.
+    sums: Vec<f32>,
+    stride: usize,
 }
 
 impl Kernel<'_> {
     /// Step 7 for one tile, Gaussian by Gaussian: each pixel still sees the Gaussians in list
-    /// order and stops at the same one, so the bits equal [`Traversal::PixelMajor`]'s.
+    /// order and stops at the same one, so the bits equal [`Traversal::PixelMajor`]'s. With
+    /// AVX2, eight pixels of a row at a time ([`Kernel::tile_by_gaussian_avx2`]).
+    #[allow(unsafe_code)]
     fn tile_by_gaussian(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        bands: (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+        state: &mut TileState,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { self.tile_by_gaussian_avx2(tx, ty, scratch, bands, records, state) };
+        }
+        self.tile_by_gaussian_scalar(tx, ty, scratch, bands, records, state)
+    }
+
+    /// [`Kernel::tile_by_gaussian`] eight pixels of a row at a time: the same operations per
+    /// pixel as the scalar walk, lane by lane (no FMA; libm's `expf` for each lane that needs
+    /// one), so the same bits. A lane outside the Gaussian's box, terminated, or skipped by
+    /// the α tests keeps its transmittance and adds +0.0 to its sums, which leaves them as they
+    /// are (a sum of products started at +0.0 is never −0.0). The buffers have 8 pixels of
+    /// padding past the tile, for the last lanes of the last row.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(unsafe_code)]
+    fn tile_by_gaussian_avx2(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        (alpha_band, channel_band): (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+        state: &mut TileState,
+    ) {
+        use std::arch::x86_64::*;
+        const LANES: usize = 8;
+        let (ts, c, w) = (self.tile_size, self.num_channels, self.width);
+        let (x0, y0) = (tx * ts, ty * ts);
+        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let tile_width = x1 - x0;
+        let num_pixels = tile_width * (y1 - y0);
+        let stride = num_pixels + LANES;
+        state.stride = stride;
+        state.transmittance.clear();
+        state.transmittance.resize(stride, 1.0);
+        state.live.clear();
+        state.live.resize(stride, u32::MAX);
+        state.sums.clear();
+        state.sums.resize(stride * c, 0.0);
+        let mut remaining = num_pixels;
+        let RasterParams {
+            alpha_min,
+            alpha_max,
+            transmittance_min,
+            ..
+        } = *self.params;
+        let lane_index = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let (zero, one) = (_mm256_setzero_ps(), _mm256_set1_ps(1.0));
+        let (alpha_min_v, alpha_max_v) = (_mm256_set1_ps(alpha_min), _mm256_set1_ps(alpha_max));
+        let transmittance_min_v = _mm256_set1_ps(transmittance_min);
+        let span = |mean: f32, e: f32, lo: usize, hi: usize| {
+            let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
+            let last = (mean + e - 0.5)
+                .floor()
+                .max(lo as f32 - 1.0)
+                .min(hi as f32 - 1.0)
+                + 1.0;
+            (first, (last as usize).max(first))
+        };
+        for g in scratch {
+            if remaining == 0 {
+                break;
+            }
+            if g.sigma_skip < 0.0 {
+                continue; // o · e^−σ < alpha_min for every σ ≥ 0
+            }
+            let (j0, j1) = span(g.mean[0], g.extent[0], x0, x1);
+            let (i0, i1) = span(g.mean[1], g.extent[1], y0, y1);
+            let feature = &self.features[g.id as usize * c..(g.id as usize + 1) * c];
+            let target = (g.target != usize::MAX).then(|| (g.target / w, g.target % w));
+            let [a, b, cc] = g.conic;
+            let (a_v, b_v) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
+            let (mean_x, opacity) = (_mm256_set1_ps(g.mean[0]), _mm256_set1_ps(g.opacity));
+            let sigma_skip = _mm256_set1_ps(g.sigma_skip);
+            let half = _mm256_set1_ps(0.5);
+            for i in i0..i1 {
+                let py = i as f32 + 0.5;
+                let dy = g.mean[1] - py;
+                let (dy_v, c_dy_dy) = (_mm256_set1_ps(dy), _mm256_set1_ps(cc * dy * dy));
+                let row = (i - y0) * tile_width;
+                for first in (j0..j1).step_by(LANES) {
+                    let k0 = row + (first - x0);
+                    let t_slot = &mut state.transmittance[k0..k0 + LANES];
+                    let live_slot = &mut state.live[k0..k0 + LANES];
+                    // SAFETY: both slices hold 8 values (checked by the slicing above).
+                    let (t, live) = unsafe {
+                        (
+                            _mm256_loadu_ps(t_slot.as_ptr()),
+                            _mm256_loadu_si256(live_slot.as_ptr().cast()),
+                        )
+                    };
+                    let live = _mm256_castsi256_ps(live);
+                    if _mm256_movemask_ps(live) == 0 {
+                        continue; // every pixel of these lanes has terminated
+                    }
+                    let valid = _mm256_cmp_ps::<_CMP_LT_OQ>(
+                        lane_index,
+                        _mm256_set1_ps((j1 - first) as f32),
+                    );
+                    let px = _mm256_add_ps(_mm256_set1_ps(first as f32 + 0.5), lane_index);
+                    let dx = _mm256_sub_ps(mean_x, px);
+                    // 0.5 · (a·dx·dx + c·dy·dy) + b·dx·dy, as the scalar walk groups it
+                    let sigma = _mm256_add_ps(
+                        _mm256_mul_ps(
+                            half,
+                            _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(a_v, dx), dx), c_dy_dy),
+                        ),
+                        _mm256_mul_ps(_mm256_mul_ps(b_v, dx), dy_v),
+                    );
+                    // The scalar walk's `sigma < 0 || sigma > sigma_skip` skip, negated (so
+                    // NaN passes, as there).
+                    let inside = _mm256_and_ps(
+                        _mm256_and_ps(valid, live),
+                        _mm256_and_ps(
+                            _mm256_cmp_ps::<_CMP_NLT_UQ>(sigma, zero),
+                            _mm256_cmp_ps::<_CMP_NGT_UQ>(sigma, sigma_skip),
+                        ),
+                    );
+                    let inside_lanes = _mm256_movemask_ps(inside);
+                    if inside_lanes == 0 {
+                        continue;
+                    }
+                    // e^−σ by libm, lane by lane, for the lanes that need it: the bits of the
+                    // scalar walk (a vector exp of our own would be faster, but would change
+                    // the last bits of every render, lift and evaluation).
+                    let mut lanes = [0.0f32; LANES];
+                    // SAFETY: `lanes` holds 8 values.
+                    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sigma) };
+                    for (l, value) in lanes.iter_mut().enumerate() {
+                        *value = if inside_lanes & (1 << l) != 0 {
+                            (-*value).exp()
+                        } else {
+                            0.0
+                        };
+                    }
+                    // SAFETY: as above.
+                    let e = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
+                    // min(o·e, alpha_max) is alpha_max when o·e is NaN, as f32::min gives.
+                    let alpha = _mm256_min_ps(_mm256_mul_ps(opacity, e), alpha_max_v);
+                    let composites =
+                        _mm256_and_ps(inside, _mm256_cmp_ps::<_CMP_NLT_UQ>(alpha, alpha_min_v));
+                    let next = _mm256_mul_ps(t, _mm256_sub_ps(one, alpha));
+                    let done = _mm256_and_ps(
+                        composites,
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(next, transmittance_min_v),
+                    );
+                    // exclusive: the Gaussian that ends a pixel is not added
+                    let add = _mm256_andnot_ps(done, composites);
+                    let visibility = _mm256_mul_ps(alpha, t);
+                    let t = _mm256_blendv_ps(t, next, add);
+                    let live = _mm256_andnot_ps(done, live);
+                    // SAFETY: as for the loads.
+                    unsafe {
+                        _mm256_storeu_ps(t_slot.as_mut_ptr(), t);
+                        _mm256_storeu_si256(
+                            live_slot.as_mut_ptr().cast(),
+                            _mm256_castps_si256(live),
+                        );
+                    }
+                    remaining -= _mm256_movemask_ps(done).count_ones() as usize;
+                    for (ch, &f) in feature.iter().enumerate() {
+                        let slot = &mut state.sums[ch * stride + k0..ch * stride + k0 + LANES];
+                        let term = _mm256_and_ps(add, _mm256_mul_ps(_mm256_set1_ps(f), visibility));
+                        // SAFETY: `slot` holds 8 values.
+                        unsafe {
+                            let sum = _mm256_add_ps(_mm256_loadu_ps(slot.as_ptr()), term);
+                            _mm256_storeu_ps(slot.as_mut_ptr(), sum);
+                        }
+                    }
+                    if let Some((target_row, target_col)) = target
+                        && target_row == i
+                        && (first..j1.min(first + LANES)).contains(&target_col)
+                        && _mm256_movemask_ps(add) & (1 << (target_col - first)) != 0
+                    {
+                        let mut lanes = [0.0f32; LANES];
+                        // SAFETY: `lanes` holds 8 values.
+                        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), visibility) };
+                        records.push((g.id, lanes[target_col - first]));
+                    }
+                }
+            }
+        }
+        for i in y0..y1 {
+            for j in x0..x1 {
+                let k = (i - y0) * tile_width + (j - x0);
+                let transmittance = state.transmittance[k];
+                let local = (i - y0) * w + j;
+                alpha_band[local] = 1.0 - transmittance;
+                let out = &mut channel_band[local * c..(local + 1) * c];
+                for (ch, o) in out.iter_mut().enumerate() {
+                    *o += state.sums[ch * stride + k];
+                }
+                for (o, b) in out.iter_mut().zip(self.background) {
+                    *o += transmittance * b;
+                }
+            }
+        }
+    }
+
+    /// [`Kernel::tile_by_gaussian`] pixel by pixel, on CPUs without AVX2.
+    fn tile_by_gaussian_scalar(
         &self,
         tx: usize,
         ty: usize,

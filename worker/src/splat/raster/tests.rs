@@ -234,6 +234,7 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
         .unwrap()
     };
     let (reference, fast) = (run(Traversal::PixelMajor), run(Traversal::GaussianMajor));
+    assert_eq!(reference, run(Traversal::GaussianMajorScalar));
     assert!(
         reference.alpha.iter().any(|&a| a > 0.999),
         "some pixels get nearly opaque"
@@ -243,6 +244,10 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
         rasterize_with(&projection, &camera, &params, None, &[], true, traversal).unwrap()
     };
     assert_eq!(none(Traversal::PixelMajor), none(Traversal::GaussianMajor));
+    assert_eq!(
+        none(Traversal::PixelMajor),
+        none(Traversal::GaussianMajorScalar)
+    );
 
     // 24 channels: the pixel walk takes its AVX2 variant where the CPU has one (8 lanes of the
     // channel loop); the Gaussian walk never does. Their bits must still agree.
@@ -262,8 +267,7 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
         )
         .unwrap()
     };
-    assert_eq!(
-        wide_run(Traversal::PixelMajor),
-        wide_run(Traversal::GaussianMajor)
-    );
+    let wide_reference = wide_run(Traversal::PixelMajor);
+    assert_eq!(wide_reference, wide_run(Traversal::GaussianMajor));
+    assert_eq!(wide_reference, wide_run(Traversal::GaussianMajorScalar));
 }
