@@ -65,7 +65,7 @@ pub fn rasterize(
     // Both walks give the same bits. With many channels the pixel loop wins: its C
     // accumulators stay in L1, where the Gaussian walk sweeps a tile's H·W·C outputs per
     // Gaussian (measured: 1.35 s against 1.0 s per 648×420 view at C = 512).
-    let traversal = if features.is_some_and(|(_, c)| c > GAUSSIAN_MAJOR_MAX_CHANNELS) {
+    let traversal = if features.is_some_and(|(_, c)| c > gaussian_major_max_channels()) {
         Traversal::PixelMajor
     } else {
         Traversal::GaussianMajor
@@ -81,8 +81,17 @@ pub fn rasterize(
     )
 }
 
-/// Up to this many channels [`rasterize`] walks tiles Gaussian by Gaussian.
-const GAUSSIAN_MAJOR_MAX_CHANNELS: usize = 16;
+/// Up to this many channels [`rasterize`] walks tiles Gaussian by Gaussian. Garden view 0
+/// on one thread (2026-12-24): with AVX2 the Gaussian walk is the faster one up to between
+/// 128 and 192 channels (C = 24: 133 against 237 ms; 128: 356 against 382; 192: 494 against
+/// 454); pixel by pixel, up to 16.
+fn gaussian_major_max_channels() -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        return 128;
+    }
+    16
+}
 
 /// How a tile's pixels walk its list; both give the same bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
