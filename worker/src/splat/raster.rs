@@ -480,6 +480,17 @@ fn extent(conic: [f32; 3], sigma_skip: f32) -> [f32; 2] {
     [(2.0 * s * sxx).sqrt() + 1.0, (2.0 * s * syy).sqrt() + 1.0]
 }
 
+/// The pixels j with |μ − (j + 0.5)| ≤ e, clipped to [lo, hi): a Gaussian's box along one axis.
+fn pixel_span(mean: f32, e: f32, lo: usize, hi: usize) -> (usize, usize) {
+    let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
+    let last = (mean + e - 0.5)
+        .floor()
+        .max(lo as f32 - 1.0)
+        .min(hi as f32 - 1.0)
+        + 1.0;
+    (first, (last as usize).max(first))
+}
+
 /// Per-tile scratch of the Gaussian-major traversal, reused across a band's tiles.
 #[derive(Debug, Default)]
 struct TileState {
@@ -558,15 +569,6 @@ impl Kernel<'_> {
         let (zero, one) = (_mm256_setzero_ps(), _mm256_set1_ps(1.0));
         let (alpha_min_v, alpha_max_v) = (_mm256_set1_ps(alpha_min), _mm256_set1_ps(alpha_max));
         let transmittance_min_v = _mm256_set1_ps(transmittance_min);
-        let span = |mean: f32, e: f32, lo: usize, hi: usize| {
-            let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
-            let last = (mean + e - 0.5)
-                .floor()
-                .max(lo as f32 - 1.0)
-                .min(hi as f32 - 1.0)
-                + 1.0;
-            (first, (last as usize).max(first))
-        };
         for g in scratch {
             if remaining == 0 {
                 break;
@@ -574,8 +576,8 @@ impl Kernel<'_> {
             if g.sigma_skip < 0.0 {
                 continue; // o · e^−σ < alpha_min for every σ ≥ 0
             }
-            let (j0, j1) = span(g.mean[0], g.extent[0], x0, x1);
-            let (i0, i1) = span(g.mean[1], g.extent[1], y0, y1);
+            let (j0, j1) = pixel_span(g.mean[0], g.extent[0], x0, x1);
+            let (i0, i1) = pixel_span(g.mean[1], g.extent[1], y0, y1);
             let feature = &self.features[g.id as usize * c..(g.id as usize + 1) * c];
             let target = (g.target != usize::MAX).then(|| (g.target / w, g.target % w));
             let [a, b, cc] = g.conic;
@@ -733,16 +735,6 @@ impl Kernel<'_> {
             transmittance_min,
             ..
         } = *self.params;
-        // Pixels j with |μ − (j + 0.5)| ≤ e, clipped to [lo, hi).
-        let span = |mean: f32, e: f32, lo: usize, hi: usize| {
-            let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
-            let last = (mean + e - 0.5)
-                .floor()
-                .max(lo as f32 - 1.0)
-                .min(hi as f32 - 1.0)
-                + 1.0;
-            (first, (last as usize).max(first))
-        };
         for g in scratch {
             if remaining == 0 {
                 break;
@@ -750,8 +742,8 @@ impl Kernel<'_> {
             if g.sigma_skip < 0.0 {
                 continue; // o · e^−σ < alpha_min for every σ ≥ 0
             }
-            let (j0, j1) = span(g.mean[0], g.extent[0], x0, x1);
-            let (i0, i1) = span(g.mean[1], g.extent[1], y0, y1);
+            let (j0, j1) = pixel_span(g.mean[0], g.extent[0], x0, x1);
+            let (i0, i1) = pixel_span(g.mean[1], g.extent[1], y0, y1);
             for i in i0..i1 {
                 let py = i as f32 + 0.5;
                 for j in j0..j1 {
