@@ -635,18 +635,18 @@ impl Kernel<'_> {
                     // e^−σ by libm, lane by lane, for the lanes that need it: the bits of the
                     // scalar walk (a vector exp of our own would be faster, but would change
                     // the last bits of every render, lift and evaluation).
-                    let mut lanes = [0.0f32; LANES];
-                    // SAFETY: `lanes` holds 8 values.
-                    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sigma) };
-                    for (l, value) in lanes.iter_mut().enumerate() {
-                        *value = if inside_lanes & (1 << l) != 0 {
-                            (-*value).exp()
-                        } else {
-                            0.0
-                        };
+                    let mut sigmas = [0.0f32; LANES];
+                    // SAFETY: `sigmas` holds 8 values.
+                    unsafe { _mm256_storeu_ps(sigmas.as_mut_ptr(), sigma) };
+                    let mut exps = [0.0f32; LANES];
+                    let mut bits = inside_lanes as u32;
+                    while bits != 0 {
+                        let l = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        exps[l] = (-sigmas[l]).exp();
                     }
                     // SAFETY: as above.
-                    let e = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
+                    let e = unsafe { _mm256_loadu_ps(exps.as_ptr()) };
                     // min(o·e, alpha_max) is alpha_max when o·e is NaN, as f32::min gives.
                     let alpha = _mm256_min_ps(_mm256_mul_ps(opacity, e), alpha_max_v);
                     let composites =
