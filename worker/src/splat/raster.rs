@@ -367,6 +367,18 @@ impl Kernel<'_> {
         }));
     }
 
+    /// Tile (tx, ty) as [x0, y0, x1, y1]: pixels [x0, x1) × [y0, y1), clipped to the image.
+    fn tile_bounds(&self, tx: usize, ty: usize) -> [usize; 4] {
+        let ts = self.tile_size;
+        let (x0, y0) = (tx * ts, ty * ts);
+        [
+            x0,
+            y0,
+            (x0 + ts).min(self.width),
+            (y0 + ts).min(self.height),
+        ]
+    }
+
     /// Step 7 for every pixel of one tile. With many channels on a CPU with AVX2, the same
     /// code compiled for AVX2: the channel loop (`o += f · visibility`) then runs 8 lanes wide
     /// instead of SSE2's 4, with the same multiplies and adds (no FMA), so the same bits.
@@ -411,9 +423,8 @@ impl Kernel<'_> {
         (alpha_band, channel_band): (&mut [f32], &mut [f32]),
         records: &mut Vec<(u32, f32)>,
     ) {
-        let (ts, c) = (self.tile_size, self.num_channels);
-        let (x0, y0) = (tx * ts, ty * ts);
-        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let c = self.num_channels;
+        let [x0, y0, x1, y1] = self.tile_bounds(tx, ty);
         let RasterParams {
             alpha_min,
             alpha_max,
@@ -480,6 +491,19 @@ fn extent(conic: [f32; 3], sigma_skip: f32) -> [f32; 2] {
     [(2.0 * s * sxx).sqrt() + 1.0, (2.0 * s * syy).sqrt() + 1.0]
 }
 
+impl TileGaussian {
+    /// The Gaussian's box clipped to the tile [x0, x1) × [y0, y1), as [j0, j1, i0, i1]
+    /// (columns, then rows); `None` when o · e^−σ < alpha_min for every σ ≥ 0.
+    fn box_in(&self, [x0, y0, x1, y1]: [usize; 4]) -> Option<[usize; 4]> {
+        if self.sigma_skip < 0.0 {
+            return None;
+        }
+        let (j0, j1) = pixel_span(self.mean[0], self.extent[0], x0, x1);
+        let (i0, i1) = pixel_span(self.mean[1], self.extent[1], y0, y1);
+        Some([j0, j1, i0, i1])
+    }
+}
+
 /// The pixels j with |μ − (j + 0.5)| ≤ e, clipped to [lo, hi): a Gaussian's box along one axis.
 fn pixel_span(mean: f32, e: f32, lo: usize, hi: usize) -> (usize, usize) {
     let first = (mean - e - 0.5).ceil().max(lo as f32).min(hi as f32) as usize;
@@ -498,9 +522,9 @@ struct TileState {
     done: Vec<bool>,
     /// The AVX2 walk's: all-ones while a pixel composites, 0 once it has terminated.
     live: Vec<u32>,
-    /// The AVX2 walk's channel-major sums Σ f α T: channel `ch` of pixel k at `ch * stride + k`.
+    /// The AVX2 walk's channel-major sums Σ f α T: channel `ch` of pixel k at `ch * stride + k`
+    /// (stride: the tile's pixels plus 8 of padding).
     sums: Vec<f32>,
-    stride: usize,
 }
 
 impl Kernel<'_> {
@@ -545,13 +569,11 @@ impl Kernel<'_> {
     ) {
         use std::arch::x86_64::*;
         const LANES: usize = 8;
-        let (ts, c, w) = (self.tile_size, self.num_channels, self.width);
-        let (x0, y0) = (tx * ts, ty * ts);
-        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let (c, w) = (self.num_channels, self.width);
+        let [x0, y0, x1, y1] = self.tile_bounds(tx, ty);
         let tile_width = x1 - x0;
         let num_pixels = tile_width * (y1 - y0);
         let stride = num_pixels + LANES;
-        state.stride = stride;
         state.transmittance.clear();
         state.transmittance.resize(stride, 1.0);
         state.live.clear();
@@ -566,25 +588,26 @@ impl Kernel<'_> {
             ..
         } = *self.params;
         let lane_index = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        let (zero, one) = (_mm256_setzero_ps(), _mm256_set1_ps(1.0));
+        let (zero, half, one) = (
+            _mm256_setzero_ps(),
+            _mm256_set1_ps(0.5),
+            _mm256_set1_ps(1.0),
+        );
         let (alpha_min_v, alpha_max_v) = (_mm256_set1_ps(alpha_min), _mm256_set1_ps(alpha_max));
         let transmittance_min_v = _mm256_set1_ps(transmittance_min);
         for g in scratch {
             if remaining == 0 {
                 break;
             }
-            if g.sigma_skip < 0.0 {
-                continue; // o · e^−σ < alpha_min for every σ ≥ 0
-            }
-            let (j0, j1) = pixel_span(g.mean[0], g.extent[0], x0, x1);
-            let (i0, i1) = pixel_span(g.mean[1], g.extent[1], y0, y1);
+            let Some([j0, j1, i0, i1]) = g.box_in([x0, y0, x1, y1]) else {
+                continue;
+            };
             let feature = &self.features[g.id as usize * c..(g.id as usize + 1) * c];
             let target = (g.target != usize::MAX).then(|| (g.target / w, g.target % w));
             let [a, b, cc] = g.conic;
             let (a_v, b_v) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
             let (mean_x, opacity) = (_mm256_set1_ps(g.mean[0]), _mm256_set1_ps(g.opacity));
             let sigma_skip = _mm256_set1_ps(g.sigma_skip);
-            let half = _mm256_set1_ps(0.5);
             for i in i0..i1 {
                 let py = i as f32 + 0.5;
                 let dy = g.mean[1] - py;
@@ -719,9 +742,8 @@ impl Kernel<'_> {
         records: &mut Vec<(u32, f32)>,
         state: &mut TileState,
     ) {
-        let (ts, c, w) = (self.tile_size, self.num_channels, self.width);
-        let (x0, y0) = (tx * ts, ty * ts);
-        let (x1, y1) = ((x0 + ts).min(self.width), (y0 + ts).min(self.height));
+        let (c, w) = (self.num_channels, self.width);
+        let [x0, y0, x1, y1] = self.tile_bounds(tx, ty);
         let tile_width = x1 - x0;
         let num_pixels = tile_width * (y1 - y0);
         state.transmittance.clear();
@@ -739,11 +761,9 @@ impl Kernel<'_> {
             if remaining == 0 {
                 break;
             }
-            if g.sigma_skip < 0.0 {
-                continue; // o · e^−σ < alpha_min for every σ ≥ 0
-            }
-            let (j0, j1) = pixel_span(g.mean[0], g.extent[0], x0, x1);
-            let (i0, i1) = pixel_span(g.mean[1], g.extent[1], y0, y1);
+            let Some([j0, j1, i0, i1]) = g.box_in([x0, y0, x1, y1]) else {
+                continue;
+            };
             for i in i0..i1 {
                 let py = i as f32 + 0.5;
                 for j in j0..j1 {
