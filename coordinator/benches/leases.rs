@@ -182,7 +182,7 @@ async fn results_latency() -> anyhow::Result<()> {
         sqlx::query_as("SELECT id, scene FROM jobs WHERE stage = 'evaluate'")
             .fetch_all(pool)
             .await?;
-    let mut tx = pool.begin().await?;
+    let mut tx = db::begin_write(pool).await?;
     for (index, (job, scene)) in evaluate_jobs.iter().enumerate() {
         let rows: Vec<MetricRow> = (0..20)
             .map(|r| MetricRow {

@@ -257,7 +257,7 @@ async fn bad_input_fails_at_once_with_its_message_and_retry_brings_it_back(pool)
         job.error.as_deref(),
         Some("bad input: point_cloud.ply: not found")
     );
-    let mut tx = pool.begin().await.unwrap();
+    let mut tx = crate::db::begin_write(&pool).await.unwrap();
     assert_eq!(
         jobs::retry(&mut tx, &id, 0).await.unwrap(),
         Some(JobState::Queued)
@@ -287,7 +287,7 @@ async fn cancelling_a_run_reaches_the_heartbeat_of_its_running_job(pool) {
     assert_eq!(answer.action, HeartbeatAction::Continue);
     let job = jobs::get(&pool, &lease.job.job_id).await.unwrap().unwrap();
     assert_eq!((job.progress_done, job.progress_total), (1, 4));
-    let mut tx = pool.begin().await.unwrap();
+    let mut tx = crate::db::begin_write(&pool).await.unwrap();
     assert_eq!(db::runs::mark_cancelled(&mut tx, &run_id).await.unwrap(), 1);
     assert_eq!(jobs::cancel_for_run(&mut tx, &run_id, 0).await.unwrap(), 2);
     tx.commit().await.unwrap();

@@ -150,7 +150,7 @@ async fn a_committed_artifact_makes_its_job_start_succeeded(pool) {
         &Default::default(),
         files.ingest.as_deref(),
     );
-    let mut tx = pool.begin().await.unwrap();
+    let mut tx = crate::db::begin_write(&pool).await.unwrap();
     results::insert_artifact(
         &mut tx,
         ingest_key.as_str(),

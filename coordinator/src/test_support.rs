@@ -15,7 +15,7 @@ use tower::ServiceExt;
 
 /// Registers `dataset` with `scenes`.
 pub(crate) async fn register(pool: &Pool, dataset: &str, scenes: &[&str]) {
-    let mut tx = pool.begin().await.unwrap();
+    let mut tx = crate::db::begin_write(pool).await.unwrap();
     db::datasets::insert_dataset(&mut tx, dataset, Default::default(), 0)
         .await
         .unwrap();
@@ -72,11 +72,11 @@ pub(crate) async fn fixture_with(seeds: &[u64]) -> Fixture {
     )
     .await
     .unwrap();
-    let mut tx = pool.begin().await.unwrap();
+    let mut tx = crate::db::begin_write(&pool).await.unwrap();
     let trial_jobs: Vec<(String, String, String)> =
         sqlx::query_as("SELECT trial, scene, job_id FROM trial_jobs WHERE run_id = $1")
             .bind(&created.run_id)
-            .fetch_all(&mut *tx)
+            .fetch_all(&mut **tx)
             .await
             .unwrap();
     for (trial, scene, job) in &trial_jobs {

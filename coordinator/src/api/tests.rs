@@ -457,10 +457,10 @@ async fn a_synth_request_registers_the_dataset_and_enqueues_a_job_per_scene(pool
 
     // Scene 1's synth job succeeds: only its ingest is promoted.
     let now = crate::db::now_ms();
-    let mut tx = state.pool.begin().await.unwrap();
+    let mut tx = crate::db::begin_write(&state.pool).await.unwrap();
     sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = $1")
         .bind(&created.jobs[1])
-        .execute(&mut *tx)
+        .execute(&mut **tx)
         .await
         .unwrap();
     let promoted = crate::db::jobs::promote_dependents(&mut tx, &created.jobs[1], now)

@@ -168,7 +168,7 @@ async fn user_strings_are_escaped_on_every_page() {
     sqlx::query("UPDATE jobs SET error = $1, progress_message = $2 WHERE stage = 'ingest'")
         .bind(format!("bad input {EVIL}"))
         .bind(format!("reading {EVIL}"))
-        .execute(&f.state.pool)
+        .execute(f.state.pool.writes())
         .await
         .unwrap();
     // The baseline's evaluation of scene_a committed with a query named EVIL.
@@ -232,7 +232,7 @@ async fn user_strings_are_escaped_on_every_page() {
         .unwrap();
     sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = $1")
         .bind(&job_id)
-        .execute(&f.state.pool)
+        .execute(f.state.pool.writes())
         .await
         .unwrap();
 
@@ -601,7 +601,7 @@ async fn a_setting_missing_a_seed_says_so() {
          WHERE run_id = $1 AND trial = 'g0_l1_shared_s1')",
     )
     .bind(&f.run_id)
-    .execute(&f.state.pool)
+    .execute(f.state.pool.writes())
     .await
     .unwrap();
     let (_, _, body) = get(&f.state, &format!("/api/sweeps/{}/grid", f.run_id)).await;
@@ -658,7 +658,7 @@ async fn commit_training_logs(f: &crate::test_support::Fixture) {
             .unwrap();
         sqlx::query("UPDATE jobs SET state = 'succeeded' WHERE id = $1")
             .bind(job_id)
-            .execute(&f.state.pool)
+            .execute(f.state.pool.writes())
             .await
             .unwrap();
     }

@@ -241,7 +241,7 @@ pub async fn heartbeat(
     .bind(progress.1)
     .bind(progress.2)
     .bind(now_ms)
-    .fetch_optional(pool)
+    .fetch_optional(pool.writes())
     .await
 }
 

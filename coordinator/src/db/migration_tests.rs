@@ -2,8 +2,8 @@
 //! of stages to Rust): a database that holds rows keeps every one of them, its indexes and its
 //! foreign keys.
 
-use super::Pool as SqlitePool;
 use super::jobs::JobRow;
+use sqlx::AnyPool as SqlitePool;
 
 /// A pool of one connection on a SQLite file, through the Any driver as the coordinator opens
 /// it, with foreign keys on; one connection, so the PRAGMAs a check reads are the migration's.
@@ -217,7 +217,10 @@ async fn migration_0004_keeps_every_row_and_leaves_the_stages_to_rust() {
     .execute(&pool)
     .await
     .unwrap();
-    let error = super::jobs::get(&pool, "x").await.unwrap_err().to_string();
+    let error = super::jobs::get(&super::Pool::shared(pool.clone()), "x")
+        .await
+        .unwrap_err()
+        .to_string();
     assert!(error.contains("train"), "{error}");
     // The job states keep their CHECK.
     assert!(

@@ -12,12 +12,103 @@ pub mod results;
 pub mod runs;
 pub mod workers;
 
-use sqlx::any::AnyPoolOptions;
-use sqlx::{Any, AnyPool, Executor, Transaction};
+use futures::future::BoxFuture;
+use futures::stream::BoxStream;
+use sqlx::any::{AnyPoolOptions, AnyQueryResult, AnyRow, AnyStatement, AnyTypeInfo};
+use sqlx::{Any, AnyPool, Describe, Either, Execute, Executor, SqlStr, Transaction};
 use std::time::Duration;
 
-/// The coordinator's database pool (SQLite or PostgreSQL).
-pub type Pool = AnyPool;
+/// The coordinator's database (SQLite or PostgreSQL): a pool for reads and the pool that
+/// writes go to. Statements run on it (`query(…).fetch_all(&pool)`) and its `AnyPool` methods
+/// (through `Deref`) are the read pool's; writes go through [`begin_write`], or run on [`Pool::writes`] after
+/// taking their turn at [`write_gate`].
+///
+/// On a SQLite file the writes have a pool of their own with a single connection. SQLite
+/// admits one writer at a time, so more write connections only wait for each other; with one,
+/// each write is a single hand-off to one connection's thread, where a pool of eight spread
+/// them over eight threads (`cargo bench -p nrgs-coordinator --bench leases`, docs/benchmarks.md
+/// §leases). The read connections are opened `query_only`: a write that took the wrong pool
+/// fails at once instead of waiting for the lock. On PostgreSQL, and on an in-memory SQLite
+/// database (one connection), both are the same pool.
+#[derive(Debug, Clone)]
+pub struct Pool {
+    reads: AnyPool,
+    writes: AnyPool,
+}
+
+impl Pool {
+    /// One pool for reads and writes.
+    fn shared(pool: AnyPool) -> Pool {
+        Pool {
+            reads: pool.clone(),
+            writes: pool,
+        }
+    }
+
+    /// The pool writes run on: [`begin_write`] takes its connections here, and a single-statement
+    /// write runs on it after taking its turn at [`write_gate`].
+    pub fn writes(&self) -> &AnyPool {
+        &self.writes
+    }
+
+    /// Closes both pools.
+    pub async fn close(&self) {
+        self.writes.close().await;
+        self.reads.close().await;
+    }
+}
+
+impl std::ops::Deref for Pool {
+    type Target = AnyPool;
+    fn deref(&self) -> &AnyPool {
+        &self.reads
+    }
+}
+
+/// Reads run on the read pool, as `&AnyPool` would run them.
+impl<'p> Executor<'p> for &'p Pool {
+    type Database = Any;
+
+    fn fetch_many<'e, 'q: 'e, E>(
+        self,
+        query: E,
+    ) -> BoxStream<'e, Result<Either<AnyQueryResult, AnyRow>, sqlx::Error>>
+    where
+        'p: 'e,
+        E: 'q + Execute<'q, Any>,
+    {
+        (&self.reads).fetch_many(query)
+    }
+
+    fn fetch_optional<'e, 'q: 'e, E>(
+        self,
+        query: E,
+    ) -> BoxFuture<'e, Result<Option<AnyRow>, sqlx::Error>>
+    where
+        'p: 'e,
+        E: 'q + Execute<'q, Any>,
+    {
+        (&self.reads).fetch_optional(query)
+    }
+
+    fn prepare_with<'e>(
+        self,
+        sql: SqlStr,
+        parameters: &'e [AnyTypeInfo],
+    ) -> BoxFuture<'e, Result<AnyStatement, sqlx::Error>>
+    where
+        'p: 'e,
+    {
+        (&self.reads).prepare_with(sql, parameters)
+    }
+
+    fn describe<'e>(self, sql: SqlStr) -> BoxFuture<'e, Result<Describe<Any>, sqlx::Error>>
+    where
+        'p: 'e,
+    {
+        (&self.reads).describe(sql)
+    }
+}
 
 /// A transaction on the coordinator database.
 pub type Tx<'a> = Transaction<'a, Any>;
@@ -129,20 +220,25 @@ const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(5);
 pub async fn open(database: &str) -> Result<Pool, DbError> {
     sqlx::any::install_default_drivers();
     let pool = match Backend::of_url(database) {
-        Backend::Postgres => AnyPoolOptions::new()
-            .max_connections(16)
-            .acquire_timeout(ACQUIRE_TIMEOUT)
-            .connect(database)
-            .await
-            .map_err(|error| DbError::Connect {
-                url: redacted(database),
-                message: error.to_string(),
-            })?,
+        Backend::Postgres => Pool::shared(
+            AnyPoolOptions::new()
+                .max_connections(16)
+                .acquire_timeout(ACQUIRE_TIMEOUT)
+                .connect(database)
+                .await
+                .map_err(|error| DbError::Connect {
+                    url: redacted(database),
+                    message: error.to_string(),
+                })?,
+        ),
         Backend::Sqlite => open_sqlite(database).await?,
     };
     migrate(&pool).await?;
     Ok(pool)
 }
+
+/// Read connections of a SQLite file.
+const SQLITE_READ_CONNECTIONS: u32 = 8;
 
 async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
     let memory = database.contains(":memory:") || database.contains("mode=memory");
@@ -159,27 +255,38 @@ async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
     // The Any driver takes SQLite's options from the URL only; the rest are set per connection.
     // mmap: a connection re-reads its pages after another one wrote (its page cache is
     // dropped), and mapped pages are read without a copy through pread.
-    let pragmas = if memory {
-        "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000;"
-    } else {
-        "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000; PRAGMA journal_mode = WAL; \
-         PRAGMA synchronous = NORMAL; PRAGMA mmap_size = 268435456;"
+    const MEMORY: &str = "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000;";
+    const FILE: &str = "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000; \
+        PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL; PRAGMA mmap_size = 268435456;";
+    const READ_ONLY: &str = "PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 10000; \
+        PRAGMA journal_mode = WAL; PRAGMA mmap_size = 268435456; PRAGMA query_only = ON;";
+    let connect = |connections: u32, pragmas: &'static str| {
+        let url = url.clone();
+        async move {
+            AnyPoolOptions::new()
+                .max_connections(connections)
+                .acquire_timeout(ACQUIRE_TIMEOUT)
+                .after_connect(move |connection, _| {
+                    Box::pin(async move {
+                        connection.execute(pragmas).await?;
+                        Ok(())
+                    })
+                })
+                .connect(&url)
+                .await
+                .map_err(|error| DbError::Connect {
+                    url: url.clone(),
+                    message: error.to_string(),
+                })
+        }
     };
-    AnyPoolOptions::new()
-        .max_connections(if memory { 1 } else { 8 })
-        .acquire_timeout(ACQUIRE_TIMEOUT)
-        .after_connect(move |connection, _| {
-            Box::pin(async move {
-                connection.execute(pragmas).await?;
-                Ok(())
-            })
-        })
-        .connect(&url)
-        .await
-        .map_err(|error| DbError::Connect {
-            url: url.clone(),
-            message: error.to_string(),
-        })
+    if memory {
+        return Ok(Pool::shared(connect(1, MEMORY).await?));
+    }
+    // The write connection first: it creates the file and puts it in WAL mode.
+    let writes = connect(1, FILE).await?;
+    let reads = connect(SQLITE_READ_CONNECTIONS, READ_ONLY).await?;
+    Ok(Pool { reads, writes })
 }
 
 /// Begins a transaction that will write, after this process's writers before it
@@ -191,8 +298,8 @@ async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
 pub async fn begin_write(pool: &Pool) -> Result<WriteTx, sqlx::Error> {
     let gate = write_gate(pool).await;
     let tx = match Backend::of(pool) {
-        Backend::Sqlite => pool.begin_with("BEGIN IMMEDIATE").await?,
-        Backend::Postgres => pool.begin().await?,
+        Backend::Sqlite => pool.writes.begin_with("BEGIN IMMEDIATE").await?,
+        Backend::Postgres => pool.writes.begin().await?,
     };
     Ok(WriteTx { tx, _gate: gate })
 }
@@ -237,7 +344,8 @@ impl std::ops::DerefMut for WriteTx {
 /// 2026-12-22). Writers that queue here instead start the moment the one before them commits.
 /// Another process writing the same file (a second `serve` on SQLite, which is not supported,
 /// or a hand-run `sqlite3`) still meets the busy handler. Every write of the coordinator, a
-/// transaction ([`begin_write`]) or a single statement, takes its turn here.
+/// transaction ([`begin_write`]) or a single statement (then run on [`Pool::writes`]), takes
+/// its turn here.
 pub async fn write_gate(pool: &Pool) -> Option<tokio::sync::OwnedMutexGuard<()>> {
     use std::collections::HashMap;
     use std::sync::{Arc, LazyLock, Mutex};
@@ -265,8 +373,16 @@ pub async fn write_gate(pool: &Pool) -> Option<tokio::sync::OwnedMutexGuard<()>>
 /// Runs the backend's migrations (`migrations/sqlite/` or `migrations/postgres/`).
 pub async fn migrate(pool: &Pool) -> Result<(), DbError> {
     match Backend::of(pool) {
-        Backend::Sqlite => sqlx::migrate!("../migrations/sqlite").run(pool).await?,
-        Backend::Postgres => sqlx::migrate!("../migrations/postgres").run(pool).await?,
+        Backend::Sqlite => {
+            sqlx::migrate!("../migrations/sqlite")
+                .run(pool.writes())
+                .await?
+        }
+        Backend::Postgres => {
+            sqlx::migrate!("../migrations/postgres")
+                .run(pool.writes())
+                .await?
+        }
     }
     Ok(())
 }

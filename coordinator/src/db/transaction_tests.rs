@@ -15,15 +15,18 @@ async fn a_write_transaction_that_reads_first_waits_for_a_concurrent_writer_inst
         .unwrap();
     assert_eq!(before, 0);
     // Another connection writes and commits while the transaction is open (as a worker's
-    // registration did while the demo created its synthetic dataset).
+    // registration did while the demo created its synthetic dataset). On SQLite the pool's
+    // writes have one connection, so the other is a connection of its own, as another
+    // process's would be.
     let other = {
-        let pool = pool.clone();
+        let url = pool.connect_options().database_url.to_string();
         tokio::spawn(async move {
+            let other = sqlx::AnyPool::connect(&url).await?;
             sqlx::query(
                 "INSERT INTO workers (id, name, threads, stages_json, registered_at_ms, last_seen_at_ms)
                  VALUES ('w', 'w', 1, '[]', 0, 0)",
             )
-            .execute(&pool)
+            .execute(&other)
             .await
         })
     };
@@ -115,4 +118,43 @@ async fn an_unreachable_postgres_server_is_an_error_naming_its_url() {
         "{error}"
     );
     assert!(!error.contains("secret-password"), "{error}");
+}
+
+/// On a SQLite file, writes have one connection of their own and the read connections are
+/// `query_only`: a write sent to the read pool fails at once, naming the read-only database,
+/// instead of waiting for the write lock; what the write connection committed is what the
+/// next read sees.
+#[tokio::test]
+async fn sqlite_reads_are_query_only_and_see_each_committed_write() {
+    let (_folder, pool) = super::open_temp().await;
+    assert_eq!(pool.writes().options().get_max_connections(), 1);
+    assert_eq!(
+        pool.options().get_max_connections(),
+        super::SQLITE_READ_CONNECTIONS
+    );
+    let started = std::time::Instant::now();
+    let error = sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ('d', 0)")
+        .execute(&pool)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("readonly database"), "{error}");
+    assert!(
+        started.elapsed() < Duration::from_secs(1),
+        "refused at once"
+    );
+    for n in 0..20 {
+        let mut tx = begin_write(&pool).await.unwrap();
+        sqlx::query("INSERT INTO datasets (name, registered_at_ms) VALUES ($1, 0)")
+            .bind(format!("d{n}"))
+            .execute(&mut **tx)
+            .await
+            .unwrap();
+        tx.commit().await.unwrap();
+        let seen: i64 = sqlx::query_scalar("SELECT count(*) FROM datasets")
+            .fetch_one(&pool)
+            .await
+            .unwrap();
+        assert_eq!(seen, n + 1, "the read after commit {n}");
+    }
 }

@@ -28,7 +28,7 @@ pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> 
     .bind(&worker.stages_json)
     .bind(worker.registered_at_ms)
     .bind(worker.last_seen_at_ms)
-    .execute(pool)
+    .execute(pool.writes())
     .await?;
     Ok(())
 }
@@ -56,7 +56,7 @@ pub async fn leave(pool: &Pool, id: &str, now_ms: i64) -> Result<Option<WorkerRo
     )
     .bind(now_ms)
     .bind(id)
-    .fetch_optional(pool)
+    .fetch_optional(pool.writes())
     .await
 }
 
