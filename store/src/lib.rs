@@ -11,6 +11,7 @@ pub mod artifact;
 pub mod columns;
 pub mod dataset_files;
 pub mod faults;
+mod half_pages;
 pub mod shards;
 
 use bytes::Bytes;

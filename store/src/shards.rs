@@ -5,21 +5,30 @@
 //! the manifest without a second pass. Readers fetch one shard, check its size and checksum
 //! against the manifest, then decode it batch by batch: at most one shard's bytes and one
 //! batch are in memory at a time.
+//!
+//! The writer builds each row group from arrow-rs's column writers, except for the f16
+//! feature lists, whose pages [`half_pages`](crate::half_pages) encodes itself (6–7× the
+//! write speed of the Arrow writer's path for them, the same file to every reader); each
+//! finished row group is uploaded before the next one is encoded.
 
 use super::{Store, StoreError};
+use crate::half_pages::{self, HalfColumnChunk};
 use arrow_array::RecordBatch;
 use arrow_schema::{DataType, Schema, SchemaRef};
 use bytes::Bytes;
-use futures::future::BoxFuture;
 use nrgs_schemas::artifact::ShardEntry;
 use object_store::buffered::BufWriter;
 use object_store::path::Path;
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
-use parquet::arrow::async_writer::{AsyncArrowWriter, AsyncFileWriter};
+use parquet::arrow::arrow_writer::{ArrowColumnWriter, ArrowRowGroupWriterFactory, compute_leaves};
+use parquet::arrow::{ArrowSchemaConverter, add_encoded_arrow_schema_to_metadata};
 use parquet::basic::{Compression, Encoding, ZstdLevel};
+use parquet::errors::ParquetError;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
-use parquet::schema::types::ColumnPath;
+use parquet::file::writer::SerializedFileWriter;
+use parquet::schema::types::{ColumnPath, SchemaDescriptor};
 use sha2::{Digest, Sha256};
+use std::sync::Arc;
 use tokio::io::AsyncWriteExt;
 
 /// Default rows per shard: 262,144 Gaussians (256 MiB of f16 512-d features before zstd).
@@ -31,9 +40,10 @@ pub const ROW_GROUP_ROWS: usize = 32_768;
 /// Rows per decoded batch when reading.
 pub const READ_BATCH_ROWS: usize = 8_192;
 
-/// Rows per `write` call into the Parquet encoder. The Arrow writer turns each call's values
-/// into one temporary buffer per leaf (for f16 one `Bytes` handle per value); slices this size
-/// keep those buffers in the cache instead of allocating fresh pages for every 8k-row batch.
+/// Rows per `write` call into an Arrow column writer (every column but the f16 lists, which
+/// [`half_pages`](crate::half_pages) encodes). The Arrow writer turns each call's values into
+/// one temporary buffer per leaf; slices this size keep those buffers in the cache instead of
+/// allocating fresh pages for every 8k-row batch.
 pub const ENCODE_SLICE_ROWS: usize = 256;
 
 /// The zstd level of every shard and export. Level 1 against 3 on f16 features with
@@ -98,33 +108,169 @@ struct HashingWriter {
     size_bytes: u64,
 }
 
-impl AsyncFileWriter for HashingWriter {
-    fn write(&mut self, bytes: Bytes) -> BoxFuture<'_, parquet::errors::Result<()>> {
+impl HashingWriter {
+    async fn put(&mut self, bytes: Vec<u8>) -> Result<(), std::io::Error> {
+        if bytes.is_empty() {
+            return Ok(());
+        }
         self.hasher.update(&bytes);
         self.size_bytes += bytes.len() as u64;
-        Box::pin(async move {
-            self.inner
-                .put(bytes)
-                .await
-                .map_err(|error| parquet::errors::ParquetError::External(Box::new(error)))
-        })
-    }
-
-    fn complete(&mut self) -> BoxFuture<'_, parquet::errors::Result<()>> {
-        Box::pin(async move {
-            self.inner
-                .shutdown()
-                .await
-                .map_err(|error| parquet::errors::ParquetError::External(Box::new(error)))
-        })
+        self.inner
+            .put(Bytes::from(bytes))
+            .await
+            .map_err(std::io::Error::other)
     }
 }
 
+/// The row group being encoded: the Arrow writer's column writers for every leaf, and this
+/// crate's encoder ([`half_pages`](crate::half_pages)) for the leaves of f16 lists, whose
+/// Arrow writers stay unused.
+struct RowGroup {
+    writers: Vec<ArrowColumnWriter>,
+    halves: Vec<Option<HalfColumnChunk>>,
+    num_rows: usize,
+}
+
 struct OpenShard {
-    writer: AsyncArrowWriter<HashingWriter>,
+    /// The Parquet file; its buffer holds the bytes not yet uploaded.
+    file: SerializedFileWriter<Vec<u8>>,
+    columns: ArrowRowGroupWriterFactory,
+    row_group: Option<RowGroup>,
+    sink: HashingWriter,
     key: String,
     row_start: u64,
     num_rows: u64,
+}
+
+impl OpenShard {
+    fn start_row_group(&self, plan: &LeafPlan) -> Result<RowGroup, ParquetError> {
+        let writers = self
+            .columns
+            .create_column_writers(self.file.flushed_row_groups().len())?;
+        let mut halves = Vec::with_capacity(writers.len());
+        for (leaf, half) in plan.half_dims.iter().enumerate() {
+            halves.push(match half {
+                Some(dim) => Some(HalfColumnChunk::new(
+                    self.file.schema_descr().column(leaf),
+                    *dim,
+                )?),
+                None => None,
+            });
+        }
+        Ok(RowGroup {
+            writers,
+            halves,
+            num_rows: 0,
+        })
+    }
+
+    /// Encodes rows into the open row group (which must have room for them).
+    fn encode(&mut self, plan: &LeafPlan, batch: &RecordBatch) -> Result<(), ParquetError> {
+        let row_group = match &mut self.row_group {
+            Some(row_group) => row_group,
+            None => {
+                let row_group = self.start_row_group(plan)?;
+                self.row_group.insert(row_group)
+            }
+        };
+        for ((field, column), &first_leaf) in plan
+            .schema
+            .fields()
+            .iter()
+            .zip(batch.columns())
+            .zip(&plan.first_leaf)
+        {
+            if let Some(half) = &mut row_group.halves[first_leaf] {
+                half.push(column.as_ref())?;
+                continue;
+            }
+            let mut done = 0;
+            while done < batch.num_rows() {
+                let rows = ENCODE_SLICE_ROWS.min(batch.num_rows() - done);
+                let slice = column.slice(done, rows);
+                for (leaf, column) in compute_leaves(field, &slice)?.iter().enumerate() {
+                    row_group.writers[first_leaf + leaf].write(column)?;
+                }
+                done += rows;
+            }
+        }
+        row_group.num_rows += batch.num_rows();
+        Ok(())
+    }
+
+    /// Closes the open row group into the file and uploads the file's bytes so far.
+    async fn flush_row_group(&mut self) -> Result<(), StoreError> {
+        let Some(row_group) = self.row_group.take() else {
+            return Ok(());
+        };
+        let parquet = |source| StoreError::Parquet {
+            key: self.key.clone(),
+            source,
+        };
+        let mut writer = self.file.next_row_group().map_err(parquet)?;
+        for (column, half) in row_group.writers.into_iter().zip(row_group.halves) {
+            match half {
+                Some(half) => half.append_to(&mut writer),
+                None => column
+                    .close()
+                    .and_then(|chunk| chunk.append_to_row_group(&mut writer)),
+            }
+            .map_err(parquet)?;
+        }
+        writer.close().map_err(parquet)?;
+        self.upload().await
+    }
+
+    async fn upload(&mut self) -> Result<(), StoreError> {
+        let key = self.key.clone();
+        self.file.flush().map_err(|error| StoreError::Parquet {
+            key: key.clone(),
+            source: ParquetError::External(Box::new(error)),
+        })?;
+        let bytes = std::mem::take(self.file.inner_mut());
+        self.sink
+            .put(bytes)
+            .await
+            .map_err(|error| StoreError::Parquet {
+                key,
+                source: ParquetError::External(Box::new(error)),
+            })
+    }
+}
+
+/// Where each field's leaf columns start in the Parquet schema, and which leaves are f16
+/// lists (with their length).
+struct LeafPlan {
+    schema: SchemaRef,
+    first_leaf: Vec<usize>,
+    half_dims: Vec<Option<usize>>,
+}
+
+impl LeafPlan {
+    fn new(schema: &SchemaRef, parquet: &SchemaDescriptor) -> LeafPlan {
+        let mut first_leaf = Vec::with_capacity(schema.fields().len());
+        let mut half_dims = vec![None; parquet.num_columns()];
+        let mut leaf = 0;
+        for (index, field) in schema.fields().iter().enumerate() {
+            first_leaf.push(leaf);
+            // A top-level field's leaves are the columns whose paths start at it.
+            let leaves = (leaf..parquet.num_columns())
+                .take_while(|&l| parquet.get_column_root_idx(l) == index)
+                .count();
+            if leaves == 1
+                && half_pages::is_half_list(field)
+                && let DataType::FixedSizeList(_, size) = field.data_type()
+            {
+                half_dims[leaf] = Some(*size as usize);
+            }
+            leaf += leaves;
+        }
+        LeafPlan {
+            schema: schema.clone(),
+            first_leaf,
+            half_dims,
+        }
+    }
 }
 
 /// Writes one shard set as consecutive shards of `rows_per_shard` rows under a prefix.
@@ -135,6 +281,8 @@ pub struct ShardSetWriter {
     schema: SchemaRef,
     rows_per_shard: u64,
     open: Option<OpenShard>,
+    /// The schema's leaves, worked out at the first write.
+    plan: Option<LeafPlan>,
     next_row: u64,
     entries: Vec<ShardEntry>,
 }
@@ -156,6 +304,7 @@ impl ShardSetWriter {
             schema,
             rows_per_shard,
             open: None,
+            plan: None,
             next_row: 0,
             entries: Vec::new(),
         }
@@ -166,7 +315,8 @@ impl ShardSetWriter {
         self.next_row
     }
 
-    /// Appends rows, cutting shards at the fixed row boundaries.
+    /// Appends rows, cutting shards at the fixed row boundaries and row groups at
+    /// [`ROW_GROUP_ROWS`].
     pub async fn write(&mut self, batch: &RecordBatch) -> Result<(), StoreError> {
         if batch.schema().fields() != self.schema.fields() {
             return Err(StoreError::Corrupt {
@@ -184,25 +334,25 @@ impl ShardSetWriter {
                 Some(open) => open,
                 None => self.open.insert(self.start_shard()?),
             };
-            let room = (self.rows_per_shard - open.num_rows) as usize;
+            let in_group = open.row_group.as_ref().map_or(0, |group| group.num_rows);
+            let room =
+                ((self.rows_per_shard - open.num_rows) as usize).min(ROW_GROUP_ROWS - in_group);
             let take = room.min(batch.num_rows() - offset);
-            let mut done = 0;
-            while done < take {
-                let rows = ENCODE_SLICE_ROWS.min(take - done);
-                open.writer
-                    .write(&batch.slice(offset + done, rows))
-                    .await
-                    .map_err(|source| StoreError::Parquet {
-                        key: open.key.clone(),
-                        source,
-                    })?;
-                done += rows;
-            }
+            let plan = self
+                .plan
+                .get_or_insert_with(|| LeafPlan::new(&self.schema, open.file.schema_descr()));
+            open.encode(plan, &batch.slice(offset, take))
+                .map_err(|source| StoreError::Parquet {
+                    key: open.key.clone(),
+                    source,
+                })?;
             open.num_rows += take as u64;
             self.next_row += take as u64;
             offset += take;
             if open.num_rows == self.rows_per_shard {
                 self.close_shard().await?;
+            } else if in_group + take == ROW_GROUP_ROWS {
+                open.flush_row_group().await?;
             }
         }
         Ok(())
@@ -219,22 +369,34 @@ impl ShardSetWriter {
             key: key.clone(),
             problem: format!("not a valid store key: {error}"),
         })?;
-        let sink = HashingWriter {
-            inner: BufWriter::new(self.store.object_store().clone(), path),
-            hasher: Sha256::new(),
-            size_bytes: 0,
-        };
-        let writer = AsyncArrowWriter::try_new(
-            sink,
-            self.schema.clone(),
-            Some(shard_writer_properties(&self.schema)),
-        )
-        .map_err(|source| StoreError::Parquet {
+        let parquet = |source| StoreError::Parquet {
             key: key.clone(),
             source,
-        })?;
+        };
+        // As the Arrow writer opens a file: the Parquet schema from the Arrow one, which the
+        // footer also carries (so that readers get fixed-size lists and f16 back).
+        let mut properties = shard_writer_properties(&self.schema);
+        add_encoded_arrow_schema_to_metadata(&self.schema, &mut properties);
+        let parquet_schema = ArrowSchemaConverter::new()
+            .convert(&self.schema)
+            .map_err(parquet)?;
+        let file = SerializedFileWriter::new(
+            Vec::new(),
+            parquet_schema.root_schema_ptr(),
+            Arc::new(properties),
+        )
+        .map_err(parquet)?;
+        let columns =
+            ArrowRowGroupWriterFactory::try_new(&file, self.schema.clone()).map_err(parquet)?;
         Ok(OpenShard {
-            writer,
+            file,
+            columns,
+            row_group: None,
+            sink: HashingWriter {
+                inner: BufWriter::new(self.store.object_store().clone(), path),
+                hasher: Sha256::new(),
+                size_bytes: 0,
+            },
             key,
             row_start: self.next_row,
             num_rows: 0,
@@ -245,21 +407,28 @@ impl ShardSetWriter {
         let Some(mut open) = self.open.take() else {
             return Ok(());
         };
-        open.writer
-            .finish()
+        open.flush_row_group().await?;
+        open.file.finish().map_err(|source| StoreError::Parquet {
+            key: open.key.clone(),
+            source,
+        })?;
+        open.upload().await?;
+        let key = open.key.clone();
+        open.sink
+            .inner
+            .shutdown()
             .await
-            .map_err(|source| StoreError::Parquet {
-                key: open.key.clone(),
-                source,
+            .map_err(|error| StoreError::Parquet {
+                key,
+                source: ParquetError::External(Box::new(error)),
             })?;
-        let sink = open.writer.into_inner();
         self.entries.push(ShardEntry {
             set: self.set.clone(),
             key: open.key,
             row_start: open.row_start,
             num_rows: open.num_rows,
-            size_bytes: sink.size_bytes,
-            sha256: hex::encode(sink.hasher.finalize()),
+            size_bytes: open.sink.size_bytes,
+            sha256: hex::encode(open.sink.hasher.finalize()),
         });
         Ok(())
     }

@@ -583,3 +583,97 @@ fn shareable_urls_keep_the_scheme_and_make_folders_absolute() {
     );
     assert!(Store::open(&Store::shareable_url("memory://").unwrap()).is_ok());
 }
+
+/// The shard writer encodes f16 lists itself (`half_pages`) and everything else through
+/// arrow-rs's column writers; its file must read as the Arrow writer's file of the same rows
+/// and properties does: the same Arrow schema (fixed-size lists of f16 back), values, row
+/// groups and rows, and per column chunk the same compression, encodings and value count.
+/// Rows: several row groups, a last partial one, and pages split inside batches.
+#[tokio::test]
+async fn our_f16_pages_read_as_the_arrow_writers_do() {
+    use parquet::arrow::ArrowWriter;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let store = Store::open("memory://").unwrap();
+    let (dim, rows) = (48usize, 2 * super::shards::ROW_GROUP_ROWS as u32 + 1_234);
+    let schema = schema(dim as u32, FeaturePrecision::F16);
+    let batches: Vec<RecordBatch> = (0..rows)
+        .step_by(5_000)
+        .map(|start| batch(start..(start + 5_000).min(rows), dim, FeaturePrecision::F16))
+        .collect();
+    let mut writer =
+        super::shards::ShardSetWriter::new(&store, "ours", "level_1", schema.clone(), 1 << 20);
+    for batch in &batches {
+        writer.write(batch).await.unwrap();
+    }
+    let entries = writer.finish().await.unwrap();
+    let ours = store.get(&entries[0].key).await.unwrap();
+    let mut theirs = Vec::new();
+    let mut arrow = ArrowWriter::try_new(
+        &mut theirs,
+        schema.clone(),
+        Some(super::shards::shard_writer_properties(&schema)),
+    )
+    .unwrap();
+    for batch in &batches {
+        arrow.write(batch).unwrap();
+    }
+    arrow.close().unwrap();
+    let theirs = bytes::Bytes::from(theirs);
+
+    let read = |file: &bytes::Bytes| {
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file.clone())
+            .unwrap()
+            .build()
+            .unwrap();
+        let schema = arrow_array::RecordBatchReader::schema(&reader);
+        (
+            schema,
+            reader.map(Result::unwrap).collect::<Vec<RecordBatch>>(),
+        )
+    };
+    let (our_schema, our_batches) = read(&ours);
+    let (their_schema, their_batches) = read(&theirs);
+    assert_eq!(our_schema, their_schema);
+    assert_eq!(our_batches, their_batches);
+    let values = |batches: &[RecordBatch]| {
+        let mut features = Vec::new();
+        for batch in batches {
+            features.extend(read_fixed_list_f32(batch.column(1), Some(dim)).unwrap());
+        }
+        features
+    };
+    assert_eq!(values(&our_batches), values(&batches));
+    assert_eq!(
+        our_batches.iter().map(RecordBatch::num_rows).sum::<usize>(),
+        rows as usize
+    );
+
+    let ours = SerializedFileReader::new(ours).unwrap();
+    let theirs = SerializedFileReader::new(theirs).unwrap();
+    let (ours, theirs) = (ours.metadata(), theirs.metadata());
+    assert_eq!(ours.num_row_groups(), 3);
+    assert_eq!(ours.num_row_groups(), theirs.num_row_groups());
+    assert_eq!(
+        ours.file_metadata().key_value_metadata(),
+        theirs.file_metadata().key_value_metadata()
+    );
+    for (our_group, their_group) in ours.row_groups().iter().zip(theirs.row_groups()) {
+        assert_eq!(our_group.num_rows(), their_group.num_rows());
+        for (our_chunk, their_chunk) in our_group.columns().iter().zip(their_group.columns()) {
+            assert_eq!(our_chunk.column_path(), their_chunk.column_path());
+            assert_eq!(our_chunk.compression(), their_chunk.compression());
+            assert_eq!(our_chunk.num_values(), their_chunk.num_values());
+            assert_eq!(
+                our_chunk.encodings().collect::<Vec<_>>(),
+                their_chunk.encodings().collect::<Vec<_>>(),
+                "{}",
+                our_chunk.column_path()
+            );
+            assert_eq!(
+                our_chunk.statistics().is_some(),
+                their_chunk.statistics().is_some()
+            );
+        }
+    }
+}
