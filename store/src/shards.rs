@@ -7,7 +7,7 @@
 //! batch are in memory at a time.
 //!
 //! The writer builds each row group from arrow-rs's column writers, except for the f16
-//! feature lists, whose pages [`half_pages`](crate::half_pages) encodes itself (6–7× the
+//! feature lists, whose pages `half_pages` encodes itself (6–7× the
 //! write speed of the Arrow writer's path for them, the same file to every reader); each
 //! finished row group is uploaded before the next one is encoded.
 
@@ -41,7 +41,7 @@ pub const ROW_GROUP_ROWS: usize = 32_768;
 pub const READ_BATCH_ROWS: usize = 8_192;
 
 /// Rows per `write` call into an Arrow column writer (every column but the f16 lists, which
-/// [`half_pages`](crate::half_pages) encodes). The Arrow writer turns each call's values into
+/// `half_pages` encodes). The Arrow writer turns each call's values into
 /// one temporary buffer per leaf; slices this size keep those buffers in the cache instead of
 /// allocating fresh pages for every 8k-row batch.
 pub const ENCODE_SLICE_ROWS: usize = 256;
