@@ -204,7 +204,11 @@ pub async fn complete(pool: &Pool, job_id: &str, completion: &Completion) -> Res
         now,
     )
     .await?;
-    results::insert_metrics(&mut tx, job_id, &row.scene, &completion.metrics).await?;
+    // A job succeeds once (the guarded update above), so it has no rows to replace; a
+    // completion without metrics (ingest, lift, regularize) skips the statements.
+    if !completion.metrics.is_empty() {
+        results::insert_metrics(&mut tx, job_id, &row.scene, &completion.metrics).await?;
+    }
     jobs::promote_dependents(&mut tx, job_id, now).await?;
     events::insert(
         &mut tx,
