@@ -49,6 +49,21 @@ pub fn read_fixed_list_f32(
     column: &dyn Array,
     expected_size: Option<usize>,
 ) -> Result<Vec<f32>, String> {
+    let mut out = Vec::new();
+    extend_fixed_list_f32(column, expected_size, None, &mut out)?;
+    Ok(out)
+}
+
+/// Appends rows of a `FixedSizeList<Float16 | Float32, size>` column to `out` as f32: every
+/// row, or the rows at `rows` (indices into the column, in the order given), converted straight
+/// into `out` with no intermediate copy. Returns the list size; errors as
+/// [`read_fixed_list_f32`]'s, and a row index past the column.
+pub fn extend_fixed_list_f32(
+    column: &dyn Array,
+    expected_size: Option<usize>,
+    rows: Option<&[usize]>,
+    out: &mut Vec<f32>,
+) -> Result<usize, String> {
     let list = column
         .as_any()
         .downcast_ref::<FixedSizeListArray>()
@@ -67,25 +82,51 @@ pub fn read_fixed_list_f32(
     if list.null_count() > 0 {
         return Err("expected no null rows".to_string());
     }
+    if let Some(&row) = rows.and_then(|rows| rows.iter().find(|&&row| row >= list.len())) {
+        return Err(format!(
+            "row {row} is past the column's {} rows",
+            list.len()
+        ));
+    }
     // The child array may be longer than this (sliced) list: take exactly our rows.
     let offset = list.offset() * size;
     let needed = list.len() * size;
     let values = list.values();
+    let start = out.len();
+    let count = rows.map_or(list.len(), <[usize]>::len);
     if let Some(items) = values
         .as_any()
         .downcast_ref::<PrimitiveArray<Float32Type>>()
     {
-        Ok(items.values()[offset..offset + needed].to_vec())
+        let items = &items.values()[offset..offset + needed];
+        match rows {
+            None => out.extend_from_slice(items),
+            Some(rows) => {
+                out.reserve(count * size);
+                for &row in rows {
+                    out.extend_from_slice(&items[row * size..(row + 1) * size]);
+                }
+            }
+        }
     } else if let Some(items) = values.as_any().downcast_ref::<Float16Array>() {
-        let mut out = vec![0.0f32; needed];
-        items.values()[offset..offset + needed].convert_to_f32_slice(&mut out);
-        Ok(out)
+        let items = &items.values()[offset..offset + needed];
+        out.resize(start + count * size, 0.0);
+        let dest = &mut out[start..];
+        match rows {
+            None => items.convert_to_f32_slice(dest),
+            Some(rows) => {
+                for (&row, dest) in rows.iter().zip(dest.chunks_exact_mut(size.max(1))) {
+                    items[row * size..(row + 1) * size].convert_to_f32_slice(dest);
+                }
+            }
+        }
     } else {
-        Err(format!(
+        return Err(format!(
             "expected float16 or float32 list items, got {}",
             values.data_type()
-        ))
+        ));
     }
+    Ok(size)
 }
 
 #[cfg(test)]
@@ -155,6 +196,26 @@ mod tests {
             read_fixed_list_f32(&slice, None).unwrap(),
             values[3..9].to_vec()
         );
+    }
+
+    #[test]
+    fn chosen_rows_are_appended_in_the_order_given() {
+        let values: Vec<f32> = (0..12).map(|i| i as f32 * 0.5).collect();
+        for precision in [FeaturePrecision::F16, FeaturePrecision::F32] {
+            let array = feature_array(&values, 3, precision);
+            let slice = array.slice(1, 3); // rows 1, 2, 3 of the four
+            let mut out = vec![-1.0];
+            assert_eq!(
+                extend_fixed_list_f32(&slice, Some(3), Some(&[2, 0]), &mut out),
+                Ok(3)
+            );
+            assert_eq!(out, [-1.0, 4.5, 5.0, 5.5, 1.5, 2.0, 2.5], "{precision:?}");
+            assert!(
+                extend_fixed_list_f32(&slice, None, Some(&[3]), &mut out)
+                    .unwrap_err()
+                    .contains("row 3 is past the column's 3 rows")
+            );
+        }
     }
 
     #[test]

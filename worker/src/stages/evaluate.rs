@@ -34,7 +34,7 @@ mod tests;
 
 pub use inputs::{
     ASPECT_TOLERANCE, Frame, camera_for_label, load_frames, load_text_embeddings, query_directions,
-    read_feature_level, read_pruned,
+    read_feature_level, read_feature_rows, read_pruned,
 };
 pub use render::{direction_dots, normalize_rows, render_dots, render_dots_and_norms};
 pub use results::{MetricsRow, SceneEvaluation, metrics_batch, scene_evaluation};
@@ -361,7 +361,8 @@ pub async fn evaluate_scene(
     for (level_index, &level) in LEVELS.iter().enumerate() {
         ctx.check_cancelled()?;
         let clock = Instant::now();
-        let (features, dim) = read_feature_level(&ctx.store, features_manifest, level, n).await?;
+        let (mut selected, dim) =
+            read_feature_rows(&ctx.store, features_manifest, level, n, Some(&keep)).await?;
         if directions_of.is_none() {
             let embeddings = inputs::load_text_embeddings(&ctx.store, dataset, dim).await?;
             directions_of = Some(query_directions(&embeddings, &frames, dim)?);
@@ -374,11 +375,6 @@ pub async fn evaluate_scene(
                 directions[0].len()
             )));
         }
-        let mut selected = Vec::with_capacity(keep.len() * dim);
-        for &i in &keep {
-            selected.extend_from_slice(&features[i * dim..(i + 1) * dim]);
-        }
-        drop(features);
         normalize_rows(&mut selected, dim);
         phases.read += clock.elapsed().as_secs_f64();
         let clock = Instant::now();

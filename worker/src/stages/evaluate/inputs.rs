@@ -9,7 +9,7 @@ use arrow_array::{Array, BooleanArray, UInt32Array};
 use nrgs_schemas::artifact::{ArtifactKind, Manifest, dataset_file_key};
 use nrgs_schemas::stage::{CANONICAL_NEGATIVES, Protocol};
 use nrgs_schemas::{CameraRecord, DatasetName, SceneName, Split};
-use nrgs_store::columns::read_fixed_list_f32;
+use nrgs_store::columns::extend_fixed_list_f32;
 use nrgs_store::shards::for_each_batch;
 use nrgs_store::{Store, StoreError};
 
@@ -59,6 +59,19 @@ pub async fn read_feature_level(
     level: u8,
     num_gaussians: usize,
 ) -> Result<(Vec<f32>, usize), StageError> {
+    read_feature_rows(store, manifest, level, num_gaussians, None).await
+}
+
+/// [`read_feature_level`] of the Gaussians `keep` only (ascending ids below `num_gaussians`),
+/// in that order: the rows are converted from the shards' batches straight into the result,
+/// so the level is never held whole (300k × 512 f32 is 614 MB).
+pub async fn read_feature_rows(
+    store: &Store,
+    manifest: &Manifest,
+    level: u8,
+    num_gaussians: usize,
+    keep: Option<&[usize]>,
+) -> Result<(Vec<f32>, usize), StageError> {
     let kind = manifest.location.kind;
     if !matches!(kind, ArtifactKind::Lifted | ArtifactKind::Regularized) {
         return Err(StageError::bad_input(format!(
@@ -66,23 +79,42 @@ pub async fn read_feature_level(
             manifest.location.manifest_key()
         )));
     }
+    debug_assert!(
+        keep.is_none_or(|keep| keep.is_sorted() && keep.last().is_none_or(|&l| l < num_gaussians))
+    );
     let set = level_set(level);
     let mut features = Vec::new();
     let mut dim = 0usize;
+    // The next entry of `keep` to take, and the batch's rows among them.
+    let mut next = 0usize;
+    let mut rows_here = Vec::new();
     let rows = for_each_batch(store, manifest.shards_of(&set), None, |first_row, batch| {
         ids_of(manifest, &set, batch, first_row)?;
         let column = batch
             .column_by_name("feature")
             .ok_or_else(|| corrupt(manifest, &set, "expected a column \"feature\"".into()))?;
         let expected = (dim > 0).then_some(dim);
-        let values = read_fixed_list_f32(column.as_ref(), expected)
-            .map_err(|problem| corrupt(manifest, &set, format!("column \"feature\": {problem}")))?;
-        if dim == 0 && batch.num_rows() > 0 {
-            dim = values.len() / batch.num_rows();
-            // One allocation of the whole level instead of doubling (and copying) as it grows.
-            features.reserve_exact(num_gaussians.saturating_mul(dim));
+        let chosen = keep.map(|keep| {
+            let end = first_row as usize + batch.num_rows();
+            rows_here.clear();
+            while next < keep.len() && keep[next] < end {
+                rows_here.push(keep[next] - first_row as usize);
+                next += 1;
+            }
+            rows_here.as_slice()
+        });
+        if dim == 0
+            && batch.num_rows() > 0
+            && let Some(list) = column
+                .as_any()
+                .downcast_ref::<arrow_array::FixedSizeListArray>()
+        {
+            // One allocation for the whole result instead of doubling (and copying) as it grows.
+            let num_rows = keep.map_or(num_gaussians, <[usize]>::len);
+            features.reserve_exact(num_rows.saturating_mul(list.value_length() as usize));
         }
-        features.extend(values);
+        dim = extend_fixed_list_f32(column.as_ref(), expected, chosen, &mut features)
+            .map_err(|problem| corrupt(manifest, &set, format!("column \"feature\": {problem}")))?;
         Ok(())
     })
     .await?;

@@ -459,3 +459,34 @@ async fn protocol_langsplat_scores_labelled_training_views() {
         .to_string();
     assert!(error.contains("no camera of the scene is named"), "{error}");
 }
+
+/// Reading chosen Gaussians of a level gives exactly those rows of the whole level, from f32
+/// (lifted) and f16 (regularized) shards alike, across shard and batch boundaries (shards of
+/// 1,000 rows in the regularized copy).
+#[tokio::test]
+async fn chosen_rows_of_a_level_are_those_rows_of_the_whole_level() {
+    let store = Store::open("memory://").unwrap();
+    put_scene(&store).await;
+    let (_ctx, _gaussians, lifted) = prepare(&store).await;
+    let regularized = regularized_copy(&store, &lifted).await;
+    let n = lifted.num_rows_of("level_1") as usize;
+    let keep: Vec<usize> = (0..n).filter(|i| i % 3 != 1 && i % 7 != 0).collect();
+    assert!(n > 1_000 && keep.len() < n);
+    for manifest in [&lifted, &regularized] {
+        for level in LEVELS {
+            let (all, dim) = read_feature_level(&store, manifest, level, n)
+                .await
+                .unwrap();
+            let (chosen, chosen_dim) =
+                super::read_feature_rows(&store, manifest, level, n, Some(&keep))
+                    .await
+                    .unwrap();
+            assert_eq!(chosen_dim, dim);
+            let expected: Vec<f32> = keep
+                .iter()
+                .flat_map(|&i| all[i * dim..(i + 1) * dim].iter().copied())
+                .collect();
+            assert_eq!(chosen, expected, "level {level}");
+        }
+    }
+}

@@ -382,10 +382,20 @@ pub async fn read_lifted_level(
                     "ids are not consecutive from row {first_row}"
                 )));
             }
-            out.features.extend(
-                nrgs_store::columns::read_fixed_list_f32(batch.column(2), Some(dim))
-                    .map_err(corrupt)?,
-            );
+            if out.features.capacity() == 0 {
+                // One allocation of the whole level (the manifest's row count) instead of
+                // doubling and copying as it grows; a count no allocation can hold (a damaged
+                // manifest) falls back to growing.
+                let rows = manifest.num_rows_of(&set) as usize;
+                let _ = out.features.try_reserve_exact(rows.saturating_mul(dim));
+            }
+            nrgs_store::columns::extend_fixed_list_f32(
+                batch.column(2).as_ref(),
+                Some(dim),
+                None,
+                &mut out.features,
+            )
+            .map_err(corrupt)?;
             let floats = |index: usize| {
                 batch
                     .column(index)
