@@ -109,16 +109,13 @@ struct HashingWriter {
 }
 
 impl HashingWriter {
-    async fn put(&mut self, bytes: Vec<u8>) -> Result<(), std::io::Error> {
+    async fn put(&mut self, bytes: Vec<u8>) -> Result<(), object_store::Error> {
         if bytes.is_empty() {
             return Ok(());
         }
         self.hasher.update(&bytes);
         self.size_bytes += bytes.len() as u64;
-        self.inner
-            .put(Bytes::from(bytes))
-            .await
-            .map_err(std::io::Error::other)
+        self.inner.put(Bytes::from(bytes)).await
     }
 }
 
@@ -231,10 +228,7 @@ impl OpenShard {
         self.sink
             .put(bytes)
             .await
-            .map_err(|error| StoreError::Parquet {
-                key,
-                source: ParquetError::External(Box::new(error)),
-            })
+            .map_err(|error| StoreError::from_backend(&key, error))
     }
 }
 

@@ -103,18 +103,14 @@ pub async fn read_feature_rows(
             }
             rows_here.as_slice()
         });
-        if dim == 0
-            && batch.num_rows() > 0
-            && let Some(list) = column
-                .as_any()
-                .downcast_ref::<arrow_array::FixedSizeListArray>()
-        {
-            // One allocation for the whole result instead of doubling (and copying) as it grows.
-            let num_rows = keep.map_or(num_gaussians, <[usize]>::len);
-            features.reserve_exact(num_rows.saturating_mul(list.value_length() as usize));
-        }
         dim = extend_fixed_list_f32(column.as_ref(), expected, chosen, &mut features)
             .map_err(|problem| corrupt(manifest, &set, format!("column \"feature\": {problem}")))?;
+        if expected.is_none() {
+            // Once dim is known, room for the whole result: no doubling (and copying) as it
+            // grows.
+            let num_rows = keep.map_or(num_gaussians, <[usize]>::len);
+            features.reserve_exact(num_rows.saturating_mul(dim).saturating_sub(features.len()));
+        }
         Ok(())
     })
     .await?;
