@@ -22,20 +22,26 @@ pub(crate) fn bin_tiles(projection: &Projection, camera: &Camera, tile_size: u32
     let tiles_x = (camera.width() as usize).div_ceil(ts);
     let tiles_y = (camera.height() as usize).div_ceil(ts);
     let depths = &projection.depths;
-    let mut order: Vec<u32> = (0..projection.len() as u32)
+    // Keys (depth in f32::total_cmp order, index): sorted, the depths in order and equal
+    // depths in input order, as a stable sort by depth gives and gsplat's radix sort of
+    // intersections does. Sorting the keys themselves spares the comparator's reads of
+    // `depths` at random (garden view 0, 71k visible: 4.6 ms → 1 thread).
+    let mut keys: Vec<u64> = (0..projection.len() as u32)
         .filter(|&g| projection.radii[g as usize] > 0)
+        .map(|g| (u64::from(depth_order(depths[g as usize])) << 32) | u64::from(g))
         .collect();
-    // Stable: equal depths keep the input order, like gsplat's radix sort of intersections.
-    order.par_sort_by(|&a, &b| depths[a as usize].total_cmp(&depths[b as usize]));
+    keys.par_sort_unstable();
+    let order: Vec<u32> = keys.iter().map(|&key| key as u32).collect();
 
     let tile = tile_size as f32;
     let rects: Vec<[usize; 4]> = order
-        .iter()
+        .par_iter()
+        .with_min_len(4096)
         .map(|&g| {
             let [x, y] = projection.means2d[g as usize];
             let r = projection.radii[g as usize] as f32;
-            let low = |v: f32, n: usize| ((v - r) / tile).floor().clamp(0.0, n as f32) as usize;
-            let high = |v: f32, n: usize| ((v + r) / tile).ceil().clamp(0.0, n as f32) as usize;
+            let low = |v: f32, n: usize| floor_clamped((v - r) / tile, n);
+            let high = |v: f32, n: usize| ceil_clamped((v + r) / tile, n);
             [
                 low(x, tiles_x),
                 high(x, tiles_x),
@@ -73,6 +79,44 @@ pub(crate) fn bin_tiles(projection: &Projection, camera: &Camera, tile_size: u32
     }
 }
 
+/// `t.floor().clamp(0.0, n as f32) as usize` without libm's `floorf` (the baseline x86-64
+/// has no rounding instruction): 0 for NaN and t < 0, n for t ≥ n, else the truncation.
+#[inline]
+fn floor_clamped(t: f32, n: usize) -> usize {
+    if t.is_nan() || t < 0.0 {
+        0
+    } else if t >= n as f32 {
+        n
+    } else {
+        t as usize
+    }
+}
+
+/// `t.ceil().clamp(0.0, n as f32) as usize`, as [`floor_clamped`]: 0 for NaN and t ≤ 0, n
+/// for t ≥ n, else the truncation plus one where t has a fraction.
+#[inline]
+fn ceil_clamped(t: f32, n: usize) -> usize {
+    if t.is_nan() || t <= 0.0 {
+        0
+    } else if t >= n as f32 {
+        n
+    } else {
+        let whole = t as usize;
+        whole + usize::from(t > whole as f32)
+    }
+}
+
+/// A u32 whose order is `f32::total_cmp`'s: negative values (sign bit set) reversed below
+/// the non-negative ones (−NaN < −∞ < … < −0 < +0 < … < +∞ < +NaN).
+fn depth_order(depth: f32) -> u32 {
+    let bits = depth.to_bits();
+    if bits >> 31 == 1 {
+        !bits
+    } else {
+        bits | 0x8000_0000
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -93,6 +137,69 @@ mod tests {
             rotations: vec![[1.0, 0.0, 0.0, 0.0]; spec.len()],
             opacities: spec.iter().map(|&(_, o)| o).collect(),
             rgb: vec![[0.0; 3]; spec.len()],
+        }
+    }
+
+    #[test]
+    fn clamped_floor_and_ceil_equal_libms() {
+        let mut values = vec![
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            -0.5,
+            -1.0,
+            0.5,
+            1.0,
+            40.0,
+            40.5,
+            41.0,
+            39.999998,
+            1e30,
+            -1e30,
+            f32::MIN_POSITIVE,
+        ];
+        let mut bits = 0u32;
+        while let Some(next) = bits.checked_add(0x0001_0001) {
+            values.push(f32::from_bits(bits));
+            bits = next;
+        }
+        for t in values {
+            for n in [0usize, 1, 7, 41] {
+                let floor = t.floor().clamp(0.0, n as f32) as usize;
+                let ceil = t.ceil().clamp(0.0, n as f32) as usize;
+                assert_eq!(floor_clamped(t, n), floor, "floor of {t:e}, n = {n}");
+                assert_eq!(ceil_clamped(t, n), ceil, "ceil of {t:e}, n = {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn depth_order_is_total_cmp() {
+        let depths = [
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            1e-40,
+            -1e-40,
+            3.5,
+            3.5000002,
+        ];
+        for a in depths {
+            for b in depths {
+                assert_eq!(
+                    depth_order(a).cmp(&depth_order(b)),
+                    a.total_cmp(&b),
+                    "{a} vs {b}"
+                );
+            }
         }
     }
 

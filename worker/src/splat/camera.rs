@@ -122,10 +122,12 @@ impl Camera {
     }
 
     /// μc = R μ + t (docs/protocol.md §3 step 1).
+    #[inline]
     pub fn world_to_camera(&self, point: [f32; 3]) -> [f32; 3] {
         let r = &self.rotation;
         let t = self.translation;
-        [0, 1, 2].map(|i| r[i][0] * point[0] + r[i][1] * point[1] + r[i][2] * point[2] + t[i])
+        let row = |i: usize| r[i][0] * point[0] + r[i][1] * point[1] + r[i][2] * point[2] + t[i];
+        [row(0), row(1), row(2)]
     }
 }
 

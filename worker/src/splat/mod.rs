@@ -8,6 +8,7 @@
 
 mod bins;
 mod camera;
+mod exp;
 mod project;
 mod raster;
 

@@ -128,6 +128,7 @@ pub fn project(
 /// Projects one Gaussian (position, activated scale, (w, x, y, z) quaternion); `None` when it
 /// is culled: outside [near, far] or not finite (step 1), det ≤ 0 (step 4), radius ≤ 0 or a
 /// disc that misses the image (step 5).
+#[inline]
 pub fn project_one(
     position: [f32; 3],
     scale: [f32; 3],
@@ -182,10 +183,16 @@ pub fn project_one(
 
 /// Σ = R S Sᵀ Rᵀ from an activated scale and a (w, x, y, z) quaternion, normalized again as
 /// gsplat's `quat_to_rotmat` does (docs/protocol.md §1).
+#[inline]
 pub fn covariance_3d(scale: [f32; 3], quaternion: [f32; 4]) -> [[f32; 3]; 3] {
     let [w, x, y, z] = quaternion;
     let inverse_norm = 1.0 / (w * w + x * x + y * y + z * z).sqrt();
-    let [w, x, y, z] = [w, x, y, z].map(|v| v * inverse_norm);
+    let [w, x, y, z] = [
+        w * inverse_norm,
+        x * inverse_norm,
+        y * inverse_norm,
+        z * inverse_norm,
+    ];
     let (x2, y2, z2) = (x * x, y * y, z * z);
     let (xy, xz, yz) = (x * y, x * z, y * z);
     let (wx, wy, wz) = (w * x, w * y, w * z);
@@ -194,12 +201,14 @@ pub fn covariance_3d(scale: [f32; 3], quaternion: [f32; 4]) -> [[f32; 3]; 3] {
         [2.0 * (xy + wz), 1.0 - 2.0 * (x2 + z2), 2.0 * (yz - wx)],
         [2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (x2 + y2)],
     ];
-    let m = r.map(|row| [row[0] * scale[0], row[1] * scale[1], row[2] * scale[2]]);
+    let scaled = |row: [f32; 3]| [row[0] * scale[0], row[1] * scale[1], row[2] * scale[2]];
+    let m = [scaled(r[0]), scaled(r[1]), scaled(r[2])];
     mat3_mul(&m, &transpose3(&m))
 }
 
 /// Steps 2–3: Σ2 = J Σc Jᵀ (upper triangle `[a, b, c]`) with the Jacobian evaluated at the
 /// clamped mean, and μ2 from the unclamped mean (gsplat's `persp_proj`).
+#[inline]
 pub(crate) fn perspective(
     mean_c: [f32; 3],
     covariance_c: &[[f32; 3]; 3],
@@ -224,23 +233,47 @@ pub(crate) fn perspective(
         [fx * rz, 0.0, -fx * tx * rz2],
         [0.0, fy * rz, -fy * ty * rz2],
     ];
-    let js = j.map(|row| {
-        [0, 1, 2].map(|k| {
-            row[0] * covariance_c[0][k] + row[1] * covariance_c[1][k] + row[2] * covariance_c[2][k]
-        })
-    });
+    let times_sigma = |row: &[f32; 3], k: usize| {
+        row[0] * covariance_c[0][k] + row[1] * covariance_c[1][k] + row[2] * covariance_c[2][k]
+    };
+    let js = [
+        [
+            times_sigma(&j[0], 0),
+            times_sigma(&j[0], 1),
+            times_sigma(&j[0], 2),
+        ],
+        [
+            times_sigma(&j[1], 0),
+            times_sigma(&j[1], 1),
+            times_sigma(&j[1], 2),
+        ],
+    ];
     let dot = |p: &[f32; 3], q: &[f32; 3]| p[0] * q[0] + p[1] * q[1] + p[2] * q[2];
     let cov2d = [dot(&js[0], &j[0]), dot(&js[0], &j[1]), dot(&js[1], &j[1])];
     let mean2d = [fx * x * rz + cx, fy * y * rz + cy];
     (cov2d, mean2d)
 }
 
+// The 3 × 3 helpers spell their cells out: `[_; 3].map` is not inlined across this crate's
+// codegen units, and the projection of a view calls them for every Gaussian (garden view 0:
+// 12 ms of 1-thread projection with the maps).
+#[inline(always)]
 fn mat3_mul(p: &[[f32; 3]; 3], q: &[[f32; 3]; 3]) -> [[f32; 3]; 3] {
-    [0, 1, 2].map(|i| [0, 1, 2].map(|k| p[i][0] * q[0][k] + p[i][1] * q[1][k] + p[i][2] * q[2][k]))
+    let cell = |i: usize, k: usize| p[i][0] * q[0][k] + p[i][1] * q[1][k] + p[i][2] * q[2][k];
+    [
+        [cell(0, 0), cell(0, 1), cell(0, 2)],
+        [cell(1, 0), cell(1, 1), cell(1, 2)],
+        [cell(2, 0), cell(2, 1), cell(2, 2)],
+    ]
 }
 
+#[inline(always)]
 fn transpose3(p: &[[f32; 3]; 3]) -> [[f32; 3]; 3] {
-    [0, 1, 2].map(|i| [p[0][i], p[1][i], p[2][i]])
+    [
+        [p[0][0], p[1][0], p[2][0]],
+        [p[0][1], p[1][1], p[2][1]],
+        [p[0][2], p[1][2], p[2][2]],
+    ]
 }
 
 #[cfg(test)]

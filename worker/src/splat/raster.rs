@@ -10,6 +10,8 @@ use nrgs_schemas::stage::RasterParams;
 use rayon::prelude::*;
 
 use super::bins::{TileBins, bin_tiles};
+#[cfg(target_arch = "x86_64")]
+use super::exp::{EXP8_MIN, exp8};
 use super::{Camera, Projection, SplatError};
 
 /// What [`rasterize`] produces for one view.
@@ -130,9 +132,11 @@ pub(crate) fn rasterize_with(
         });
     }
     let bins = bin_tiles(projection, camera, params.tile_size);
+    let size = (camera.width() as usize, camera.height() as usize);
+    let gaussians = tile_gaussians(projection, params, size, want_significance);
     let kernel = Kernel {
-        projection,
         bins: &bins,
+        gaussians: &gaussians,
         features,
         num_channels,
         background,
@@ -140,7 +144,6 @@ pub(crate) fn rasterize_with(
         height: camera.height() as usize,
         tile_size: params.tile_size as usize,
         params,
-        want_significance,
         traversal,
     };
 
@@ -199,9 +202,11 @@ pub fn rasterize_bands<R: Send>(
 ) -> Result<Vec<R>, SplatError> {
     check_inputs(projection, params, features, num_channels)?;
     let bins = bin_tiles(projection, camera, params.tile_size);
+    let size = (camera.width() as usize, camera.height() as usize);
+    let gaussians = tile_gaussians(projection, params, size, false);
     let kernel = Kernel {
-        projection,
         bins: &bins,
+        gaussians: &gaussians,
         features,
         num_channels,
         background: &[],
@@ -209,7 +214,6 @@ pub fn rasterize_bands<R: Send>(
         height: camera.height() as usize,
         tile_size: params.tile_size as usize,
         params,
-        want_significance: false,
         traversal: Traversal::PixelMajor,
     };
     let (tile_size, width, height) = (kernel.tile_size, kernel.width, kernel.height);
@@ -299,8 +303,9 @@ struct TileGaussian {
 
 /// Everything the per-pixel loop reads, shared by all threads.
 struct Kernel<'a> {
-    projection: &'a Projection,
     bins: &'a TileBins,
+    /// [`tile_gaussians`] of the view.
+    gaussians: &'a [TileGaussian],
     features: &'a [f32],
     num_channels: usize,
     background: &'a [f32],
@@ -308,7 +313,6 @@ struct Kernel<'a> {
     height: usize,
     tile_size: usize,
     params: &'a RasterParams,
-    want_significance: bool,
     traversal: Traversal,
 }
 
@@ -336,35 +340,11 @@ impl Kernel<'_> {
         records
     }
 
+    /// Copies the tile's list out of [`Kernel::gaussians`], front to back.
     fn gather(&self, tile: usize, scratch: &mut Vec<TileGaussian>) {
-        let p = self.projection;
-        let alpha_min = self.params.alpha_min;
         let ids = &self.bins.ids[self.bins.offsets[tile]..self.bins.offsets[tile + 1]];
         scratch.clear();
-        scratch.extend(ids.iter().map(|&id| {
-            let g = id as usize;
-            let [x, y] = p.means2d[g];
-            // docs/protocol.md §4: the pixel floor(μ2 − 0.5), if it lies in the image.
-            let (col, row) = ((x - 0.5).floor(), (y - 0.5).floor());
-            let inside =
-                col >= 0.0 && row >= 0.0 && col < self.width as f32 && row < self.height as f32;
-            let target = if self.want_significance && inside {
-                row as usize * self.width + col as usize
-            } else {
-                usize::MAX
-            };
-            let opacity = p.opacities[g];
-            let sigma_skip = (opacity / alpha_min).ln() + 1e-3;
-            TileGaussian {
-                mean: p.means2d[g],
-                conic: p.conics[g],
-                opacity,
-                sigma_skip,
-                extent: extent(p.conics[g], sigma_skip),
-                id,
-                target,
-            }
-        }));
+        scratch.extend(ids.iter().map(|&id| self.gaussians[id as usize]));
     }
 
     /// Tile (tx, ty) as [x0, y0, x1, y1]: pixels [x0, x1) × [y0, y1), clipped to the image.
@@ -477,6 +457,57 @@ impl Kernel<'_> {
     }
 }
 
+/// Every Gaussian of the view as the tiles read it, computed once per view in parallel
+/// (a Gaussian binned into many tiles is read by each): indexed like the projection; the
+/// culled ones (radius 0, never binned) get a placeholder.
+fn tile_gaussians(
+    projection: &Projection,
+    params: &RasterParams,
+    (width, height): (usize, usize),
+    want_significance: bool,
+) -> Vec<TileGaussian> {
+    let p = projection;
+    let alpha_min = params.alpha_min;
+    (0..p.len() as u32)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|id| {
+            let g = id as usize;
+            let [x, y] = p.means2d[g];
+            if p.radii[g] == 0 {
+                return TileGaussian {
+                    mean: [x, y],
+                    conic: p.conics[g],
+                    opacity: 0.0,
+                    sigma_skip: f32::NEG_INFINITY,
+                    extent: [0.0; 2],
+                    id,
+                    target: usize::MAX,
+                };
+            }
+            // docs/protocol.md §4: the pixel floor(μ2 − 0.5), if it lies in the image.
+            let (col, row) = ((x - 0.5).floor(), (y - 0.5).floor());
+            let inside = col >= 0.0 && row >= 0.0 && col < width as f32 && row < height as f32;
+            let target = if want_significance && inside {
+                row as usize * width + col as usize
+            } else {
+                usize::MAX
+            };
+            let opacity = p.opacities[g];
+            let sigma_skip = (opacity / alpha_min).ln() + 1e-3;
+            TileGaussian {
+                mean: [x, y],
+                conic: p.conics[g],
+                opacity,
+                sigma_skip,
+                extent: extent(p.conics[g], sigma_skip),
+                id,
+                target,
+            }
+        })
+        .collect()
+}
+
 /// Half-extents of {Δ : 0.5 Δᵀ Σ2⁻¹ Δ ≤ s}: max |Δx| = sqrt(2 s Σxx), Σxx = C / (AC − B²),
 /// plus one pixel so that f32 rounding cannot drop a pixel the exact loop would composite.
 fn extent(conic: [f32; 3], sigma_skip: f32) -> [f32; 2] {
@@ -542,21 +573,22 @@ impl Kernel<'_> {
         state: &mut TileState,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, checked just above.
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
             return unsafe { self.tile_by_gaussian_avx2(tx, ty, scratch, bands, records, state) };
         }
         self.tile_by_gaussian_scalar(tx, ty, scratch, bands, records, state)
     }
 
     /// [`Kernel::tile_by_gaussian`] eight pixels of a row at a time: the same operations per
-    /// pixel as the scalar walk, lane by lane (no FMA; libm's `expf` for each lane that needs
-    /// one), so the same bits. A lane outside the Gaussian's box, terminated, or skipped by
+    /// pixel as the scalar walk, lane by lane (no FMA in the f32 arithmetic; e^−σ from
+    /// [`exp8`], which equals libm's `expf` on the range it is given), so the same bits. A lane outside the Gaussian's box, terminated, or skipped by
     /// the α tests keeps its transmittance and adds +0.0 to its sums, which leaves them as they
     /// are (a sum of products started at +0.0 is never −0.0). The buffers have 8 pixels of
     /// padding past the tile, for the last lanes of the last row.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     #[allow(unsafe_code)]
     fn tile_by_gaussian_avx2(
         &self,
@@ -595,6 +627,7 @@ impl Kernel<'_> {
         );
         let (alpha_min_v, alpha_max_v) = (_mm256_set1_ps(alpha_min), _mm256_set1_ps(alpha_max));
         let transmittance_min_v = _mm256_set1_ps(transmittance_min);
+        let negative_zero = _mm256_set1_ps(-0.0);
         for g in scratch {
             if remaining == 0 {
                 break;
@@ -608,6 +641,8 @@ impl Kernel<'_> {
             let (a_v, b_v) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
             let (mean_x, opacity) = (_mm256_set1_ps(g.mean[0]), _mm256_set1_ps(g.opacity));
             let sigma_skip = _mm256_set1_ps(g.sigma_skip);
+            // false for a NaN bound, whose lanes then take libm's path
+            let vector_exp = -g.sigma_skip > EXP8_MIN;
             for i in i0..i1 {
                 let py = i as f32 + 0.5;
                 let dy = g.mean[1] - py;
@@ -655,21 +690,25 @@ impl Kernel<'_> {
                     if inside_lanes == 0 {
                         continue;
                     }
-                    // e^−σ by libm, lane by lane, for the lanes that need it: the bits of the
-                    // scalar walk (a vector exp of our own would be faster, but would change
-                    // the last bits of every render, lift and evaluation).
-                    let mut sigmas = [0.0f32; LANES];
-                    // SAFETY: `sigmas` holds 8 values.
-                    unsafe { _mm256_storeu_ps(sigmas.as_mut_ptr(), sigma) };
-                    let mut exps = [0.0f32; LANES];
-                    let mut bits = inside_lanes as u32;
-                    while bits != 0 {
-                        let l = bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        exps[l] = (-sigmas[l]).exp();
-                    }
-                    // SAFETY: as above.
-                    let e = unsafe { _mm256_loadu_ps(exps.as_ptr()) };
+                    // e^−σ with the bits of the scalar walk's libm `expf`: all lanes at once
+                    // where the inside lanes' −σ lies in exp8's range (σ ≤ sigma_skip), else
+                    // by libm, lane by lane, for the lanes that need it.
+                    let e = if vector_exp {
+                        exp8(_mm256_xor_ps(sigma, negative_zero))
+                    } else {
+                        let mut sigmas = [0.0f32; LANES];
+                        // SAFETY: `sigmas` holds 8 values.
+                        unsafe { _mm256_storeu_ps(sigmas.as_mut_ptr(), sigma) };
+                        let mut exps = [0.0f32; LANES];
+                        let mut bits = inside_lanes as u32;
+                        while bits != 0 {
+                            let l = bits.trailing_zeros() as usize;
+                            bits &= bits - 1;
+                            exps[l] = (-sigmas[l]).exp();
+                        }
+                        // SAFETY: as above.
+                        unsafe { _mm256_loadu_ps(exps.as_ptr()) }
+                    };
                     // min(o·e, alpha_max) is alpha_max when o·e is NaN, as f32::min gives.
                     let alpha = _mm256_min_ps(_mm256_mul_ps(opacity, e), alpha_max_v);
                     let composites =
