@@ -266,6 +266,10 @@ async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
             AnyPoolOptions::new()
                 .max_connections(connections)
                 .acquire_timeout(ACQUIRE_TIMEOUT)
+                // sqlx pings a pooled connection on every acquire by default, which for SQLite
+                // is one more round trip to the connection's thread per statement or
+                // transaction; an in-process SQLite handle does not go stale as a socket does.
+                .test_before_acquire(false)
                 .after_connect(move |connection, _| {
                     Box::pin(async move {
                         connection.execute(pragmas).await?;
