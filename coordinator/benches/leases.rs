@@ -5,14 +5,11 @@
 //! part of the bench creates a fresh database on that server); `… -- --only leases` or
 //! `--only results` runs one part.
 
-use nrgs_coordinator::config::{ServeConfig, Timings};
+use nrgs_coordinator::bench::{CLIENTS, TOKEN, lease_cycles, post, register_dataset};
 use nrgs_coordinator::db;
-use nrgs_coordinator::server::{RunningServer, start};
-use nrgs_schemas::api::{LeaseResponse, MetricRow, RunCreated, WorkerInfo};
+use nrgs_coordinator::server::RunningServer;
+use nrgs_schemas::api::{MetricRow, RunCreated};
 use std::time::{Duration, Instant};
-
-const TOKEN: &str = "bench-token-123";
-const CLIENTS: usize = 8;
 
 /// The PostgreSQL server of `--db`, when given.
 static POSTGRES: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
@@ -27,133 +24,22 @@ async fn database(dir: &tempfile::TempDir) -> anyhow::Result<String> {
 }
 
 async fn server(dir: &tempfile::TempDir) -> anyhow::Result<RunningServer> {
-    let config = ServeConfig {
-        listen: "127.0.0.1:0".parse()?,
-        database: database(dir).await?,
-        store: "memory://".into(),
-        max_body_bytes: 4 << 20,
-        timings: Timings {
-            lease_ms: 60_000,
-            ..Timings::default()
-        },
-        token: Default::default(),
-    };
-    start(&config, TOKEN).await
+    nrgs_coordinator::bench::server(database(dir).await?).await
 }
 
-async fn post<T: serde::de::DeserializeOwned>(
-    client: &reqwest::Client,
-    url: String,
-    body: serde_json::Value,
-) -> anyhow::Result<Option<T>> {
-    let response = client
-        .post(url)
-        .bearer_auth(TOKEN)
-        .json(&body)
-        .send()
-        .await?;
-    let status = response.status();
-    anyhow::ensure!(status.is_success(), "{status}: {}", response.text().await?);
-    if status == reqwest::StatusCode::NO_CONTENT {
-        return Ok(None);
-    }
-    Ok(Some(response.json().await?))
-}
-
-async fn register_dataset(
-    client: &reqwest::Client,
-    base: &str,
-    num_scenes: usize,
-) -> anyhow::Result<()> {
-    let scenes: Vec<String> = (0..num_scenes).map(|i| format!("s{i:04}")).collect();
-    post::<serde_json::Value>(
-        client,
-        format!("{base}/api/datasets"),
-        serde_json::json!({"name": "bench", "scenes": scenes}),
-    )
-    .await?;
-    Ok(())
-}
-
-async fn lease_cycles() -> anyhow::Result<()> {
+async fn leases() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
-    let server = server(&dir).await?;
-    let base = server.url();
-    let client = reqwest::Client::new();
-    let num_scenes = 1_000; // MAX_SCENES_PER_DATASET
-    register_dataset(&client, &base, num_scenes).await?;
-    let run: RunCreated = post(
-        &client,
-        format!("{base}/api/runs"),
-        serde_json::json!({"dataset": "bench", "baseline": false}),
-    )
-    .await?
-    .unwrap();
-    let started = Instant::now();
-    let mut tasks = Vec::new();
-    for index in 0..CLIENTS {
-        let (client, base) = (client.clone(), base.clone());
-        let store = server.state.store.clone();
-        tasks.push(tokio::spawn(async move {
-            let worker: WorkerInfo = post(
-                &client,
-                format!("{base}/api/workers"),
-                serde_json::json!({"name": format!("bench-{index}"), "threads": 1, "stages": ["ingest", "lift"]}),
-            )
-            .await?
-            .unwrap();
-            let mut cycles = 0u64;
-            loop {
-                let answer: LeaseResponse = post(
-                    &client,
-                    format!("{base}/api/leases"),
-                    serde_json::json!({"worker_id": worker.id, "wait_ms": 0}),
-                )
-                .await?
-                .unwrap();
-                let Some(lease) = answer.lease else { break };
-                let job = &lease.job.job_id;
-                post::<serde_json::Value>(
-                    &client,
-                    format!("{base}/api/jobs/{job}/heartbeat"),
-                    serde_json::json!({"lease_token": lease.lease_token, "done": 1, "total": 2}),
-                )
-                .await?;
-                // What a worker's commit leaves: the manifest the completion names.
-                store
-                    .put(
-                        &lease.job.output.manifest_key(),
-                        bytes::Bytes::from_static(b"{}"),
-                    )
-                    .await?;
-                post::<serde_json::Value>(
-                    &client,
-                    format!("{base}/api/jobs/{job}/complete"),
-                    serde_json::json!({"lease_token": lease.lease_token, "manifest_key": lease.job.output.manifest_key(),
-                        "metrics": [{"metric": "seconds", "value": 0.5}]}),
-                )
-                .await?;
-                cycles += 1;
-            }
-            anyhow::Ok(cycles)
-        }));
-    }
-    let mut total = 0;
-    for task in tasks {
-        total += task.await??;
-    }
-    let seconds = started.elapsed().as_secs_f64();
-    anyhow::ensure!(
-        total == run.num_jobs,
-        "{total} cycles for {} jobs",
-        run.num_jobs
-    );
+    let measured = lease_cycles(database(&dir).await?).await?;
     println!(
-        "lease -> heartbeat -> complete: {total} cycles ({num_scenes} ingest + {num_scenes} lift jobs) \
-         with {CLIENTS} clients in {seconds:.2} s = {:.0} cycles/s",
-        total as f64 / seconds
+        "lease -> heartbeat -> complete: {} cycles ({} ingest + {} lift jobs) \
+         with {CLIENTS} clients in {:.2} s = {:.0} cycles/s",
+        measured.cycles,
+        measured.scenes,
+        measured.scenes,
+        measured.seconds,
+        measured.per_second()
     );
-    server.shutdown().await
+    Ok(())
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -305,7 +191,7 @@ fn main() -> anyhow::Result<()> {
     runtime.block_on(async {
         tokio::time::timeout(Duration::from_secs(600), async {
             if only.as_deref() != Some("results") {
-                lease_cycles().await?;
+                leases().await?;
             }
             if only.as_deref() != Some("leases") {
                 results_latency().await?;

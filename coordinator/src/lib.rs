@@ -3,6 +3,7 @@
 
 pub mod api;
 pub mod app;
+pub mod bench;
 pub mod charts;
 pub mod cli;
 pub mod config;

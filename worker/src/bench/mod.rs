@@ -79,12 +79,14 @@ pub fn median(mut values: Vec<f64>) -> f64 {
     values[values.len() / 2]
 }
 
-/// The `bench` command.
+/// The sections this command runs.
+pub const SECTIONS: [&str; 5] = ["shards", "render", "mlp", "lift", "chain"];
+
+/// The `bench` command: the worker's figures, then their table. The REST lease cycle and the
+/// two-workers figure need a coordinator: `nrgs-bench` (the demo crate) runs them with these.
 pub fn run(args: &BenchArgs) -> Result<()> {
-    let mode = if args.full { Mode::Full } else { Mode::Short };
-    let wanted = |name: &str| args.only.is_empty() || args.only.iter().any(|o| o == name);
     for name in &args.only {
-        if !["shards", "render", "mlp", "lift", "chain"].contains(&name.as_str()) {
+        if !SECTIONS.contains(&name.as_str()) {
             anyhow::bail!(
                 "unknown bench section {name:?}: expected shards, render, mlp, lift or chain"
             );
@@ -95,6 +97,20 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         if args.full { "full" } else { "short" },
         crate::machine::describe()
     );
+    let figures = figures(args)?;
+    print_table(&figures);
+    println!(
+        "(the REST lease cycle and two workers against one: `cargo run --release -p nrgs-demo \
+         --bin nrgs-bench`, which runs these too)"
+    );
+    Ok(())
+}
+
+/// Measures the sections of `args.only` that are this crate's (all of them when it is empty;
+/// other names are ignored), each printing its detail as it goes.
+pub fn figures(args: &BenchArgs) -> Result<Vec<Figure>> {
+    let mode = if args.full { Mode::Full } else { Mode::Short };
+    let wanted = |name: &str| args.only.is_empty() || args.only.iter().any(|o| o == name);
     let runtime = tokio::runtime::Runtime::new()?;
     let mut figures = Vec::new();
     if wanted("shards") {
@@ -112,10 +128,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if wanted("chain") {
         figures.extend(chain::run(&runtime, mode)?);
     }
+    Ok(figures)
+}
+
+/// The goals table of some figures, as Markdown.
+pub fn print_table(figures: &[Figure]) {
     println!();
     println!("| what | measured | goal | met |");
     println!("|---|---|---|---|");
-    for figure in &figures {
+    for figure in figures {
         let met = match figure.met {
             Some(true) => "yes",
             Some(false) => "no",
@@ -126,7 +147,6 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             figure.what, figure.measured, figure.goal
         );
     }
-    Ok(())
 }
 
 #[cfg(test)]
