@@ -39,6 +39,13 @@ async fn leases() -> anyhow::Result<()> {
         measured.seconds,
         measured.per_second()
     );
+    let dir = tempfile::tempdir()?;
+    let rate = nrgs_coordinator::bench::healthz_rate(database(&dir).await?, 2_000).await?;
+    println!(
+        "the REST floor: GET /healthz (routing, token, one read), {CLIENTS} clients: {rate:.0} \
+         requests/s, {:.0} per three",
+        rate / 3.0
+    );
     Ok(())
 }
 

@@ -164,3 +164,32 @@ pub async fn lease_cycles(database: String) -> anyhow::Result<LeaseCycles> {
         seconds,
     })
 }
+
+/// The REST floor under [`lease_cycles`]: [`CLIENTS`] clients each sending `requests` `GET
+/// /healthz` (the API's cheapest request: routing, the token check and one read on a pooled
+/// read connection) to a coordinator on `database`, back to back. Returns requests per
+/// second; a lease cycle is three requests, each with a write besides.
+pub async fn healthz_rate(database: String, requests: usize) -> anyhow::Result<f64> {
+    let server = server(database).await?;
+    let base = server.url();
+    let client = reqwest::Client::new();
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for _ in 0..CLIENTS {
+        let (client, url) = (client.clone(), format!("{base}/healthz"));
+        tasks.push(tokio::spawn(async move {
+            for _ in 0..requests {
+                let response = client.get(&url).bearer_auth(TOKEN).send().await?;
+                anyhow::ensure!(response.status().is_success(), "{}", response.status());
+                response.bytes().await?;
+            }
+            anyhow::Ok(())
+        }));
+    }
+    for task in tasks {
+        task.await??;
+    }
+    let rate = (CLIENTS * requests) as f64 / started.elapsed().as_secs_f64();
+    server.shutdown().await?;
+    Ok(rate)
+}

@@ -212,7 +212,9 @@ pub async fn run(args: DemoArgs) -> Result<()> {
             bar.finish();
             break info;
         }
-        tokio::time::sleep(Duration::from_millis(1_000)).await;
+        // A quarter second: the run's end is seen within that (the sweep's wall time, which
+        // `nrgs-bench` compares between one worker and two, is tens of seconds).
+        tokio::time::sleep(Duration::from_millis(250)).await;
     };
     let _ = stop_workers.send(true);
     for worker in workers {

@@ -55,11 +55,13 @@ fn the_lease_section_runs_every_job_through_rest_and_prints_its_row() {
     let rate: f64 = row
         .split('|')
         .nth(2)
-        .and_then(|cell| cell.trim().strip_suffix(" cycles/s"))
-        .and_then(|n| n.parse().ok())
+        .and_then(|cell| cell.trim().split_once(" cycles/s"))
+        .and_then(|(n, _)| n.parse().ok())
         .unwrap_or_else(|| panic!("no rate in {row:?}"));
     assert!(rate > 0.0, "{row}");
     assert!(row.contains("≥ 3,000 cycles/s"), "{row}");
+    assert!(row.contains("the floor of three `GET /healthz`: "), "{row}");
+    assert!(stdout.contains("requests/s, "), "{stdout}");
     // only the asked section ran
     assert!(!stdout.contains("| garden view 0"), "{stdout}");
 }

@@ -80,10 +80,12 @@ fn main() -> Result<()> {
 /// The REST lease cycle, 8 clients, SQLite in WAL mode on a temporary file.
 fn leases() -> Result<Figure> {
     let runtime = tokio::runtime::Runtime::new()?;
-    let measured = runtime.block_on(async {
+    let (measured, floor) = runtime.block_on(async {
         let folder = tempfile::tempdir()?;
-        let database = folder.path().join("bench.db").display().to_string();
-        nrgs_coordinator::bench::lease_cycles(database).await
+        let database = |name: &str| folder.path().join(name).display().to_string();
+        let measured = nrgs_coordinator::bench::lease_cycles(database("leases.db")).await?;
+        let floor = nrgs_coordinator::bench::healthz_rate(database("healthz.db"), 2_000).await?;
+        anyhow::Ok((measured, floor))
     })?;
     let rate = measured.per_second();
     println!(
@@ -95,12 +97,21 @@ fn leases() -> Result<Figure> {
         nrgs_coordinator::bench::CLIENTS,
         measured.seconds
     );
+    println!(
+        "leases: the REST floor, GET /healthz (routing, token, one read) from {} clients: \
+         {floor:.0} requests/s, {:.0} per three requests (a cycle is three, each with a write)",
+        nrgs_coordinator::bench::CLIENTS,
+        floor / 3.0
+    );
     Ok(Figure::new(
         format!(
             "lease → heartbeat → complete through REST, {} clients, SQLite",
             nrgs_coordinator::bench::CLIENTS
         ),
-        format!("{rate:.0} cycles/s"),
+        format!(
+            "{rate:.0} cycles/s (the floor of three `GET /healthz`: {:.0})",
+            floor / 3.0
+        ),
         "≥ 3,000 cycles/s",
         Some(rate >= 3_000.0),
     ))
