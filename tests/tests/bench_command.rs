@@ -30,6 +30,21 @@ fn an_unknown_section_is_refused_naming_the_known_ones() {
 }
 
 #[test]
+fn the_help_names_every_section() {
+    let output = Command::new(binary("nrgs-bench"))
+        .arg("--help")
+        .output()
+        .unwrap();
+    assert!(output.status.success());
+    let help = String::from_utf8_lossy(&output.stdout);
+    for section in [
+        "shards", "render", "mlp", "lift", "chain", "leases", "workers",
+    ] {
+        assert!(help.contains(section), "{section} missing from: {help}");
+    }
+}
+
+#[test]
 fn the_lease_section_runs_every_job_through_rest_and_prints_its_row() {
     let output = Command::new(binary("nrgs-bench"))
         .args(["--only", "leases"])

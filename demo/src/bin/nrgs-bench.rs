@@ -23,7 +23,13 @@ const OWN_SECTIONS: [&str; 2] = ["leases", "workers"];
 
 /// Every figure of the speed goals, each beside its goal.
 #[derive(Debug, Parser)]
-#[command(name = "nrgs-bench", version)]
+#[command(
+    name = "nrgs-bench",
+    version,
+    after_help = "Sections for --only: shards, render, mlp, lift, chain (as `nrgs-worker bench`), \
+                  leases (the REST lease cycle, 8 clients, SQLite) and workers (the demo sweep \
+                  with two in-process workers against one)."
+)]
 struct Args {
     #[command(flatten)]
     bench: BenchArgs,
