@@ -96,6 +96,26 @@ impl Coordinator {
     }
 }
 
+/// What a process running the demo does: logs to stderr (`RUST_LOG`, default `info`), sizes
+/// candle's pool to one thread for the in-process workers of one thread each, and runs
+/// [`run`] on a tokio runtime. `nrgs-demo` and `nrgs-bench demo-child` are this.
+///
+/// # Safety
+/// It sets an environment variable ([`nrgs_worker::machine::size_candle_pool`]): call it
+/// first in `main`, before any other thread exists.
+#[allow(unsafe_code)]
+pub unsafe fn run_process(args: DemoArgs) -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    // SAFETY: the caller guarantees that no other thread exists yet.
+    unsafe { nrgs_worker::machine::size_candle_pool(1) };
+    tokio::runtime::Runtime::new()?.block_on(run(args))
+}
+
 /// The demo: coordinator, workers, synthetic suite, sweep, progress and tables, as the module
 /// documentation says.
 pub async fn run(args: DemoArgs) -> Result<()> {

@@ -64,13 +64,7 @@ fn main() -> Result<()> {
         nrgs_worker::machine::describe()
     );
     let mut all = Vec::new();
-    if args.bench.only.is_empty()
-        || args
-            .bench
-            .only
-            .iter()
-            .any(|o| SECTIONS.contains(&o.as_str()))
-    {
+    if SECTIONS.iter().any(|section| wanted(section)) {
         all.extend(figures(&args.bench)?);
     }
     if wanted("leases") {
@@ -174,22 +168,15 @@ fn workers(full: bool) -> Result<Figure> {
     ))
 }
 
-/// `nrgs-bench demo-child ARGS`: the demo with `ARGS` ([`nrgs_demo::DemoArgs`]), its workers
-/// at one compute thread each as `nrgs-demo` runs them.
+/// `nrgs-bench demo-child ARGS`: the demo with `ARGS` ([`nrgs_demo::DemoArgs`]) as
+/// `nrgs-demo` runs it (`RUST_LOG` set by the parent).
 fn demo_child(args: &[String]) -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let demo = nrgs_demo::DemoArgs::parse_from(
         std::iter::once("nrgs-bench demo-child".to_string()).chain(args.iter().cloned()),
     );
-    // SAFETY: nothing has started a thread yet (the runtime is built below).
+    // SAFETY: nothing has started a thread yet (`main` came straight here).
     #[allow(unsafe_code)]
     unsafe {
-        nrgs_worker::machine::size_candle_pool(1)
-    };
-    tokio::runtime::Runtime::new()?.block_on(nrgs_demo::run(demo))
+        nrgs_demo::run_process(demo)
+    }
 }

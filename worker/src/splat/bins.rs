@@ -140,15 +140,20 @@ mod tests {
         }
     }
 
+    /// NaN of both signs, the infinities and both zeros: the edges of every f32 rule.
+    const SPECIAL: [f32; 6] = [
+        f32::NAN,
+        -f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        0.0,
+        -0.0,
+    ];
+
     #[test]
     fn clamped_floor_and_ceil_equal_libms() {
-        let mut values = vec![
-            f32::NAN,
-            -f32::NAN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            0.0,
-            -0.0,
+        let mut values = SPECIAL.to_vec();
+        values.extend([
             -0.5,
             -1.0,
             0.5,
@@ -160,7 +165,7 @@ mod tests {
             1e30,
             -1e30,
             f32::MIN_POSITIVE,
-        ];
+        ]);
         let mut bits = 0u32;
         while let Some(next) = bits.checked_add(0x0001_0001) {
             values.push(f32::from_bits(bits));
@@ -178,22 +183,10 @@ mod tests {
 
     #[test]
     fn depth_order_is_total_cmp() {
-        let depths = [
-            f32::NAN,
-            -f32::NAN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            0.0,
-            -0.0,
-            1.0,
-            -1.0,
-            1e-40,
-            -1e-40,
-            3.5,
-            3.5000002,
-        ];
-        for a in depths {
-            for b in depths {
+        let mut depths = SPECIAL.to_vec();
+        depths.extend([1.0, -1.0, 1e-40, -1e-40, 3.5, 3.5000002]);
+        for &a in &depths {
+            for &b in &depths {
                 assert_eq!(
                     depth_order(a).cmp(&depth_order(b)),
                     a.total_cmp(&b),
