@@ -39,6 +39,9 @@ async fn leases() -> anyhow::Result<()> {
         measured.seconds,
         measured.per_second()
     );
+    if let Some(summary) = measured.writer_summary() {
+        println!("SQLite's writer thread: {summary}");
+    }
     let dir = tempfile::tempdir()?;
     let rate = nrgs_coordinator::bench::healthz_rate(database(&dir).await?, 2_000).await?;
     println!(

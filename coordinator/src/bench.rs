@@ -74,11 +74,27 @@ pub struct LeaseCycles {
     /// Scenes of the run: one ingest and one lift job each.
     pub scenes: usize,
     pub seconds: f64,
+    /// What SQLite's writer thread did meanwhile (`None` on PostgreSQL).
+    pub writer: Option<crate::db::writer::WriterStats>,
 }
 
 impl LeaseCycles {
     pub fn per_second(&self) -> f64 {
         self.cycles as f64 / self.seconds
+    }
+
+    /// The writer's batches in words: "6000 write transactions in 1890 commits (3.2 a
+    /// commit), 0 replayed".
+    pub fn writer_summary(&self) -> Option<String> {
+        self.writer.map(|stats| {
+            format!(
+                "{} write transactions in {} commits ({:.1} a commit), {} replayed",
+                stats.requests,
+                stats.batches,
+                stats.requests as f64 / stats.batches.max(1) as f64,
+                stats.replays
+            )
+        })
     }
 }
 
@@ -98,6 +114,8 @@ pub async fn lease_cycles(database: String) -> anyhow::Result<LeaseCycles> {
     )
     .await?
     .expect("a run is created");
+    let writer = || server.state.pool.writer().map(|writer| writer.stats());
+    let before = writer();
     let started = Instant::now();
     let mut tasks = Vec::new();
     for index in 0..CLIENTS {
@@ -152,6 +170,13 @@ pub async fn lease_cycles(database: String) -> anyhow::Result<LeaseCycles> {
         total += task.await??;
     }
     let seconds = started.elapsed().as_secs_f64();
+    let writer = writer()
+        .zip(before)
+        .map(|(after, before)| crate::db::writer::WriterStats {
+            batches: after.batches - before.batches,
+            requests: after.requests - before.requests,
+            replays: after.replays - before.replays,
+        });
     anyhow::ensure!(
         total == run.num_jobs,
         "{total} cycles for {} jobs",
@@ -162,6 +187,7 @@ pub async fn lease_cycles(database: String) -> anyhow::Result<LeaseCycles> {
         cycles: total,
         scenes: num_scenes,
         seconds,
+        writer,
     })
 }
 

@@ -4,7 +4,8 @@
 
 use crate::config::Timings;
 use crate::db::Pool;
-use crate::db::{DbError, events, jobs, now_ms, results, workers};
+use crate::db::cycle::{self, Claim};
+use crate::db::{DbError, events, jobs, now_ms};
 use nrgs_schemas::JobState;
 use nrgs_schemas::api::{
     Completion, Failure, Heartbeat, HeartbeatAction, HeartbeatResponse, JobSpec, Lease, Release,
@@ -40,49 +41,23 @@ pub async fn claim(
 ) -> Result<Option<Lease>, DbError> {
     let now = now_ms();
     let token = new_lease_token();
+    let expires = now + timings.lease_ms as i64;
     // One transaction: the worker is seen, then the claim (a write lock taken once per try).
-    let mut tx = crate::db::begin_write(pool).await?;
-    let Some(stages_json) = workers::touch(&mut tx, worker_id, now).await? else {
-        tx.rollback().await?;
-        return Err(DbError::NotFound(format!(
+    match cycle::claim(pool, worker_id, &token, now, expires).await? {
+        Claim::UnknownWorker => Err(DbError::NotFound(format!(
             "worker {worker_id:?} is not registered (unknown, or it deregistered)"
-        )));
-    };
-    let Some(row) = jobs::claim(
-        &mut tx,
-        crate::db::Backend::of(pool),
-        worker_id,
-        &stages_json,
-        &token,
-        now,
-        now + timings.lease_ms as i64,
-    )
-    .await?
-    else {
-        tx.commit().await?; // the worker was seen
-        return Ok(None);
-    };
-    events::insert(
-        &mut tx,
-        &events::NewEvent {
-            kind: "leased",
-            job_id: Some(&row.id),
-            worker_id: Some(worker_id),
-            message: &format!("attempt {}", row.attempt),
-            ..Default::default()
-        },
-        now,
-    )
-    .await?;
-    tx.commit().await?;
-    let job: JobSpec = serde_json::from_str(&row.spec_json)?;
-    Ok(Some(Lease {
-        job,
-        lease_token: token,
-        attempt: row.attempt as u32,
-        lease_ms: timings.lease_ms,
-        heartbeat_ms: timings.heartbeat_ms(),
-    }))
+        ))),
+        Claim::Nothing => Ok(None),
+        Claim::Leased {
+            attempt, spec_json, ..
+        } => Ok(Some(Lease {
+            job: serde_json::from_str::<JobSpec>(&spec_json)?,
+            lease_token: token,
+            attempt: attempt as u32,
+            lease_ms: timings.lease_ms,
+            heartbeat_ms: timings.heartbeat_ms(),
+        })),
+    }
 }
 
 /// Claims a job, waiting up to `wait` (capped by `max_wait_ms`) for one to become runnable;
@@ -135,7 +110,7 @@ pub async fn heartbeat(
     let message = clip(&beat.message, MAX_PROGRESS_MESSAGE_BYTES);
     let progress = (beat.done as i64, beat.total as i64, message.as_ref());
     if let Some(expires) =
-        jobs::heartbeat(pool, job_id, &beat.lease_token, expires, progress, now).await?
+        cycle::heartbeat(pool, job_id, &beat.lease_token, expires, progress, now).await?
     {
         return Ok(HeartbeatResponse {
             action: HeartbeatAction::Continue,
@@ -171,58 +146,9 @@ async fn conflict_or_missing(pool: &Pool, job_id: &str) -> DbError {
 /// `leased → succeeded`: records the artifact (the cache entry) and the metric rows, and
 /// queues the dependents whose inputs are now all there. One transaction.
 pub async fn complete(pool: &Pool, job_id: &str, completion: &Completion) -> Result<(), DbError> {
-    let now = now_ms();
-    let mut tx = crate::db::begin_write(pool).await?;
-    let Some(row) = jobs::mark_succeeded(
-        &mut tx,
-        job_id,
-        &completion.lease_token,
-        &completion.manifest_key,
-        now,
-    )
-    .await?
-    else {
-        tx.rollback().await?;
+    if !cycle::complete(pool, job_id, completion, now_ms()).await? {
         return Err(conflict_or_missing(pool, job_id).await);
-    };
-    let spec: JobSpec = serde_json::from_str(&row.spec_json)?;
-    if completion.manifest_key != spec.output.manifest_key() {
-        tx.rollback().await?;
-        return Err(DbError::Conflict(format!(
-            "job {job_id:?} commits to {:?}, not {:?}",
-            spec.output.manifest_key(),
-            completion.manifest_key
-        )));
     }
-    results::insert_artifact(
-        &mut tx,
-        &row.cache_key,
-        row.stage.as_str(),
-        (&row.dataset, &row.scene),
-        &completion.manifest_key,
-        job_id,
-        now,
-    )
-    .await?;
-    // A job succeeds once (the guarded update above), so it has no rows to replace; a
-    // completion without metrics (ingest, lift, regularize) skips the statements.
-    if !completion.metrics.is_empty() {
-        results::insert_metrics(&mut tx, job_id, &row.scene, &completion.metrics).await?;
-    }
-    jobs::promote_dependents(&mut tx, job_id, now).await?;
-    events::insert(
-        &mut tx,
-        &events::NewEvent {
-            kind: "succeeded",
-            job_id: Some(job_id),
-            worker_id: row.worker_id.as_deref(),
-            message: &completion.manifest_key,
-            ..Default::default()
-        },
-        now,
-    )
-    .await?;
-    tx.commit().await?;
     Ok(())
 }
 

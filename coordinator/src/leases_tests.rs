@@ -2,7 +2,7 @@
 //! retryable vs permanent failures, cancellation reaching the heartbeat, and promotion.
 
 use super::*;
-use crate::db;
+use crate::db::{self, workers};
 use crate::scheduler;
 use crate::test_support::{register, request};
 use nrgs_schemas::Stage;

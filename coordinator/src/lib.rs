@@ -11,6 +11,7 @@ pub mod dashboard;
 pub mod db;
 pub mod enqueue;
 pub mod leases;
+pub mod manifests;
 pub mod progress;
 pub mod report;
 pub mod rest;

@@ -1,6 +1,6 @@
 //! What every handler of the API and the dashboard shares: the database pool, the timings,
-//! the token, the store the workers use, the long-poll notifier, the counters of `/metrics`
-//! and the cache of run summaries.
+//! the token, the store the workers use, the long-poll notifier, the counters of `/metrics`,
+//! the cache of run summaries and the manifest keys of the jobs leased.
 
 use crate::config::Timings;
 use crate::db::Pool;
@@ -38,6 +38,8 @@ pub struct AppState {
     pub summaries: Arc<crate::summary::SummaryCache>,
     /// Training curves of regularize jobs already read from the store.
     pub training: Arc<crate::training::TrainingCache>,
+    /// The manifest key of each job leased here, for its completion.
+    pub manifests: Arc<crate::manifests::ManifestKeys>,
 }
 
 impl AppState {
@@ -54,6 +56,7 @@ impl AppState {
             counters: Arc::new(Counters::default()),
             summaries: Arc::default(),
             training: Arc::default(),
+            manifests: Arc::default(),
         }
     }
 }

@@ -71,6 +71,10 @@ impl From<DbError> for AppError {
             DbError::NotFound(message) => AppError::NotFound(message),
             DbError::Invalid(message) => AppError::BadRequest(message),
             DbError::Sqlx(error) => error.into(),
+            DbError::Sqlite(error) if crate::db::writer::is_busy(&error) => {
+                tracing::warn!(%error, "the database is busy");
+                AppError::Unavailable("the coordinator's database is busy; retry".into())
+            }
             other => AppError::Internal(other.to_string()),
         }
     }

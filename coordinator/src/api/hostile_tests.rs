@@ -225,6 +225,40 @@ async fn a_completion_without_its_manifest_in_the_store_is_refused(pool) {
 }
 
 crate::db::conformance! {
+/// The completion's check takes the job's manifest key from what the lease remembered
+/// (`manifests`); a coordinator that did not grant the lease (restarted, or another one of
+/// the same PostgreSQL database) reads it from the job instead, with the same answers.
+async fn a_completion_is_checked_the_same_whoever_granted_the_lease(pool) {
+    let state = state_on(pool);
+    let (job, token, key) = leased(&state).await;
+    assert_eq!(state.manifests.get(&job).as_deref(), Some(key.as_str()));
+    let mut elsewhere = state.clone();
+    elsewhere.manifests = Default::default();
+    let wrong = format!(r#"{{"lease_token": "{token}", "manifest_key": "{key}.other"}}"#);
+    let right = format!(r#"{{"lease_token": "{token}", "manifest_key": "{key}"}}"#);
+    for state in [&state, &elsewhere] {
+        let (status, text) = post(state, &format!("/api/jobs/{job}/complete"), &wrong).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{text}");
+        assert!(message(&text).contains(&format!("commits to {key:?}")), "{text}");
+        let (status, text) = post(state, &format!("/api/jobs/{job}/complete"), &right).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{text}");
+        assert!(message(&text).contains("has no manifest at"), "{text}");
+    }
+    let (status, text) = post(&state, "/api/jobs/job-that-is-not-there/complete", &right).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{text}");
+    state.store.put(&key, Bytes::from_static(b"{}")).await.unwrap();
+    let (status, text) = post(&elsewhere, &format!("/api/jobs/{job}/complete"), &right).await;
+    assert_eq!(status, StatusCode::NO_CONTENT, "{text}");
+    // The lease is over: the granting coordinator's entry is stale only in that it is
+    // still there; a second completion through it is the stale token's conflict.
+    let (status, text) = post(&state, &format!("/api/jobs/{job}/complete"), &right).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{text}");
+    assert!(message(&text).contains("the lease was lost"), "{text}");
+    assert!(elsewhere.manifests.get(&job).is_none());
+}
+}
+
+crate::db::conformance! {
 /// A 10 MB failure message was refused with 413 ("larger than 0 bytes"); the job then
 /// expired three times and ended "lease expired", its cause lost. The limit is named, and a
 /// long message that fits is kept clipped.

@@ -36,11 +36,13 @@ pub async fn lease(
         Duration::from_millis(request.wait_ms),
     )
     .await?;
-    if lease.is_some() {
+    if let Some(lease) = &lease {
         state
             .counters
             .leases_granted
             .fetch_add(1, Ordering::Relaxed);
+        let key = lease.job.output.manifest_key();
+        state.manifests.remember(&lease.job.job_id, key);
     }
     Ok(Json(LeaseResponse { lease }))
 }
@@ -71,12 +73,17 @@ pub async fn complete(
     // The manifest is the artifact's commit point: a completion that comes before it (or
     // without it) would make readers look for an artifact that is not there. Only the job's
     // own key is looked up, never a key the request made up.
-    let row = crate::db::jobs::get(&state.pool, &id)
-        .await?
-        .ok_or_else(|| AppError::NotFound(format!("unknown job {id:?}")))?;
-    let spec: nrgs_schemas::api::JobSpec = serde_json::from_str(&row.spec_json)
-        .map_err(|error| AppError::Internal(format!("job {id:?} spec: {error}")))?;
-    let expected = spec.output.manifest_key();
+    let expected = match state.manifests.get(&id) {
+        Some(key) => key,
+        None => {
+            let row = crate::db::jobs::get(&state.pool, &id)
+                .await?
+                .ok_or_else(|| AppError::NotFound(format!("unknown job {id:?}")))?;
+            let spec: nrgs_schemas::api::JobSpec = serde_json::from_str(&row.spec_json)
+                .map_err(|error| AppError::Internal(format!("job {id:?} spec: {error}")))?;
+            spec.output.manifest_key()
+        }
+    };
     if completion.manifest_key != expected {
         state.counters.conflicts.fetch_add(1, Ordering::Relaxed);
         return Err(AppError::Conflict(format!(
@@ -108,6 +115,7 @@ pub async fn complete(
         .await
         .map_err(AppError::from);
     count_conflict(&state, result)?;
+    state.manifests.forget(&id);
     state.counters.completions.fetch_add(1, Ordering::Relaxed);
     state.wakeups.wake();
     Ok(axum::http::StatusCode::NO_CONTENT)
@@ -125,6 +133,7 @@ pub async fn fail(
         .await
         .map_err(AppError::from);
     count_conflict(&state, result)?;
+    state.manifests.forget(&id);
     state.counters.failures.fetch_add(1, Ordering::Relaxed);
     state.wakeups.wake();
     Ok(axum::http::StatusCode::NO_CONTENT)
@@ -142,6 +151,7 @@ pub async fn release(
         .await
         .map_err(AppError::from);
     count_conflict(&state, result)?;
+    state.manifests.forget(&id);
     state.wakeups.wake();
     Ok(axum::http::StatusCode::NO_CONTENT)
 }

@@ -13,20 +13,20 @@ pub struct NewEvent<'a> {
     pub message: &'a str,
 }
 
+pub(crate) const INSERT_SQL: &str = "INSERT INTO events \
+    (at_ms, kind, job_id, run_id, worker_id, message) VALUES ($1, $2, $3, $4, $5, $6)";
+
 /// Appends an event.
 pub async fn insert(tx: &mut Tx<'_>, event: &NewEvent<'_>, now_ms: i64) -> Result<(), sqlx::Error> {
-    sqlx::query(
-        "INSERT INTO events (at_ms, kind, job_id, run_id, worker_id, message) \
-         VALUES ($1, $2, $3, $4, $5, $6)",
-    )
-    .bind(now_ms)
-    .bind(event.kind)
-    .bind(event.job_id)
-    .bind(event.run_id)
-    .bind(event.worker_id)
-    .bind(event.message)
-    .execute(&mut **tx)
-    .await?;
+    sqlx::query(INSERT_SQL)
+        .bind(now_ms)
+        .bind(event.kind)
+        .bind(event.job_id)
+        .bind(event.run_id)
+        .bind(event.worker_id)
+        .bind(event.message)
+        .execute(&mut **tx)
+        .await?;
     Ok(())
 }
 

@@ -172,6 +172,9 @@ macro_rules! claim_sql {
     };
 }
 
+/// The claim on SQLite, where a write transaction has the database to itself.
+pub(crate) const CLAIM_SQLITE_SQL: &str = claim_sql!("SELECT value FROM json_each($5)", "");
+
 /// Claims the best runnable job of the given stages (`stages_json`, a JSON array of stage
 /// names) for a worker under a fresh lease token.
 pub async fn claim(
@@ -184,7 +187,7 @@ pub async fn claim(
     expires_at_ms: i64,
 ) -> Result<Option<JobRow>, sqlx::Error> {
     let sql = match backend {
-        Backend::Sqlite => claim_sql!("SELECT value FROM json_each($5)", ""),
+        Backend::Sqlite => CLAIM_SQLITE_SQL,
         Backend::Postgres => claim_sql!(
             "SELECT json_array_elements_text(CAST($5 AS json))",
             " FOR UPDATE SKIP LOCKED"
@@ -218,6 +221,10 @@ macro_rules! backoff_sql {
     };
 }
 
+pub(crate) const HEARTBEAT_SQL: &str = "UPDATE jobs SET lease_expires_at_ms = $3, progress_done = $4, progress_total = $5, \
+     progress_message = $6, updated_at_ms = $7 \
+     WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING lease_expires_at_ms";
+
 /// Extends a live lease and records progress; `None` when the job is not leased under
 /// this token.
 pub async fn heartbeat(
@@ -229,20 +236,16 @@ pub async fn heartbeat(
     now_ms: i64,
 ) -> Result<Option<i64>, sqlx::Error> {
     let _turn = crate::db::write_gate(pool).await;
-    sqlx::query_scalar(
-        "UPDATE jobs SET lease_expires_at_ms = $3, progress_done = $4, progress_total = $5, \
-         progress_message = $6, updated_at_ms = $7 \
-         WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING lease_expires_at_ms",
-    )
-    .bind(id)
-    .bind(lease_token)
-    .bind(expires_at_ms)
-    .bind(progress.0)
-    .bind(progress.1)
-    .bind(progress.2)
-    .bind(now_ms)
-    .fetch_optional(pool.writes())
-    .await
+    sqlx::query_scalar(HEARTBEAT_SQL)
+        .bind(id)
+        .bind(lease_token)
+        .bind(expires_at_ms)
+        .bind(progress.0)
+        .bind(progress.1)
+        .bind(progress.2)
+        .bind(now_ms)
+        .fetch_optional(pool.writes())
+        .await
 }
 
 /// The state and lease token of a job (to tell a cancelled job from a stale token).
@@ -256,6 +259,15 @@ pub async fn state_and_token(
         .await
 }
 
+pub(crate) const MARK_SUCCEEDED_SQL: &str = concat!(
+    "UPDATE jobs SET state = 'succeeded', manifest_key = $3, error = NULL, \
+     num_completions = num_completions + 1, lease_expires_at_ms = NULL, \
+     progress_done = CASE WHEN progress_done > progress_total THEN progress_done \
+     ELSE progress_total END, updated_at_ms = $4 \
+     WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING ",
+    job_columns!()
+);
+
 /// `leased → succeeded` under the lease token; returns the job.
 pub async fn mark_succeeded(
     tx: &mut Tx<'_>,
@@ -264,21 +276,13 @@ pub async fn mark_succeeded(
     manifest_key: &str,
     now_ms: i64,
 ) -> Result<Option<JobRow>, sqlx::Error> {
-    sqlx::query_as(concat!(
-        "UPDATE jobs SET state = 'succeeded', manifest_key = $3, error = NULL, \
-         num_completions = num_completions + 1, lease_expires_at_ms = NULL, \
-         progress_done = CASE WHEN progress_done > progress_total THEN progress_done \
-         ELSE progress_total END, updated_at_ms = $4 \
-         WHERE id = $1 AND state = 'leased' AND lease_token = $2 RETURNING ",
-        job_columns!(),
-        ""
-    ))
-    .bind(id)
-    .bind(lease_token)
-    .bind(manifest_key)
-    .bind(now_ms)
-    .fetch_optional(&mut **tx)
-    .await
+    sqlx::query_as(MARK_SUCCEEDED_SQL)
+        .bind(id)
+        .bind(lease_token)
+        .bind(manifest_key)
+        .bind(now_ms)
+        .fetch_optional(&mut **tx)
+        .await
 }
 
 /// `leased → queued` (retryable, attempts left; after a backoff) or `leased → failed`, under

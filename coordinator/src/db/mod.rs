@@ -5,12 +5,14 @@
 //! statement that differs, the claim, is chosen by [`Backend`]. Every state change is a
 //! guarded UPDATE whose zero-row outcome the caller turns into a typed [`DbError::Conflict`].
 
+pub mod cycle;
 pub mod datasets;
 pub mod events;
 pub mod jobs;
 pub mod results;
 pub mod runs;
 pub mod workers;
+pub mod writer;
 
 use futures::future::BoxFuture;
 use futures::stream::BoxStream;
@@ -30,10 +32,14 @@ use std::time::Duration;
 /// §leases). The read connections are opened `query_only`: a write that took the wrong pool
 /// fails at once instead of waiting for the lock. On PostgreSQL, and on an in-memory SQLite
 /// database (one connection), both are the same pool.
+///
+/// A SQLite file also has a [writer thread](writer) with a connection of its own, where the
+/// lease cycle's transactions run ([`cycle`]).
 #[derive(Debug, Clone)]
 pub struct Pool {
     reads: AnyPool,
     writes: AnyPool,
+    writer: Option<std::sync::Arc<writer::Writer>>,
 }
 
 impl Pool {
@@ -42,7 +48,13 @@ impl Pool {
         Pool {
             reads: pool.clone(),
             writes: pool,
+            writer: None,
         }
+    }
+
+    /// The writer thread of a SQLite file (`None` on PostgreSQL and in memory).
+    pub fn writer(&self) -> Option<&writer::Writer> {
+        self.writer.as_deref()
     }
 
     /// The pool writes run on: [`begin_write`] takes its connections here, and a single-statement
@@ -51,8 +63,11 @@ impl Pool {
         &self.writes
     }
 
-    /// Closes both pools.
+    /// Closes both pools and the writer thread.
     pub async fn close(&self) {
+        if let Some(writer) = &self.writer {
+            writer.close();
+        }
         self.writes.close().await;
         self.reads.close().await;
     }
@@ -163,6 +178,9 @@ pub enum DbError {
     /// The database itself failed; its text stays in the logs.
     #[error("database: {0}")]
     Sqlx(#[from] sqlx::Error),
+    /// SQLite failed on the [writer thread](writer); its text stays in the logs.
+    #[error("database: {0}")]
+    Sqlite(#[from] rusqlite::Error),
     /// The database could not be opened at all (unreachable server, bad credentials, a
     /// missing database, an unwritable path).
     #[error("cannot open the database {url}: {message}")]
@@ -290,7 +308,14 @@ async fn open_sqlite(database: &str) -> Result<Pool, DbError> {
     // The write connection first: it creates the file and puts it in WAL mode.
     let writes = connect(1, FILE).await?;
     let reads = connect(SQLITE_READ_CONNECTIONS, READ_ONLY).await?;
-    Ok(Pool { reads, writes })
+    let options: sqlx::sqlite::SqliteConnectOptions = url.parse()?;
+    let gate = gate(writes.connect_options().database_url.as_str());
+    let writer = writer::Writer::open(options.get_filename(), gate)?;
+    Ok(Pool {
+        reads,
+        writes,
+        writer: Some(std::sync::Arc::new(writer)),
+    })
 }
 
 /// Begins a transaction that will write, after this process's writers before it
@@ -351,27 +376,31 @@ impl std::ops::DerefMut for WriteTx {
 /// transaction ([`begin_write`]) or a single statement (then run on [`Pool::writes`]), takes
 /// its turn here.
 pub async fn write_gate(pool: &Pool) -> Option<tokio::sync::OwnedMutexGuard<()>> {
-    use std::collections::HashMap;
-    use std::sync::{Arc, LazyLock, Mutex};
-    type Gates = Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>;
-    // One gate per database file: pools opened on the same file share it. An in-memory
-    // database has one connection, which is its own gate.
-    static GATES: LazyLock<Gates> = LazyLock::new(Default::default);
     let options = pool.connect_options();
     let url = options.database_url.as_str();
+    // An in-memory database has one connection, which is its own gate.
     if Backend::of(pool) == Backend::Postgres
         || url.contains(":memory:")
         || url.contains("mode=memory")
     {
         return None;
     }
-    let gate = GATES
+    Some(gate(url).lock_owned().await)
+}
+
+/// The write gate of the SQLite database at `url`: one per database, shared by the pools
+/// opened on it and its [writer thread](writer).
+fn gate(url: &str) -> std::sync::Arc<tokio::sync::Mutex<()>> {
+    use std::collections::HashMap;
+    use std::sync::{Arc, LazyLock, Mutex};
+    type Gates = Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>;
+    static GATES: LazyLock<Gates> = LazyLock::new(Default::default);
+    GATES
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner())
         .entry(url.to_string())
         .or_default()
-        .clone();
-    Some(gate.lock_owned().await)
+        .clone()
 }
 
 /// Runs the backend's migrations (`migrations/sqlite/` or `migrations/postgres/`).

@@ -4,6 +4,12 @@ use super::Tx;
 use crate::db::Pool;
 use nrgs_schemas::api::MetricRow;
 
+pub(crate) const INSERT_ARTIFACT_SQL: &str = "INSERT INTO artifacts \
+    (cache_key, stage, dataset, scene, manifest_key, job_id, committed_at_ms) \
+    VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (cache_key) DO UPDATE SET \
+    manifest_key = excluded.manifest_key, job_id = excluded.job_id, \
+    committed_at_ms = excluded.committed_at_ms";
+
 /// Records a committed artifact (the cache entry of its key).
 pub async fn insert_artifact(
     tx: &mut Tx<'_>,
@@ -14,21 +20,16 @@ pub async fn insert_artifact(
     job_id: &str,
     now_ms: i64,
 ) -> Result<(), sqlx::Error> {
-    sqlx::query(
-        "INSERT INTO artifacts (cache_key, stage, dataset, scene, manifest_key, job_id, \
-         committed_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (cache_key) DO UPDATE SET \
-         manifest_key = excluded.manifest_key, job_id = excluded.job_id, \
-         committed_at_ms = excluded.committed_at_ms",
-    )
-    .bind(cache_key)
-    .bind(stage)
-    .bind(location.0)
-    .bind(location.1)
-    .bind(manifest_key)
-    .bind(job_id)
-    .bind(now_ms)
-    .execute(&mut **tx)
-    .await?;
+    sqlx::query(INSERT_ARTIFACT_SQL)
+        .bind(cache_key)
+        .bind(stage)
+        .bind(location.0)
+        .bind(location.1)
+        .bind(manifest_key)
+        .bind(job_id)
+        .bind(now_ms)
+        .execute(&mut **tx)
+        .await?;
     Ok(())
 }
 
@@ -43,6 +44,35 @@ pub async fn artifact_manifest(
         .await
 }
 
+pub(crate) const DELETE_METRICS_SQL: &str = "DELETE FROM results WHERE job_id = $1";
+
+/// Metric rows one INSERT takes: 6 parameters a row; SQLite allows 32766 per statement and
+/// PostgreSQL 65535.
+pub(crate) const METRICS_PER_INSERT: usize = 5_000;
+
+/// The INSERT of `rows` metric rows: parameters `$1…$6` are the first row's job id, scene,
+/// frame, query, metric and value, `$7…$12` the second's, and so on.
+pub(crate) fn insert_metrics_sql(rows: usize) -> String {
+    let mut sql =
+        String::from("INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES ");
+    for row in 0..rows {
+        let first = row * 6;
+        if row > 0 {
+            sql.push_str(", ");
+        }
+        sql += &format!(
+            "(${}, ${}, ${}, ${}, ${}, ${})",
+            first + 1,
+            first + 2,
+            first + 3,
+            first + 4,
+            first + 5,
+            first + 6
+        );
+    }
+    sql
+}
+
 /// Stores a job's metric rows (replacing any earlier ones of the job).
 pub async fn insert_metrics(
     tx: &mut Tx<'_>,
@@ -50,31 +80,12 @@ pub async fn insert_metrics(
     scene: &str,
     rows: &[MetricRow],
 ) -> Result<(), sqlx::Error> {
-    sqlx::query("DELETE FROM results WHERE job_id = $1")
+    sqlx::query(DELETE_METRICS_SQL)
         .bind(job_id)
         .execute(&mut **tx)
         .await?;
-    // 6 parameters a row; SQLite allows 32766 per statement and PostgreSQL 65535.
-    for chunk in rows.chunks(5_000) {
-        let mut sql = String::from(
-            "INSERT INTO results (job_id, scene, frame, query, metric, value) VALUES ",
-        );
-        for row in 0..chunk.len() {
-            let first = row * 6;
-            if row > 0 {
-                sql.push_str(", ");
-            }
-            sql += &format!(
-                "(${}, ${}, ${}, ${}, ${}, ${})",
-                first + 1,
-                first + 2,
-                first + 3,
-                first + 4,
-                first + 5,
-                first + 6
-            );
-        }
-        let mut query = sqlx::query(sqlx::AssertSqlSafe(sql));
+    for chunk in rows.chunks(METRICS_PER_INSERT) {
+        let mut query = sqlx::query(sqlx::AssertSqlSafe(insert_metrics_sql(chunk.len())));
         for metric in chunk {
             query = query
                 .bind(job_id)

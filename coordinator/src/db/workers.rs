@@ -33,17 +33,17 @@ pub async fn insert(pool: &Pool, worker: &WorkerRow) -> Result<(), sqlx::Error> 
     Ok(())
 }
 
+pub(crate) const TOUCH_SQL: &str = "UPDATE workers SET last_seen_at_ms = $1 \
+    WHERE id = $2 AND left_at_ms IS NULL RETURNING stages_json";
+
 /// Marks a registered worker seen now; returns its stages JSON (`None`: unknown, or it has
 /// deregistered). Part of the claim's transaction.
 pub async fn touch(tx: &mut Tx<'_>, id: &str, now_ms: i64) -> Result<Option<String>, sqlx::Error> {
-    sqlx::query_scalar(
-        "UPDATE workers SET last_seen_at_ms = $1 WHERE id = $2 AND left_at_ms IS NULL \
-         RETURNING stages_json",
-    )
-    .bind(now_ms)
-    .bind(id)
-    .fetch_optional(&mut **tx)
-    .await
+    sqlx::query_scalar(TOUCH_SQL)
+        .bind(now_ms)
+        .bind(id)
+        .fetch_optional(&mut **tx)
+        .await
 }
 
 /// Marks a worker as gone (the first time only: leaving again keeps the first time); returns

@@ -97,6 +97,9 @@ fn leases() -> Result<Figure> {
         nrgs_coordinator::bench::CLIENTS,
         measured.seconds
     );
+    if let Some(summary) = measured.writer_summary() {
+        println!("leases: SQLite's writer thread: {summary}");
+    }
     println!(
         "leases: the REST floor, GET /healthz (routing, token, one read) from {} clients: \
          {floor:.0} requests/s, {:.0} per three requests (a cycle is three, each with a write)",
