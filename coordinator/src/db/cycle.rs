@@ -312,7 +312,8 @@ mod sqlite {
         let Some(row) = row else {
             return Ok(false);
         };
-        // An error from here on rolls back the request's savepoint, the update above with it.
+        // An error from here on rolls back this request's writes, the update above with it
+        // (the writer replays the rest of the batch without it).
         check_manifest(job_id, &row.spec_json, manifest_key)?;
         let values: [&dyn ToSql; 7] = [
             &row.cache_key,

@@ -19,7 +19,8 @@
 //!   answers that write nothing and cost nothing.
 //!
 //! (Savepoints per request would do the same without a replay, but they cost each request a
-//! statement journal of every page it touches: 10 % of this thread, measured.)
+//! statement journal of every page it touches: 10 % of this thread, measured;
+//! docs/benchmarks.md §leases.)
 //!
 //! The thread takes its turn at the process's [write gate](super::write_gate) for each batch,
 //! so the writes that still go through sqlx (scheduling, cancels, the reaper) never meet its
