@@ -46,15 +46,6 @@ impl ManifestKeys {
     pub fn forget(&self, job_id: &str) {
         self.keys().remove(job_id);
     }
-
-    /// Jobs remembered.
-    pub fn len(&self) -> usize {
-        self.keys().len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
 }
 
 #[cfg(test)]
@@ -68,17 +59,17 @@ mod tests {
         assert_eq!(keys.get("job-a").as_deref(), Some("a/manifest.json"));
         assert_eq!(keys.get("job-b"), None);
         keys.forget("job-a");
-        assert!(keys.is_empty());
+        assert!(keys.keys().is_empty());
         for index in 0..MAX_ENTRIES {
             keys.remember(&format!("job-{index}"), String::new());
         }
-        assert_eq!(keys.len(), MAX_ENTRIES);
+        assert_eq!(keys.keys().len(), MAX_ENTRIES);
         // Again the same job: no reset.
         keys.remember("job-0", "again".into());
-        assert_eq!(keys.len(), MAX_ENTRIES);
+        assert_eq!(keys.keys().len(), MAX_ENTRIES);
         // One more: a fresh start with that job only.
         keys.remember("job-new", "new".into());
-        assert_eq!(keys.len(), 1);
+        assert_eq!(keys.keys().len(), 1);
         assert_eq!(keys.get("job-new").as_deref(), Some("new"));
     }
 }

@@ -18,11 +18,7 @@ pub enum Claim {
     /// No job is runnable for the worker's stages; the worker was marked seen.
     Nothing,
     /// The job leased, the worker marked seen, the `leased` event written.
-    Leased {
-        job_id: String,
-        attempt: i64,
-        spec_json: String,
-    },
+    Leased { attempt: i64, spec_json: String },
 }
 
 /// Marks the worker seen and leases it the best runnable job of its stages under
@@ -71,7 +67,6 @@ pub async fn claim(
     events::insert(&mut tx, &event, now_ms).await?;
     tx.commit().await?;
     Ok(Claim::Leased {
-        job_id: row.id,
         attempt: row.attempt,
         spec_json: row.spec_json,
     })
@@ -93,17 +88,8 @@ pub async fn heartbeat(
         let (done, total, message) = (progress.0, progress.1, progress.2.to_owned());
         return writer
             .run(move |c| {
-                let values: [&dyn ToSql; 7] = [
-                    &job_id,
-                    &lease_token,
-                    &expires_at_ms,
-                    &done,
-                    &total,
-                    &message,
-                    &now_ms,
-                ];
-                let statement = sqlite::bound(c, jobs::HEARTBEAT_SQL, &values)?;
-                Ok(sqlite::optional_row(statement, |row| row.get(0))?)
+                let progress = (done, total, message.as_str());
+                sqlite::heartbeat(c, &job_id, &lease_token, expires_at_ms, progress, now_ms)
             })
             .await;
     }
@@ -197,7 +183,7 @@ mod sqlite {
     /// `sql` prepared (from the connection's cache) with its `$N` parameters bound to
     /// `values[N - 1]`, as sqlx binds them: the SQL is the one the sqlx path runs, whose
     /// parameters may appear in any order and more than once.
-    pub(super) fn bound<'c>(
+    fn bound<'c>(
         c: &'c Connection,
         sql: &str,
         values: &[&dyn ToSql],
@@ -217,7 +203,7 @@ mod sqlite {
 
     /// The first row of a bound statement, if any (an `UPDATE … RETURNING` makes all its
     /// changes in its first step).
-    pub(super) fn optional_row<T>(
+    fn optional_row<T>(
         mut statement: CachedStatement<'_>,
         read: impl FnOnce(&Row<'_>) -> rusqlite::Result<T>,
     ) -> rusqlite::Result<Option<T>> {
@@ -273,11 +259,28 @@ mod sqlite {
         };
         let message = leased_message(attempt);
         insert_event(c, "leased", &job_id, Some(worker_id), &message, now_ms)?;
-        Ok(Claim::Leased {
-            job_id,
-            attempt,
-            spec_json,
-        })
+        Ok(Claim::Leased { attempt, spec_json })
+    }
+
+    pub(super) fn heartbeat(
+        c: &Connection,
+        job_id: &str,
+        lease_token: &str,
+        expires_at_ms: i64,
+        (done, total, message): (i64, i64, &str),
+        now_ms: i64,
+    ) -> Result<Option<i64>, DbError> {
+        let values: [&dyn ToSql; 7] = [
+            &job_id,
+            &lease_token,
+            &expires_at_ms,
+            &done,
+            &total,
+            &message,
+            &now_ms,
+        ];
+        let statement = bound(c, jobs::HEARTBEAT_SQL, &values)?;
+        Ok(optional_row(statement, |row| row.get(0))?)
     }
 
     /// The columns of a succeeded job the completion needs.
