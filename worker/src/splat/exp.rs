@@ -1,5 +1,7 @@
 //! e^x for eight f32 lanes at once, with the bits of glibc's `expf` (what `f32::exp` calls
-//! on Linux), for the rasterizer's AVX2 Gaussian walk.
+//! on Linux), for the rasterizer's Gaussian walk: [`exp8`] with AVX2 (two halves of four f64
+//! lanes, the table read by gathers), [`exp8_avx512`] with AVX-512 (one register of eight,
+//! the table read by permutes), the same operations per lane.
 //!
 //! The algorithm is the one glibc (and musl) use since 2018, from Arm's optimized-routines:
 //! x · 32/ln 2 = k + r with k an integer and |r| ≤ 1/2, then
@@ -8,9 +10,10 @@
 //! the last one rounds to f32, so the result has about 29 bits to spare and the order of the
 //! f64 operations hardly matters: with fused multiply-adds (as glibc's `__expf_fma` does),
 //! it equals glibc's `expf` (Debian 12's glibc 2.36) for every float in (−88, 0], all
-//! 1,118,830,592 of them checked one by one against `f32::exp` (this module's ignored test,
-//! 2.5 s in release); without them, one input (−63.09946) differs. The rasterizer needs only −σ ∈ [−sigma_skip, 0] with
-//! sigma_skip < 87, and NaN, which stays NaN.
+//! 1,118,830,592 of them checked one by one against `f32::exp`, through both variants (this
+//! module's ignored test, 2.5 s a variant in release); without them, one input (−63.09946)
+//! differs. The rasterizer needs only −σ ∈ [−sigma_skip, 0] with sigma_skip < 87, and NaN,
+//! which stays NaN.
 //!
 //! The constants are facts of the algorithm: the polynomial is glibc's `__exp2f_data`
 //! `poly_scaled`, the table is 2^(i/32) rounded to the nearest f64 (computed here in the
@@ -107,6 +110,36 @@ fn exp4(x: std::arch::x86_64::__m128) -> std::arch::x86_64::__m128 {
     _mm256_cvtpd_ps(_mm256_mul_pd(y, s))
 }
 
+/// [`exp8`] with AVX-512: the eight lanes in one f64 register, the table read by two
+/// permutes instead of gathers; the same operations per lane, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(unsafe_code)]
+pub(crate) fn exp8_avx512(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let xd = _mm512_cvtps_pd(x);
+    let inv = _mm512_set1_pd(INV_LN2_N);
+    let shift = _mm512_set1_pd(SHIFT);
+    let shifted = _mm512_fmadd_pd(inv, xd, shift);
+    let r = _mm512_fmsub_pd(inv, xd, _mm512_sub_pd(shifted, shift));
+    let ki = _mm512_castpd_si512(shifted);
+    // SAFETY: TABLE holds 32 u64s, read as four registers of 8.
+    let table = unsafe {
+        let at = |i: usize| _mm512_loadu_si512(TABLE.as_ptr().add(i).cast());
+        [at(0), at(8), at(16), at(24)]
+    };
+    // Entries 0..16 and 16..32 by the index's low four bits, then bit 4 picks between them.
+    let low = _mm512_permutex2var_epi64(table[0], ki, table[1]);
+    let high = _mm512_permutex2var_epi64(table[2], ki, table[3]);
+    let entry =
+        _mm512_mask_blend_epi64(_mm512_test_epi64_mask(ki, _mm512_set1_epi64(16)), low, high);
+    let s = _mm512_castsi512_pd(_mm512_add_epi64(entry, _mm512_slli_epi64::<47>(ki)));
+    let z = _mm512_fmadd_pd(_mm512_set1_pd(POLY[0]), r, _mm512_set1_pd(POLY[1]));
+    let y = _mm512_fmadd_pd(_mm512_set1_pd(POLY[2]), r, _mm512_set1_pd(1.0));
+    let y = _mm512_fmadd_pd(z, _mm512_mul_pd(r, r), y);
+    _mm512_cvtpd_ps(_mm512_mul_pd(y, s))
+}
+
 /// e^x of eight lanes, each equal to `f32::exp` (glibc's `expf`) where −88 < x ≤ 0 or x is
 /// NaN; other lanes get some value (no fault), for the caller to mask away.
 #[cfg(target_arch = "x86_64")]
@@ -131,6 +164,14 @@ mod tests {
         false
     }
 
+    /// Whether this CPU runs [`exp8_avx512`] as well.
+    fn has_avx512() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        return has_avx2_fma() && std::arch::is_x86_feature_detected!("avx512f");
+        #[allow(unreachable_code)]
+        false
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[allow(unsafe_code)]
     fn exp8_of(xs: [f32; 8]) -> [f32; 8] {
@@ -139,6 +180,23 @@ mod tests {
         // SAFETY: the callers check has_avx2_fma(); both arrays hold 8 values.
         unsafe {
             let v = exp8(_mm256_loadu_ps(xs.as_ptr()));
+            _mm256_storeu_ps(out.as_mut_ptr(), v);
+        }
+        out
+    }
+
+    /// [`exp8_avx512`] of the lanes, or [`exp8_of`]'s where the CPU lacks AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    fn exp8_avx512_of(xs: [f32; 8]) -> [f32; 8] {
+        use std::arch::x86_64::*;
+        if !has_avx512() {
+            return exp8_of(xs);
+        }
+        let mut out = [0.0f32; 8];
+        // SAFETY: the CPU has AVX-512F (checked above); both arrays hold 8 values.
+        unsafe {
+            let v = exp8_avx512(_mm256_loadu_ps(xs.as_ptr()));
             _mm256_storeu_ps(out.as_mut_ptr(), v);
         }
         out
@@ -180,24 +238,32 @@ mod tests {
         #[cfg(target_arch = "x86_64")]
         {
             xs.push(f32::NAN);
+            if !has_avx512() {
+                eprintln!("skipped the AVX-512 lanes: this CPU lacks AVX-512F");
+            }
             for chunk in xs.chunks(8) {
                 let mut lanes = [0.0f32; 8];
                 lanes[..chunk.len()].copy_from_slice(chunk);
-                let got = exp8_of(lanes);
-                for (x, e) in lanes.iter().zip(got) {
-                    if x.is_nan() {
-                        assert!(e.is_nan());
-                    } else {
-                        assert_eq!(e.to_bits(), x.exp().to_bits(), "exp8 lane of {x:e}");
+                for (name, got) in [
+                    ("exp8", exp8_of(lanes)),
+                    ("exp8_avx512", exp8_avx512_of(lanes)),
+                ] {
+                    for (x, e) in lanes.iter().zip(got) {
+                        if x.is_nan() {
+                            assert!(e.is_nan(), "{name} of NaN");
+                        } else {
+                            assert_eq!(e.to_bits(), x.exp().to_bits(), "{name} lane of {x:e}");
+                        }
                     }
                 }
             }
         }
     }
 
-    /// Every float of (−88, −0], 1,118,830,592 of them: `cargo test --release -p nrgs-worker
-    /// --lib exp8_equals_libm_for_every_float -- --ignored` (2.5 s on 2 cores, after a build
-    /// of about a minute).
+    /// Every float of (−88, −0], 1,118,830,592 of them, through both [`exp8`] and
+    /// [`exp8_avx512`]: `cargo test --release -p nrgs-worker --lib
+    /// exp8_equals_libm_for_every_float -- --ignored` (2.5 s a variant on 2 cores, after a
+    /// build of about a minute).
     #[test]
     #[ignore = "exhaustive; meant for a release build"]
     fn exp8_equals_libm_for_every_float() {
@@ -216,12 +282,14 @@ mod tests {
                 .map(|start| {
                     let lanes: [f32; 8] =
                         std::array::from_fn(|l| f32::from_bits((start + l as u32).min(last - 1)));
-                    let got = exp8_of(lanes);
-                    lanes
-                        .iter()
-                        .zip(got)
-                        .filter(|(x, e)| e.to_bits() != x.exp().to_bits())
-                        .count() as u64
+                    let differ = |got: [f32; 8]| {
+                        lanes
+                            .iter()
+                            .zip(got)
+                            .filter(|(x, e)| e.to_bits() != x.exp().to_bits())
+                            .count() as u64
+                    };
+                    differ(exp8_of(lanes)) + differ(exp8_avx512_of(lanes))
                 })
                 .sum();
             assert_eq!(differ, 0, "{differ} floats differ from f32::exp");

@@ -166,5 +166,6 @@ proptest! {
         let reference = run(Traversal::PixelMajor);
         prop_assert_eq!(&reference, &run(Traversal::GaussianMajor));
         prop_assert_eq!(&reference, &run(Traversal::GaussianMajorScalar));
+        prop_assert_eq!(&reference, &run(Traversal::GaussianMajorAvx2));
     }
 }

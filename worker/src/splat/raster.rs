@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 use super::bins::{TileBins, bin_tiles};
 #[cfg(target_arch = "x86_64")]
-use super::exp::{EXP8_MIN, exp8};
+use super::exp::{EXP8_MIN, exp8, exp8_avx512};
 use super::{Camera, Projection, SplatError};
 
 /// What [`rasterize`] produces for one view.
@@ -102,8 +102,13 @@ pub(crate) enum Traversal {
     PixelMajor,
     /// Each Gaussian visits only the pixels of its α ≥ alpha_min box, in list order, with
     /// per-pixel T and done flags in tile scratch: the same per-pixel sequence, less work.
-    /// Eight pixels at a time where the CPU has AVX2.
+    /// Eight pixels at a time where the CPU has AVX2; with AVX-512 as well, e^−σ of the eight
+    /// in one f64 register.
     GaussianMajor,
+    /// [`Traversal::GaussianMajor`] with AVX2 only, even where the CPU has AVX-512: what a CPU
+    /// without AVX-512 runs, for tests to hold against the others.
+    #[cfg(test)]
+    GaussianMajorAvx2,
     /// [`Traversal::GaussianMajor`] pixel by pixel whatever the CPU: what a CPU without AVX2
     /// runs, for tests to hold against the others.
     #[cfg(test)]
@@ -329,6 +334,10 @@ impl Kernel<'_> {
             match self.traversal {
                 Traversal::PixelMajor => self.tile(tx, ty, &scratch, bands, &mut records),
                 Traversal::GaussianMajor => {
+                    self.tile_by_gaussian(tx, ty, &scratch, bands, &mut records, &mut state)
+                }
+                #[cfg(test)]
+                Traversal::GaussianMajorAvx2 => {
                     self.tile_by_gaussian(tx, ty, &scratch, bands, &mut records, &mut state)
                 }
                 #[cfg(test)]
@@ -561,7 +570,8 @@ struct TileState {
 impl Kernel<'_> {
     /// Step 7 for one tile, Gaussian by Gaussian: each pixel still sees the Gaussians in list
     /// order and stops at the same one, so the bits equal [`Traversal::PixelMajor`]'s. With
-    /// AVX2, eight pixels of a row at a time ([`Kernel::tile_by_gaussian_avx2`]).
+    /// AVX2, eight pixels of a row at a time ([`Kernel::tile_by_gaussian_lanes`]); with
+    /// AVX-512 too, the same walk compiled for it (not under [`Traversal::GaussianMajorAvx2`]).
     #[allow(unsafe_code)]
     fn tile_by_gaussian(
         &self,
@@ -573,24 +583,76 @@ impl Kernel<'_> {
         state: &mut TileState,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            // SAFETY: the CPU has AVX2 and FMA, checked just above.
-            return unsafe { self.tile_by_gaussian_avx2(tx, ty, scratch, bands, records, state) };
+            use std::arch::is_x86_feature_detected as has;
+            #[cfg(test)]
+            let widest = self.traversal != Traversal::GaussianMajorAvx2;
+            #[cfg(not(test))]
+            let widest = true;
+            if has!("avx2") && has!("fma") && has!("popcnt") {
+                if widest && has!("avx512f") && has!("avx512vl") {
+                    // SAFETY: the CPU has AVX2, FMA, POPCNT, AVX-512F and AVX-512VL, checked
+                    // just above.
+                    return unsafe {
+                        self.tile_by_gaussian_avx512(tx, ty, scratch, bands, records, state)
+                    };
+                }
+                // SAFETY: the CPU has AVX2, FMA and POPCNT, checked just above.
+                return unsafe {
+                    self.tile_by_gaussian_avx2(tx, ty, scratch, bands, records, state)
+                };
+            }
         }
         self.tile_by_gaussian_scalar(tx, ty, scratch, bands, records, state)
     }
 
+    /// [`Kernel::tile_by_gaussian_lanes`] for a CPU with AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,popcnt")]
+    fn tile_by_gaussian_avx2(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        bands: (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+        state: &mut TileState,
+    ) {
+        self.tile_by_gaussian_lanes::<false>(tx, ty, scratch, bands, records, state)
+    }
+
+    /// [`Kernel::tile_by_gaussian_lanes`] for a CPU with AVX-512 as well: e^−σ by
+    /// [`exp8_avx512`], and the compiler free to keep more of the loop's values in the 32
+    /// vector registers AVX-512VL gives the AVX2 instructions (garden view 0, one thread:
+    /// 65 → 56 ms, 2026-12-24).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,popcnt,avx512f,avx512vl")]
+    fn tile_by_gaussian_avx512(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        bands: (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+        state: &mut TileState,
+    ) {
+        self.tile_by_gaussian_lanes::<true>(tx, ty, scratch, bands, records, state)
+    }
+
     /// [`Kernel::tile_by_gaussian`] eight pixels of a row at a time: the same operations per
     /// pixel as the scalar walk, lane by lane (no FMA in the f32 arithmetic; e^−σ from
-    /// [`exp8`], which equals libm's `expf` on the range it is given), so the same bits. A lane outside the Gaussian's box, terminated, or skipped by
-    /// the α tests keeps its transmittance and adds +0.0 to its sums, which leaves them as they
-    /// are (a sum of products started at +0.0 is never −0.0). The buffers have 8 pixels of
-    /// padding past the tile, for the last lanes of the last row.
+    /// [`exp8`] or, with `AVX512`, [`exp8_avx512`], which equal libm's `expf` on the range they
+    /// are given), so the same bits. A lane outside the Gaussian's box, terminated, or skipped
+    /// by the α tests keeps its transmittance and adds +0.0 to its sums, which leaves them as
+    /// they are (a sum of products started at +0.0 is never −0.0). The buffers have 8 pixels
+    /// of padding past the tile, for the last lanes of the last row. Inlined into its two
+    /// callers, each compiled for its instruction set; `AVX512` only from
+    /// [`Kernel::tile_by_gaussian_avx512`].
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
+    #[target_feature(enable = "avx2,fma,popcnt")]
+    #[inline]
     #[allow(unsafe_code)]
-    fn tile_by_gaussian_avx2(
+    fn tile_by_gaussian_lanes<const AVX512: bool>(
         &self,
         tx: usize,
         ty: usize,
@@ -694,7 +756,14 @@ impl Kernel<'_> {
                     // where the inside lanes' −σ lies in exp8's range (σ ≤ sigma_skip), else
                     // by libm, lane by lane, for the lanes that need it.
                     let e = if vector_exp {
-                        exp8(_mm256_xor_ps(sigma, negative_zero))
+                        let x = _mm256_xor_ps(sigma, negative_zero);
+                        if AVX512 {
+                            // SAFETY: AVX512 is true only in tile_by_gaussian_avx512, which
+                            // runs where the CPU has AVX-512F.
+                            unsafe { exp8_avx512(x) }
+                        } else {
+                            exp8(x)
+                        }
                     } else {
                         let mut sigmas = [0.0f32; LANES];
                         // SAFETY: `sigmas` holds 8 values.

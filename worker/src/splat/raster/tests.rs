@@ -235,6 +235,7 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
     };
     let (reference, fast) = (run(Traversal::PixelMajor), run(Traversal::GaussianMajor));
     assert_eq!(reference, run(Traversal::GaussianMajorScalar));
+    assert_eq!(reference, run(Traversal::GaussianMajorAvx2));
     assert!(
         reference.alpha.iter().any(|&a| a > 0.999),
         "some pixels get nearly opaque"
@@ -247,6 +248,10 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
     assert_eq!(
         none(Traversal::PixelMajor),
         none(Traversal::GaussianMajorScalar)
+    );
+    assert_eq!(
+        none(Traversal::PixelMajor),
+        none(Traversal::GaussianMajorAvx2)
     );
 
     // 24 channels: the pixel walk takes its AVX2 variant where the CPU has one (8 lanes of the
@@ -270,4 +275,5 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
     let wide_reference = wide_run(Traversal::PixelMajor);
     assert_eq!(wide_reference, wide_run(Traversal::GaussianMajor));
     assert_eq!(wide_reference, wide_run(Traversal::GaussianMajorScalar));
+    assert_eq!(wide_reference, wide_run(Traversal::GaussianMajorAvx2));
 }
