@@ -121,12 +121,15 @@ fn leases() -> Result<Figure> {
 }
 
 /// The demo sweep (`tiny`, 2 scenes, γ {0, 3} × λ_cos {0.5, 1} + the baseline: 8 regularize
-/// trials) with one in-process worker of one thread, then two, each from a fresh data folder:
-/// synthesis, ingest, lift, regularize and evaluate, wall time of the child process.
+/// trials) with one in-process worker of one thread and with two, each from a fresh data
+/// folder: synthesis, ingest, lift, regularize and evaluate, wall time of the child process.
+/// The sweeps run in the order one, two, two, one, and the ratio is of the sums: a drift of the
+/// host's speed during the four (tens of percent within minutes here) then reaches both
+/// counts alike, where one sweep each would put it into the ratio.
 fn workers(full: bool) -> Result<Figure> {
     let epochs = if full { 8 } else { 2 };
     let mut seconds = [0.0f64; 2];
-    for workers in [1usize, 2] {
+    for workers in [1usize, 2, 2, 1] {
         let folder = tempfile::tempdir()?;
         let started = Instant::now();
         let output = Command::new(std::env::current_exe()?)
@@ -139,7 +142,8 @@ fn workers(full: bool) -> Result<Figure> {
             .stdin(Stdio::null())
             .output()
             .context("running the demo sweep in a child process")?;
-        seconds[workers - 1] = started.elapsed().as_secs_f64();
+        let elapsed = started.elapsed().as_secs_f64();
+        seconds[workers - 1] += elapsed;
         if !output.status.success() {
             let tail = |bytes: &[u8]| {
                 let text = String::from_utf8_lossy(bytes).into_owned();
@@ -155,15 +159,14 @@ fn workers(full: bool) -> Result<Figure> {
         }
         println!(
             "workers: the demo sweep (tiny, 2 scenes, 8 trials + baseline, {epochs} epochs) with \
-             {workers} in-process worker(s) of one thread: {:.1} s",
-            seconds[workers - 1]
+             {workers} in-process worker(s) of one thread: {elapsed:.1} s"
         );
     }
     let ratio = seconds[0] / seconds[1];
     Ok(Figure::new(
         format!("two workers vs one, demo sweep (`tiny`, 8 trials, {epochs} epochs)"),
         format!(
-            "{:.1} s with one, {:.1} s with two: {ratio:.2}×",
+            "{:.1} s with one, {:.1} s with two (two sweeps each): {ratio:.2}×",
             seconds[0], seconds[1]
         ),
         "≥ 1.8×",

@@ -10,7 +10,7 @@ use nrgs_schemas::stage::RasterParams;
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// Timed renders per thread count (after one warm-up).
+/// Timed renders per thread count (after one warm-up each).
 const REPEATS: usize = 9;
 
 fn garden_path(given: Option<PathBuf>) -> Option<PathBuf> {
@@ -37,11 +37,14 @@ pub fn run(garden: Option<PathBuf>) -> Result<Vec<Figure>> {
     let record = cameras.first().context("the npz holds no camera")?;
     let camera = Camera::from_record(record)?;
     let params = RasterParams::default();
-    let mut milliseconds = [0.0f64; 2];
-    for threads in [1usize, 2] {
-        let times = pool(threads)?.install(|| -> Result<Vec<f64>> {
-            let mut times = Vec::new();
-            for repeat in 0..=REPEATS {
+    // One render on 1 thread, then one on 2, alternately: a change of the host's speed during
+    // the run (it drifts by tens of percent from one minute to the next) then reaches both
+    // thread counts alike instead of bending their ratio.
+    let pools = [pool(1)?, pool(2)?];
+    let mut times = [Vec::new(), Vec::new()];
+    for repeat in 0..=REPEATS {
+        for (pool, times) in pools.iter().zip(&mut times) {
+            let milliseconds = pool.install(|| -> Result<f64> {
                 let started = Instant::now();
                 let output = render(
                     &gaussians,
@@ -52,16 +55,16 @@ pub fn run(garden: Option<PathBuf>) -> Result<Vec<Figure>> {
                     false,
                 )?;
                 std::hint::black_box(&output);
-                if repeat > 0 {
-                    times.push(started.elapsed().as_secs_f64() * 1e3);
-                }
+                Ok(started.elapsed().as_secs_f64() * 1e3)
+            })?;
+            if repeat > 0 {
+                times.push(milliseconds);
             }
-            Ok(times)
-        })?;
-        milliseconds[threads - 1] = median(times);
+        }
     }
+    let milliseconds = times.map(median);
     println!(
-        "render: garden view 0 ({} Gaussians, {}x{}): {:.1} ms on 1 thread, {:.1} ms on 2 (median of {REPEATS})",
+        "render: garden view 0 ({} Gaussians, {}x{}): {:.1} ms on 1 thread, {:.1} ms on 2 (median of {REPEATS}, alternating)",
         gaussians.len(),
         camera.width(),
         camera.height(),
