@@ -571,7 +571,7 @@ impl Kernel<'_> {
     /// Step 7 for one tile, Gaussian by Gaussian: each pixel still sees the Gaussians in list
     /// order and stops at the same one, so the bits equal [`Traversal::PixelMajor`]'s. With
     /// AVX2, eight pixels of a row at a time ([`Kernel::tile_by_gaussian_lanes`]); with
-    /// AVX-512 too, the same walk compiled for it (not under [`Traversal::GaussianMajorAvx2`]).
+    /// AVX-512 too, the same walk compiled for it (not under the tests' `GaussianMajorAvx2`).
     #[allow(unsafe_code)]
     fn tile_by_gaussian(
         &self,
