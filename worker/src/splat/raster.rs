@@ -609,6 +609,7 @@ impl Kernel<'_> {
     /// [`Kernel::tile_by_gaussian_lanes`] for a CPU with AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,popcnt")]
+    #[allow(unsafe_code)]
     fn tile_by_gaussian_avx2(
         &self,
         tx: usize,
@@ -618,7 +619,8 @@ impl Kernel<'_> {
         records: &mut Vec<(u32, f32)>,
         state: &mut TileState,
     ) {
-        self.tile_by_gaussian_lanes::<false>(tx, ty, scratch, bands, records, state)
+        // SAFETY: without AVX512 the walk needs no more than this function's features.
+        unsafe { self.tile_by_gaussian_lanes::<false>(tx, ty, scratch, bands, records, state) }
     }
 
     /// [`Kernel::tile_by_gaussian_lanes`] for a CPU with AVX-512 as well: e^−σ by
@@ -627,6 +629,7 @@ impl Kernel<'_> {
     /// 65 → 56 ms, 2026-12-24).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,popcnt,avx512f,avx512vl")]
+    #[allow(unsafe_code)]
     fn tile_by_gaussian_avx512(
         &self,
         tx: usize,
@@ -636,7 +639,8 @@ impl Kernel<'_> {
         records: &mut Vec<(u32, f32)>,
         state: &mut TileState,
     ) {
-        self.tile_by_gaussian_lanes::<true>(tx, ty, scratch, bands, records, state)
+        // SAFETY: this function runs only where the CPU has AVX-512F.
+        unsafe { self.tile_by_gaussian_lanes::<true>(tx, ty, scratch, bands, records, state) }
     }
 
     /// [`Kernel::tile_by_gaussian`] eight pixels of a row at a time: the same operations per
@@ -646,13 +650,15 @@ impl Kernel<'_> {
     /// by the α tests keeps its transmittance and adds +0.0 to its sums, which leaves them as
     /// they are (a sum of products started at +0.0 is never −0.0). The buffers have 8 pixels
     /// of padding past the tile, for the last lanes of the last row. Inlined into its two
-    /// callers, each compiled for its instruction set; `AVX512` only from
-    /// [`Kernel::tile_by_gaussian_avx512`].
+    /// callers, each compiled for its instruction set.
+    ///
+    /// # Safety
+    /// With `AVX512`, the CPU must have AVX-512F.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,popcnt")]
     #[inline]
     #[allow(unsafe_code)]
-    fn tile_by_gaussian_lanes<const AVX512: bool>(
+    unsafe fn tile_by_gaussian_lanes<const AVX512: bool>(
         &self,
         tx: usize,
         ty: usize,
@@ -758,8 +764,7 @@ impl Kernel<'_> {
                     let e = if vector_exp {
                         let x = _mm256_xor_ps(sigma, negative_zero);
                         if AVX512 {
-                            // SAFETY: AVX512 is true only in tile_by_gaussian_avx512, which
-                            // runs where the CPU has AVX-512F.
+                            // SAFETY: with AVX512 the CPU has AVX-512F (the contract).
                             unsafe { exp8_avx512(x) }
                         } else {
                             exp8(x)
