@@ -10,7 +10,7 @@ use nrgs_schemas::stage::RasterParams;
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// Timed renders per thread count (after one warm-up each).
+/// Timed renders per thread count (each after an untimed one).
 const REPEATS: usize = 9;
 
 fn garden_path(given: Option<PathBuf>) -> Option<PathBuf> {
@@ -37,29 +37,33 @@ pub fn run(garden: Option<PathBuf>) -> Result<Vec<Figure>> {
     let record = cameras.first().context("the npz holds no camera")?;
     let camera = Camera::from_record(record)?;
     let params = RasterParams::default();
-    // One render on 1 thread, then one on 2, alternately: a change of the host's speed during
-    // the run (it drifts by tens of percent from one minute to the next) then reaches both
-    // thread counts alike instead of bending their ratio.
+    // Two renders on 1 thread, then two on 2, alternately, the second of each pair timed: a
+    // change of the host's speed during the run (it drifts by tens of percent from one minute
+    // to the next) then reaches both thread counts alike instead of bending their ratio, and
+    // the untimed first render wakes the pool's threads (and, on a VM, its virtual CPUs)
+    // after the other pool's turn, as back-to-back renders of a lift find them.
     let pools = [pool(1)?, pool(2)?];
     let mut times = [Vec::new(), Vec::new()];
-    for repeat in 0..=REPEATS {
+    for _ in 0..REPEATS {
         for (pool, times) in pools.iter().zip(&mut times) {
             let milliseconds = pool.install(|| -> Result<f64> {
-                let started = Instant::now();
-                let output = render(
-                    &gaussians,
-                    &camera,
-                    &params,
-                    Some((gaussians.rgb.as_flattened(), 3)),
-                    &[0.0; 3],
-                    false,
-                )?;
-                std::hint::black_box(&output);
-                Ok(started.elapsed().as_secs_f64() * 1e3)
+                let mut milliseconds = 0.0;
+                for _ in 0..2 {
+                    let started = Instant::now();
+                    let output = render(
+                        &gaussians,
+                        &camera,
+                        &params,
+                        Some((gaussians.rgb.as_flattened(), 3)),
+                        &[0.0; 3],
+                        false,
+                    )?;
+                    std::hint::black_box(&output);
+                    milliseconds = started.elapsed().as_secs_f64() * 1e3;
+                }
+                Ok(milliseconds)
             })?;
-            if repeat > 0 {
-                times.push(milliseconds);
-            }
+            times.push(milliseconds);
         }
     }
     let milliseconds = times.map(median);
