@@ -11,7 +11,7 @@
 //! f64 operations hardly matters: with fused multiply-adds (as glibc's `__expf_fma` does),
 //! it equals glibc's `expf` (Debian 12's glibc 2.36) for every float in (−88, 0], all
 //! 1,118,830,592 of them checked one by one against `f32::exp`, through both variants (this
-//! module's ignored test, 2.5 s a variant in release); without them, one input (−63.09946)
+//! module's ignored test, 4.2 s for both in release); without them, one input (−63.09946)
 //! differs. The rasterizer needs only −σ ∈ [−sigma_skip, 0] with sigma_skip < 87, and NaN,
 //! which stays NaN.
 //!
@@ -262,7 +262,7 @@ mod tests {
 
     /// Every float of (−88, −0], 1,118,830,592 of them, through both [`exp8`] and
     /// [`exp8_avx512`]: `cargo test --release -p nrgs-worker --lib
-    /// exp8_equals_libm_for_every_float -- --ignored` (2.5 s a variant on 2 cores, after a
+    /// exp8_equals_libm_for_every_float -- --ignored` (4.2 s for both on 2 cores, after a
     /// build of about a minute).
     #[test]
     #[ignore = "exhaustive; meant for a release build"]
