@@ -11,7 +11,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use nrgs_worker::bench::{BenchArgs, Figure, SECTIONS, figures, print_table};
+use nrgs_worker::bench::{BenchArgs, Figure, SECTIONS, figures, print_host_checks, print_table};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
@@ -63,6 +63,8 @@ fn main() -> Result<()> {
         if args.bench.full { "full" } else { "short" },
         nrgs_worker::machine::describe()
     );
+    let at_start = nrgs_worker::bench::host::check();
+    println!("host check at the start: {at_start}");
     let mut all = Vec::new();
     if SECTIONS.iter().any(|section| wanted(section)) {
         all.extend(figures(&args.bench)?);
@@ -74,6 +76,7 @@ fn main() -> Result<()> {
         all.push(workers(args.bench.full)?);
     }
     print_table(&all);
+    print_host_checks(at_start, nrgs_worker::bench::host::check());
     Ok(())
 }
 

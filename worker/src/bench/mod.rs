@@ -8,6 +8,7 @@
 //! `cargo bench -p nrgs-coordinator --bench leases`.
 
 pub mod chain;
+pub mod host;
 pub mod lift;
 pub mod mlp;
 pub mod render;
@@ -97,8 +98,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         if args.full { "full" } else { "short" },
         crate::machine::describe()
     );
+    let at_start = host::check();
+    println!("host check at the start: {at_start}");
     let figures = figures(args)?;
     print_table(&figures);
+    print_host_checks(at_start, host::check());
     println!(
         "(the REST lease cycle and two workers against one: `cargo run --release -p nrgs-demo \
          --bin nrgs-bench`, which runs these too)"
@@ -129,6 +133,13 @@ pub fn figures(args: &BenchArgs) -> Result<Vec<Figure>> {
         figures.extend(chain::run(&runtime, mode)?);
     }
     Ok(figures)
+}
+
+/// The host check of the start beside the one of the end, under the table: where either is
+/// well above the figures of a calm hour (docs/benchmarks.md §Speed goals), so is every figure.
+pub fn print_host_checks(at_start: host::HostCheck, at_end: host::HostCheck) {
+    println!("host check at the start: {at_start}");
+    println!("host check at the end:   {at_end}");
 }
 
 /// The goals table of some figures, as Markdown.
