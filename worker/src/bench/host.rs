@@ -10,6 +10,9 @@ use std::time::Instant;
 
 /// Steps of the dependent multiply chain: about 100 million cycles of latency-bound work.
 const CHAIN_STEPS: u64 = 20_000_000;
+/// Steps of each of the eight interleaved chains: 40 million multiplies the core can overlap,
+/// so bound by its throughput, which a busy sibling thread on the host's core takes half of.
+const LANES_STEPS: u64 = 5_000_000;
 /// Entries (8 bytes each) of the pointer chase's cycle: 8 MiB, in the last-level cache that a
 /// noisy neighbour on the host shares.
 const CHASE_ENTRIES: usize = 1 << 20;
@@ -24,9 +27,16 @@ const REPEATS: usize = 5;
 /// thread).
 #[derive(Debug, Clone, Copy)]
 pub struct HostCheck {
-    /// A chain of 20 million dependent multiply-xorshift steps: the core's clock and its share
-    /// of the host.
+    /// A chain of 20 million dependent multiply-xorshift steps: the core's clock.
     pub chain_ms: f64,
+    /// Eight independent chains of 5 million steps, interleaved: the core's throughput, which
+    /// the host's other tenant on the same physical core shares (SMT).
+    pub lanes_ms: f64,
+    /// The same eight chains on every thread of the machine at once, the slowest thread's
+    /// time: above [`HostCheck::lanes_ms`] when a virtual core is shared on the host.
+    pub lanes_all_ms: f64,
+    /// The threads of [`HostCheck::lanes_all_ms`].
+    pub threads: usize,
     /// 4 million dependent loads at random places of 8 MiB: the cache the host shares.
     pub chase_ms: f64,
     /// One pass summing a 64 MiB buffer: the memory bandwidth left to this machine.
@@ -37,9 +47,15 @@ impl std::fmt::Display for HostCheck {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "multiply chain {:.1} ms, 8 MiB pointer chase {:.1} ms, 64 MiB read {:.1} ms \
-             (1 thread, medians of {REPEATS})",
-            self.chain_ms, self.chase_ms, self.read_ms
+            "multiply chain {:.1} ms, 8 chains at once {:.1} ms (on each of {} threads at once \
+             {:.1} ms), 8 MiB pointer chase {:.1} ms, 64 MiB read {:.1} ms (1 thread but where \
+             said, medians of {REPEATS})",
+            self.chain_ms,
+            self.lanes_ms,
+            self.threads,
+            self.lanes_all_ms,
+            self.chase_ms,
+            self.read_ms
         )
     }
 }
@@ -49,12 +65,19 @@ pub fn check() -> HostCheck {
     let words = vec![1u64; READ_BYTES / 8];
     let cycle = random_cycle(CHASE_ENTRIES);
     let mut chain = Vec::with_capacity(REPEATS);
+    let mut lanes = Vec::with_capacity(REPEATS);
+    let mut lanes_all = Vec::with_capacity(REPEATS);
+    let threads = std::thread::available_parallelism().map_or(1, |count| count.get());
     let mut chase_times = Vec::with_capacity(REPEATS);
     let mut read = Vec::with_capacity(REPEATS);
     for _ in 0..REPEATS {
         let begun = Instant::now();
         black_box(multiply_chain(black_box(CHAIN_STEPS)));
         chain.push(begun.elapsed().as_secs_f64() * 1e3);
+        let begun = Instant::now();
+        black_box(interleaved_chains(black_box(LANES_STEPS)));
+        lanes.push(begun.elapsed().as_secs_f64() * 1e3);
+        lanes_all.push(on_every_thread(threads));
         let begun = Instant::now();
         black_box(chase(black_box(&cycle), CHASE_STEPS));
         chase_times.push(begun.elapsed().as_secs_f64() * 1e3);
@@ -64,6 +87,9 @@ pub fn check() -> HostCheck {
     }
     HostCheck {
         chain_ms: super::median(chain),
+        lanes_ms: super::median(lanes),
+        lanes_all_ms: super::median(lanes_all),
+        threads,
         chase_ms: super::median(chase_times),
         read_ms: super::median(read),
     }
@@ -77,6 +103,39 @@ fn multiply_chain(steps: u64) -> u64 {
         state = (state ^ (state >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     }
     state
+}
+
+/// Eight chains of [`multiply_chain`]'s step from eight starts, a step of each in turn.
+fn interleaved_chains(steps: u64) -> [u64; 8] {
+    let mut states: [u64; 8] = std::array::from_fn(|lane| 0x9e37_79b9_7f4a_7c15 ^ lane as u64);
+    for _ in 0..steps {
+        for state in &mut states {
+            *state = (*state ^ (*state >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        }
+    }
+    states
+}
+
+/// [`interleaved_chains`] on `threads` threads started together; the slowest one's
+/// milliseconds.
+fn on_every_thread(threads: usize) -> f64 {
+    let start = std::sync::Barrier::new(threads);
+    std::thread::scope(|scope| {
+        let timings: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    start.wait();
+                    let begun = Instant::now();
+                    black_box(interleaved_chains(black_box(LANES_STEPS)));
+                    begun.elapsed().as_secs_f64() * 1e3
+                })
+            })
+            .collect();
+        timings
+            .into_iter()
+            .map(|timing| timing.join().unwrap_or(f64::NAN))
+            .fold(0.0, f64::max)
+    })
 }
 
 /// One cycle through every entry in a fixed pseudo-random order (Sattolo's shuffle, driven by
@@ -119,6 +178,8 @@ mod tests {
         let step = |s: u64| (s ^ (s >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
         assert_eq!(multiply_chain(2), step(step(0x9e37_79b9_7f4a_7c15)));
         assert_eq!(sum(&[u64::MAX, 2, 3]), 4);
+        let lanes = interleaved_chains(2);
+        assert_eq!(lanes[3], step(step(0x9e37_79b9_7f4a_7c15 ^ 3)));
     }
 
     #[test]
