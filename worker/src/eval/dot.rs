@@ -6,15 +6,28 @@
 const LANES: usize = 16;
 
 /// Σ a_i b_i over the common length. On a CPU with AVX2, the same lanes compiled for AVX2
-/// (two 8-wide vectors instead of four 4-wide ones): the same multiplies and adds in the
-/// same order, so the same bits.
+/// (two 8-wide vectors instead of four 4-wide ones), and with AVX-512 for it (one 16-wide
+/// vector): the same multiplies and adds in the same order, so the same bits.
 #[allow(unsafe_code)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F, checked just above.
+        return unsafe { dot_avx512(a, b) };
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2, checked just above.
         return unsafe { dot_avx2(a, b) };
     }
+    dot_lanes(a, b)
+}
+
+/// [`dot`] compiled with AVX-512F (the 16 lanes in one register); the caller checks that the
+/// CPU has it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f")]
+fn dot_avx512(a: &[f32], b: &[f32]) -> f32 {
     dot_lanes(a, b)
 }
 
@@ -65,7 +78,7 @@ mod tests {
     }
 
     #[test]
-    fn the_avx2_variant_gives_the_bits_of_the_portable_lanes() {
+    fn the_avx2_and_avx512_variants_give_the_bits_of_the_portable_lanes() {
         // Values whose partial sums round: the lane order has to be the same to the bit.
         let a: Vec<f32> = (0..1000)
             .map(|i| ((i as f32) * 0.618).sin() * 1e3)
@@ -86,6 +99,13 @@ mod tests {
                 // SAFETY: the CPU has AVX2, checked just above.
                 let avx2 = unsafe { dot_avx2(&a[..n], &b[..n]) };
                 assert_eq!(avx2.to_bits(), portable.to_bits(), "n = {n}");
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                #[allow(unsafe_code)]
+                // SAFETY: the CPU has AVX-512F, checked just above.
+                let avx512 = unsafe { dot_avx512(&a[..n], &b[..n]) };
+                assert_eq!(avx512.to_bits(), portable.to_bits(), "n = {n}");
             }
         }
     }

@@ -109,6 +109,10 @@ pub(crate) enum Traversal {
     /// without AVX-512 runs, for tests to hold against the others.
     #[cfg(test)]
     GaussianMajorAvx2,
+    /// [`Traversal::PixelMajor`] with AVX2 only, even where the CPU has AVX-512: what a CPU
+    /// without AVX-512 runs, for tests to hold against the others.
+    #[cfg(test)]
+    PixelMajorAvx2,
     /// [`Traversal::GaussianMajor`] pixel by pixel whatever the CPU: what a CPU without AVX2
     /// runs, for tests to hold against the others.
     #[cfg(test)]
@@ -333,6 +337,8 @@ impl Kernel<'_> {
             let bands = (&mut *alpha_band, &mut *channel_band);
             match self.traversal {
                 Traversal::PixelMajor => self.tile(tx, ty, &scratch, bands, &mut records),
+                #[cfg(test)]
+                Traversal::PixelMajorAvx2 => self.tile(tx, ty, &scratch, bands, &mut records),
                 Traversal::GaussianMajor => {
                     self.tile_by_gaussian(tx, ty, &scratch, bands, &mut records, &mut state)
                 }
@@ -370,7 +376,8 @@ impl Kernel<'_> {
 
     /// Step 7 for every pixel of one tile. With many channels on a CPU with AVX2, the same
     /// code compiled for AVX2: the channel loop (`o += f · visibility`) then runs 8 lanes wide
-    /// instead of SSE2's 4, with the same multiplies and adds (no FMA), so the same bits.
+    /// instead of SSE2's 4, and 16 wide with AVX-512 (not under the tests' `PixelMajorAvx2`),
+    /// with the same multiplies and adds (no FMA), so the same bits.
     #[allow(unsafe_code)]
     fn tile(
         &self,
@@ -382,9 +389,31 @@ impl Kernel<'_> {
     ) {
         #[cfg(target_arch = "x86_64")]
         if self.num_channels >= 8 && std::arch::is_x86_feature_detected!("avx2") {
+            #[cfg(test)]
+            let widest = self.traversal != Traversal::PixelMajorAvx2;
+            #[cfg(not(test))]
+            let widest = true;
+            if widest && self.num_channels >= 16 && std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F, checked just above.
+                return unsafe { self.tile_avx512(tx, ty, scratch, bands, records) };
+            }
             // SAFETY: the CPU has AVX2, checked just above.
             return unsafe { self.tile_avx2(tx, ty, scratch, bands, records) };
         }
+        self.tile_portable(tx, ty, scratch, bands, records)
+    }
+
+    /// [`Kernel::tile`] compiled with AVX-512F; the caller checks that the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,avx512f")]
+    fn tile_avx512(
+        &self,
+        tx: usize,
+        ty: usize,
+        scratch: &[TileGaussian],
+        bands: (&mut [f32], &mut [f32]),
+        records: &mut Vec<(u32, f32)>,
+    ) {
         self.tile_portable(tx, ty, scratch, bands, records)
     }
 

@@ -254,8 +254,8 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
         none(Traversal::GaussianMajorAvx2)
     );
 
-    // 24 channels: the pixel walk takes its AVX2 variant where the CPU has one (8 lanes of the
-    // channel loop); the Gaussian walk never does. Their bits must still agree.
+    // 24 channels: the pixel walk takes its AVX-512 or AVX2 variant where the CPU has one (16 or
+    // 8 lanes of the channel loop); the Gaussian walk never does. Their bits must still agree.
     let wide: Vec<f32> = (0..n * 24)
         .map(|i| ((i as f32) * 0.618).sin() * 3.0)
         .collect();
@@ -276,4 +276,5 @@ fn traversals_agree_bitwise_on_a_dense_scene() {
     assert_eq!(wide_reference, wide_run(Traversal::GaussianMajor));
     assert_eq!(wide_reference, wide_run(Traversal::GaussianMajorScalar));
     assert_eq!(wide_reference, wide_run(Traversal::GaussianMajorAvx2));
+    assert_eq!(wide_reference, wide_run(Traversal::PixelMajorAvx2));
 }
