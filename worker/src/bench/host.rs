@@ -1,8 +1,8 @@
 //! A fixed workload timed at the start and at the end of a bench run, so that the table says
 //! how fast the host was while it ran. The machines this project is measured on are virtual
 //! and share their host: its speed has been seen to drift by 2× and more within an hour, and a
-//! table taken in a slow hour fails goals that the same code meets in a calm one. The two
-//! figures here do not change with the project's code, so comparing them between runs tells a
+//! table taken in a slow hour fails goals that the same code meets in a calm one. The figures
+//! here do not change with the project's code, so comparing them between runs tells a
 //! slow host from a slow change.
 
 use std::hint::black_box;
@@ -23,8 +23,8 @@ const READ_BYTES: usize = 64 << 20;
 /// Timings per figure; the median is printed.
 const REPEATS: usize = 5;
 
-/// The three figures of one host check, in milliseconds (medians of five timings on one
-/// thread).
+/// The figures of one host check, in milliseconds (medians of five timings, on one thread
+/// but where said).
 #[derive(Debug, Clone, Copy)]
 pub struct HostCheck {
     /// A chain of 20 million dependent multiply-xorshift steps: the core's clock.
@@ -100,17 +100,23 @@ pub fn check() -> HostCheck {
 fn multiply_chain(steps: u64) -> u64 {
     let mut state = 0x9e37_79b9_7f4a_7c15_u64;
     for _ in 0..steps {
-        state = (state ^ (state >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        state = step(state);
     }
     state
 }
 
-/// Eight chains of [`multiply_chain`]'s step from eight starts, a step of each in turn.
+/// One step of the chains: a xorshift, then a multiply.
+#[inline(always)]
+fn step(state: u64) -> u64 {
+    (state ^ (state >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9)
+}
+
+/// Eight chains of [`step`] from eight starts, a step of each in turn.
 fn interleaved_chains(steps: u64) -> [u64; 8] {
     let mut states: [u64; 8] = std::array::from_fn(|lane| 0x9e37_79b9_7f4a_7c15 ^ lane as u64);
     for _ in 0..steps {
         for state in &mut states {
-            *state = (*state ^ (*state >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            *state = step(*state);
         }
     }
     states
@@ -144,7 +150,7 @@ fn random_cycle(entries: usize) -> Vec<u32> {
     let mut order: Vec<u32> = (0..entries as u32).collect();
     let mut state = 0x2545_f491_4f6c_dd1d_u64;
     for last in (1..entries).rev() {
-        state = (state ^ (state >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        state = step(state);
         let pick = (state % last as u64) as usize;
         order.swap(last, pick);
     }

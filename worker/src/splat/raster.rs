@@ -374,6 +374,18 @@ impl Kernel<'_> {
         ]
     }
 
+    /// Whether a walk may take its AVX-512 variant where the CPU has it: always, but under the
+    /// tests' AVX2-only traversals.
+    fn avx512_allowed(&self) -> bool {
+        #[cfg(test)]
+        return !matches!(
+            self.traversal,
+            Traversal::GaussianMajorAvx2 | Traversal::PixelMajorAvx2
+        );
+        #[cfg(not(test))]
+        true
+    }
+
     /// Step 7 for every pixel of one tile. With many channels on a CPU with AVX2, the same
     /// code compiled for AVX2: the channel loop (`o += f · visibility`) then runs 8 lanes wide
     /// instead of SSE2's 4, and 16 wide with AVX-512 (not under the tests' `PixelMajorAvx2`),
@@ -389,11 +401,10 @@ impl Kernel<'_> {
     ) {
         #[cfg(target_arch = "x86_64")]
         if self.num_channels >= 8 && std::arch::is_x86_feature_detected!("avx2") {
-            #[cfg(test)]
-            let widest = self.traversal != Traversal::PixelMajorAvx2;
-            #[cfg(not(test))]
-            let widest = true;
-            if widest && self.num_channels >= 16 && std::arch::is_x86_feature_detected!("avx512f") {
+            if self.avx512_allowed()
+                && self.num_channels >= 16
+                && std::arch::is_x86_feature_detected!("avx512f")
+            {
                 // SAFETY: the CPU has AVX-512F, checked just above.
                 return unsafe { self.tile_avx512(tx, ty, scratch, bands, records) };
             }
@@ -614,12 +625,8 @@ impl Kernel<'_> {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::is_x86_feature_detected as has;
-            #[cfg(test)]
-            let widest = self.traversal != Traversal::GaussianMajorAvx2;
-            #[cfg(not(test))]
-            let widest = true;
             if has!("avx2") && has!("fma") && has!("popcnt") {
-                if widest && has!("avx512f") && has!("avx512vl") {
+                if self.avx512_allowed() && has!("avx512f") && has!("avx512vl") {
                     // SAFETY: the CPU has AVX2, FMA, POPCNT, AVX-512F and AVX-512VL, checked
                     // just above.
                     return unsafe {
